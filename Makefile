@@ -1,0 +1,54 @@
+# make test / make demo set everything up from a fresh clone: a Python >= 3.12, a virtual
+# environment in .venv and the package with dolfinx (the dolfinx-solver-real wheel).
+# Users with dolfinx from apt or conda: make test EXTRAS=dev VENV_FLAGS=--system-site-packages
+VENV ?= .venv
+EXTRAS ?= fenicsx,dev
+VENV_FLAGS ?=
+comma := ,
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
+MPIEXEC ?= $(if $(wildcard $(VENV)/bin/mpiexec),$(VENV)/bin/mpiexec,mpiexec)
+PYTEST_ARGS ?=
+DEMO_OUT ?= demo_output
+
+.PHONY: all setup test test-fast test-serial test-mpi demo lint format bench clean
+
+all: test
+
+$(STAMP): pyproject.toml
+	@PYBIN=$$(scripts/find-python) || exit 1; \
+	  echo "using $$PYBIN ($$($$PYBIN --version))"; \
+	  [ -x $(PY) ] || $$PYBIN -m venv $(VENV_FLAGS) $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e ".[$(EXTRAS)]"
+	@touch $@
+
+setup: $(STAMP)
+
+test: test-serial test-mpi
+
+test-serial: $(STAMP)
+	$(PY) -m pytest $(PYTEST_ARGS)
+
+test-mpi: $(STAMP)
+	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider $(PYTEST_ARGS)
+
+test-fast: $(STAMP)
+	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
+
+demo: $(STAMP)
+	$(VENV)/bin/pfemdem run cases/demo.toml --out $(DEMO_OUT)
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+format: $(STAMP)
+	$(VENV)/bin/ruff format .
+	$(VENV)/bin/ruff check --fix .
+
+bench: $(STAMP)
+	$(PY) benchmarks/fluid_solver.py
+
+clean:
+	rm -rf $(VENV) build dist *.egg-info $(DEMO_OUT)

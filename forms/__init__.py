@@ -1,0 +1,38 @@
+"""UFL weak forms of pfemdem-fenicsx (installed as ``pfemdem_fenicsx.forms``).
+
+Plain functions of UFL objects that return UFL expressions or forms. They import nothing from
+dolfinx, so a user can read them, test them on an abstract ``ufl.Mesh`` and replace them.
+See ``docs/forms.md`` for the equations they implement.
+"""
+
+from .boundaries import (
+    free_surface_form,
+    nitsche_wall_form,
+    normal_projector,
+    tangential_projector,
+    traction_form,
+)
+from .vans import (
+    continuity_form,
+    momentum_form,
+    momentum_strong_residual,
+    pspg_parameter,
+    strain_rate,
+    stress,
+    vans_form,
+)
+
+__all__ = [
+    "continuity_form",
+    "free_surface_form",
+    "momentum_form",
+    "momentum_strong_residual",
+    "nitsche_wall_form",
+    "normal_projector",
+    "pspg_parameter",
+    "strain_rate",
+    "stress",
+    "tangential_projector",
+    "traction_form",
+    "vans_form",
+]

@@ -1,0 +1,102 @@
+"""Volume-averaged Navier-Stokes (VANS) weak form with P1/P1 PSPG stabilisation.
+
+Leysens et al. (2025), section 3.1: equations (2)-(4) in the strong form, (7)-(9) discretised.
+Everything here is a plain function of UFL objects and returns UFL expressions or forms, so the
+same code runs on an abstract ``ufl.Mesh`` (compiled once per run) and on a dolfinx mesh.
+
+Sign convention. With test functions (u_t, p_t) the residual is ``F = F_momentum + F_continuity``:
+
+    F_momentum   = int eps rho (u - u_n)/dt . u_t + int eps eta (grad u + grad u^T) : grad u_t
+                   - int p div u_t - int eps rho g . u_t - int (1 - eps) f . u_t
+                   - int_boundary (sigma n) . u_t                     (see ``boundaries``)
+    F_continuity = int div(eps u + (1 - eps) v) p_t + sum_K xi_K int_K R(u, p) . grad p_t
+
+where R is the momentum residual of eq (8) without the viscous term (zero for P1). This is the
+sign of eq (7) in the paper; it makes the pressure-pressure block ``(xi / rho) * Laplacian``
+positive definite, which is what the algebraic multigrid on the pressure split expects.
+
+The factor 1/rho. Eq (9) gives xi in seconds, and R is a force density, so xi R in eq (7) as
+printed has units of rho times a velocity where the continuity residual needs a velocity. We
+divide by rho, as in the PSPG of Tezduyar (1992) that the paper cites as [21]: the term is
+``(xi / rho) R . grad p_t``. Without it the stabilisation of water would be 1000 times too
+strong, and the discrete divergence (hence the PFEM volume error) 1000 times too large.
+
+Time integration is implicit Euler; there is no advection term because the mesh moves with the
+fluid (eq 1). Nothing in this module is specific to two dimensions.
+"""
+
+from __future__ import annotations
+
+import ufl
+
+
+def pspg_parameter(rho, eta, dt, h):
+    """PSPG parameter xi of eq (9): [(2/dt)^2 + (4 eta / (rho h^2))^2]^(-1/2)."""
+    return ((2.0 / dt) ** 2 + (4.0 * eta / (rho * h**2)) ** 2) ** (-0.5)
+
+
+def strain_rate(u):
+    """Symmetric velocity gradient (grad u + grad u^T) / 2."""
+    return ufl.sym(ufl.grad(u))
+
+
+def stress(u, p, eps, eta):
+    """Cauchy stress of eq (4): sigma = -p I + eps eta (grad u + grad u^T)."""
+    dim = ufl.shape(u)[0]
+    return -p * ufl.Identity(dim) + 2.0 * eps * eta * strain_rate(u)
+
+
+def momentum_strong_residual(u, p, u_n, eps, f, rho, dt, g):
+    """R(u, p) of eq (8): eps rho du/dt + grad p - eps rho g - (1 - eps) f.
+
+    The viscous term is left out: its divergence vanishes on P1 elements (paper, after eq 9).
+    """
+    return eps * rho * (u - u_n) / dt + ufl.grad(p) - eps * rho * g - (1.0 - eps) * f
+
+
+def momentum_form(u, p, u_t, *, u_n, eps, f, rho, eta, dt, g, dx):
+    """Volume terms of the momentum residual, eq (8) integrated by parts.
+
+    The boundary term -int (sigma n) . u_t is left to the boundary forms in ``boundaries``: on
+    a boundary with none of them it is zero traction (a free surface at zero pressure).
+    """
+    return (
+        eps * rho / dt * ufl.inner(u - u_n, u_t) * dx
+        + ufl.inner(2.0 * eps * eta * strain_rate(u), ufl.grad(u_t)) * dx
+        - p * ufl.div(u_t) * dx
+        - ufl.inner(eps * rho * g + (1.0 - eps) * f, u_t) * dx
+    )
+
+
+def continuity_form(u, p, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None):
+    """Continuity residual with PSPG, eq (7): div(eps u + (1 - eps) v) + (xi / rho) R . grad p_t.
+
+    ``h`` is the element size in eq (9); ``ufl.CellDiameter`` by default.
+    """
+    if h is None:
+        h = ufl.CellDiameter(ufl.domain.extract_unique_domain(u))
+    xi = pspg_parameter(rho, eta, dt, h)
+    residual = momentum_strong_residual(u, p, u_n, eps, f, rho, dt, g)
+    return (
+        ufl.div(eps * u + (1.0 - eps) * v) * p_t * dx
+        + xi / rho * ufl.inner(residual, ufl.grad(p_t)) * dx
+    )
+
+
+def vans_form(u, p, u_t, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None):
+    """The whole volume residual F_momentum + F_continuity (eqs 7-8) for one implicit-Euler step.
+
+    Args:
+        u, p: velocity and pressure (trial functions for the linear step, or Functions).
+        u_t, p_t: their test functions.
+        u_n: velocity at the previous step.
+        eps: void fraction (1 for pure fluid), v: grain velocity, f: fluid-grain force density,
+            as projected by the coupling (eqs 16-18).
+        rho, eta: density and dynamic viscosity; dt: time step; g: gravity (a vector).
+        dx: the volume measure (its metadata sets the quadrature).
+        h: element size for the PSPG parameter (default ``ufl.CellDiameter``).
+    """
+    kw = dict(u_n=u_n, eps=eps, f=f, rho=rho, dt=dt, g=g, dx=dx)
+    return momentum_form(u, p, u_t, eta=eta, **kw) + continuity_form(
+        u, p, p_t, v=v, eta=eta, h=h, **kw
+    )

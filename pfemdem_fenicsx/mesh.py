@@ -1,0 +1,186 @@
+"""dolfinx meshes from numpy arrays, boundary colouring by segments, and simple fixed domains.
+
+``create_mesh`` is the bridge every remeshed step goes through: rank ``root`` holds the points
+and simplices, dolfinx distributes them. ``polygon_mesh`` meshes a polygon with gmsh (used for
+the fixed-mesh cases and tests); its facets are coloured by the polygon edge they lie on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from mpi4py import MPI
+
+import basix.ufl
+import dolfinx
+import numpy as np
+import numpy.typing as npt
+import ufl
+
+_SIMPLEX = {1: "interval", 2: "triangle", 3: "tetrahedron"}
+
+
+def create_mesh(
+    comm: MPI.Comm, points: npt.ArrayLike, cells: npt.ArrayLike, root: int = 0
+) -> dolfinx.mesh.Mesh:
+    """A P1 simplex mesh from points (N, gdim) and cells (M, tdim+1) held on rank ``root``.
+
+    Other ranks' arrays are ignored (they may pass None). The particle-to-node map of the
+    result is ``msh.geometry.input_global_indices``; cells keep ``original_cell_index``.
+    """
+    if comm.rank == root:
+        x = np.ascontiguousarray(points, dtype=np.float64)
+        c = np.ascontiguousarray(cells, dtype=np.int64)
+        if x.ndim != 2 or c.ndim != 2:
+            raise ValueError(f"points and cells must be 2D arrays, got {x.shape} and {c.shape}")
+        if c.size and (c.min() < 0 or c.max() >= len(x)):
+            raise ValueError("cells refer to points that do not exist")
+        shape = (x.shape[1], c.shape[1])
+    else:
+        shape = None
+    gdim, nv = comm.bcast(shape, root=root)
+    if comm.rank != root:
+        x = np.empty((0, gdim), dtype=np.float64)
+        c = np.empty((0, nv), dtype=np.int64)
+    tdim = nv - 1
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", _SIMPLEX[tdim], 1, shape=(gdim,)))
+    return dolfinx.mesh.create_mesh(comm, c, domain, x)
+
+
+def point_segment_distance(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distances (N, M) from points (N, d) to segments [a_j, b_j] (M, d); any dimension."""
+    ab = b - a  # (M, d)
+    ap = points[:, None, :] - a[None, :, :]  # (N, M, d)
+    L2 = np.einsum("md,md->m", ab, ab)
+    t = np.clip(np.einsum("nmd,md->nm", ap, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    closest = a[None] + t[..., None] * ab[None]
+    return np.linalg.norm(points[:, None, :] - closest, axis=-1)
+
+
+def boundary_facets(msh: dolfinx.mesh.Mesh) -> np.ndarray:
+    """Local indices of the exterior facets of ``msh``."""
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    return dolfinx.mesh.exterior_facet_indices(msh.topology)
+
+
+def tag_facets_by_segments(
+    msh: dolfinx.mesh.Mesh,
+    segments: npt.ArrayLike,
+    values: Sequence[int],
+    tol: float,
+    default: int | None = None,
+) -> dolfinx.mesh.MeshTags:
+    """Colour each exterior facet with the value of the segment both its vertices lie on.
+
+    ``segments`` is (M, 2, gdim). A facet whose vertices are all within ``tol`` of segment j
+    gets ``values[j]`` (the first such j); facets on no segment get ``default`` or are left
+    untagged when ``default`` is None.
+    """
+    seg = np.asarray(segments, dtype=np.float64)
+    vals = np.asarray(values, dtype=np.int32)
+    if seg.ndim != 3 or seg.shape[1] != 2 or len(vals) != len(seg):
+        raise ValueError("segments must be (M, 2, gdim) with one value per segment")
+    tdim = msh.topology.dim
+    facets = boundary_facets(msh)
+    gdim = msh.geometry.dim
+    nodes = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, facets)  # (nf, tdim)
+    fx = msh.geometry.x[nodes][..., :gdim]  # (nf, tdim, gdim)
+    d = point_segment_distance(fx.reshape(-1, gdim), seg[:, 0, :gdim], seg[:, 1, :gdim])
+    on = (d.reshape(len(facets), tdim, len(seg)) <= tol).all(axis=1)  # (nf, M)
+    hit = on.any(axis=1)
+    tag = np.where(hit, vals[np.argmax(on, axis=1)], -1 if default is None else default)
+    keep = tag >= 0
+    order = np.argsort(facets[keep])
+    return dolfinx.mesh.meshtags(
+        msh, tdim - 1, facets[keep][order].astype(np.int32), tag[keep][order].astype(np.int32)
+    )
+
+
+def polygon_points_cells(vertices: npt.ArrayLike, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a simple polygon with gmsh at mesh size ``h``; returns (points, triangles)."""
+    import gmsh
+
+    verts = np.asarray(vertices, dtype=np.float64)
+    if verts.ndim != 2 or verts.shape[1] != 2 or len(verts) < 3:
+        raise ValueError("a polygon needs at least three 2D vertices")
+    if not h > 0:
+        raise ValueError(f"mesh size must be positive, got {h}")
+    started = gmsh.isInitialized()
+    if not started:
+        gmsh.initialize(interruptible=False)
+    try:
+        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh.model.add("polygon")
+        pts = [gmsh.model.geo.addPoint(x, y, 0.0, h) for x, y in verts]
+        lines = [gmsh.model.geo.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
+        loop = gmsh.model.geo.addCurveLoop(lines)
+        gmsh.model.geo.addPlaneSurface([loop])
+        gmsh.model.geo.synchronize()
+        gmsh.option.setNumber("Mesh.Algorithm", 6)
+        gmsh.model.mesh.generate(2)
+        tags, coords, _ = gmsh.model.mesh.getNodes()
+        etypes, _, enodes = gmsh.model.mesh.getElements(2)
+        tri = np.asarray(enodes[list(etypes).index(2)], dtype=np.int64).reshape(-1, 3)
+        index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
+        index[tags.astype(np.int64)] = np.arange(len(tags))
+        tri = index[tri]
+        used = np.unique(tri)
+        remap = np.full(len(tags), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        pts2 = coords.reshape(-1, 3)[used, :2]
+        return np.ascontiguousarray(pts2), remap[tri]
+    finally:
+        gmsh.model.remove()
+        if not started:
+            gmsh.finalize()
+
+
+def polygon_mesh(
+    comm: MPI.Comm,
+    vertices: npt.ArrayLike,
+    edge_tags: Sequence[int],
+    h: float,
+    root: int = 0,
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:
+    """Mesh a polygon (vertices in order) with edge i from vertex i to i+1 coloured edge_tags[i]."""
+    verts = np.asarray(vertices, dtype=np.float64)
+    if len(edge_tags) != len(verts):
+        raise ValueError(f"{len(verts)} vertices need {len(verts)} edge tags, got {len(edge_tags)}")
+    pts, tri = polygon_points_cells(verts, h) if comm.rank == root else (None, None)
+    msh = create_mesh(comm, pts, tri, root=root)
+    segments = np.stack([verts, np.roll(verts, -1, axis=0)], axis=1)
+    ft = tag_facets_by_segments(msh, segments, edge_tags, tol=1e-6 * h)
+    return msh, ft
+
+
+def rectangle_mesh(
+    comm: MPI.Comm,
+    corner0: Sequence[float],
+    corner1: Sequence[float],
+    n: Sequence[int],
+    edge_tags: Sequence[int],
+    diagonal: str = "crossed",
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:
+    """Structured rectangle; edges (bottom, right, top, left) coloured ``edge_tags``."""
+    diag = {
+        "crossed": dolfinx.mesh.DiagonalType.crossed,
+        "right": dolfinx.mesh.DiagonalType.right,
+        "left": dolfinx.mesh.DiagonalType.left,
+    }[diagonal]
+    msh = dolfinx.mesh.create_rectangle(
+        comm, [np.asarray(corner0, float), np.asarray(corner1, float)], list(n),
+        dolfinx.mesh.CellType.triangle, diagonal=diag,
+    )  # fmt: skip
+    (x0, y0), (x1, y1) = corner0, corner1
+    verts = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+    segments = np.stack([verts, np.roll(verts, -1, axis=0)], axis=1)
+    tol = 1e-9 * max(x1 - x0, y1 - y0)
+    return msh, tag_facets_by_segments(msh, segments, edge_tags, tol=tol)
+
+
+def disc_vertices(center: Sequence[float], radius: float, h: float) -> np.ndarray:
+    """Vertices of a regular polygon inscribed in a circle, with edges of about ``h``."""
+    n = max(8, int(np.ceil(2 * np.pi * radius / h)))
+    th = 2 * np.pi * np.arange(n) / n
+    return np.column_stack([center[0] + radius * np.cos(th), center[1] + radius * np.sin(th)])
