@@ -124,6 +124,7 @@ class BlockLinearSolver:
         self.ksp.setOptionsPrefix(self.prefix)
         self.iterations = 0
         self.options = self._options()
+        self._A: PETSc.Mat | None = None
 
     def _options(self) -> dict[str, Any]:
         s = self.settings
@@ -162,7 +163,16 @@ class BlockLinearSolver:
         return base
 
     def set_operator(self, A: PETSc.Mat, n_u_owned: int, n_p_owned: int) -> None:
-        """Give the assembled block matrix; local sizes of the velocity and pressure rows."""
+        """Give the assembled block matrix; local sizes of the velocity and pressure rows.
+
+        A new matrix (a new mesh) resets the solver and its splits; the same matrix with new
+        values only triggers a new factorisation / preconditioner set-up at the next solve.
+        """
+        if A is self._A:
+            self.ksp.setOperators(A)
+            return
+        self.ksp.reset()
+        self._A = A
         self.ksp.setOperators(A)
         pc = self.ksp.getPC()
         if self.settings.kind == "gmres-fieldsplit":

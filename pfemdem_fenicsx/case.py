@@ -1,0 +1,331 @@
+"""Case files: TOML read into typed, validated dataclasses.
+
+Every problem in a file is reported at once, each naming the file and the key: unknown keys
+(with the nearest valid one), missing keys, wrong types and non-physical values. Nothing is
+clamped or guessed. ``--set section.key=value`` overrides apply before validation, so an
+override is checked like the file itself.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import MISSING, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from .tags import Boundary
+
+
+class CaseError(ValueError):
+    """A case file (or its overrides) is invalid; ``problems`` lists every reason."""
+
+    def __init__(self, source: str, problems: Sequence[str]):
+        self.source = source
+        self.problems = list(problems)
+        lines = "\n".join(f"  - {p}" for p in self.problems)
+        super().__init__(f"{source}: {len(self.problems)} problem(s) in the case:\n{lines}")
+
+
+# -- value checks -----------------------------------------------------------------------------
+Check = Callable[[Any], str | None]
+
+
+def positive(x) -> str | None:
+    return None if x > 0 else f"must be positive, got {x}"
+
+
+def nonnegative(x) -> str | None:
+    return None if x >= 0 else f"must be non-negative, got {x}"
+
+
+def one_of(*choices: str) -> Check:
+    def check(x):
+        return None if x in choices else f"must be one of {', '.join(choices)}; got {x!r}"
+
+    return check
+
+
+def in_range(lo: float, hi: float) -> Check:
+    def check(x):
+        return None if lo <= x <= hi else f"must be in [{lo}, {hi}], got {x}"
+
+    return check
+
+
+def _boundary_names(x) -> str | None:
+    names = {m.name.lower() for m in Boundary}
+    bad = [b for b in x if b not in names]
+    return f"unknown boundary kind(s) {bad}; expected {sorted(names)}" if bad else None
+
+
+def spec(default=MISSING, check: Check | None = None, doc: str = "", unit: str = ""):
+    """A case field: default (MISSING = required), a value check, a description and unit."""
+    md = {"check": check, "doc": doc, "unit": unit}
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=md)
+    return field(default=default, metadata=md)
+
+
+# -- sections ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CaseInfo:
+    name: str = spec(doc="short identifier of the case")
+    description: str = spec("", doc="what the case reproduces")
+    reference: str = spec("", doc="where the reference data or solution comes from")
+
+
+@dataclass(frozen=True)
+class PhysicsSection:
+    gravity: list[float] = spec([0.0, -9.81], doc="gravitational acceleration", unit="m/s^2")
+
+
+@dataclass(frozen=True)
+class FluidSection:
+    density: float = spec(check=positive, doc="fluid density rho", unit="kg/m^3")
+    viscosity: float = spec(check=positive, doc="dynamic viscosity eta", unit="Pa s")
+    surface_tension: float = spec(0.0, nonnegative, "surface tension gamma", "N/m")
+    p0: float = spec(0.0, doc="external (atmospheric) pressure at the free surface", unit="Pa")
+
+
+@dataclass(frozen=True)
+class DomainSection:
+    shape: str = spec(check=one_of("polygon", "disc"), doc="polygon or disc")
+    vertices: list[list[float]] = spec([], doc="polygon vertices in order (polygon)", unit="m")
+    boundaries: list[str] = spec(
+        [], _boundary_names, "boundary kind of each polygon edge i -> i+1 (polygon)"
+    )
+    center: list[float] = spec([0.0, 0.0], doc="disc centre (disc)", unit="m")
+    radius: float = spec(0.0, nonnegative, "disc radius (disc)", "m")
+    boundary: str = spec("free_surface", doc="boundary kind of the disc (disc)")
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.shape == "polygon":
+            if len(self.vertices) < 3:
+                out.append("domain.vertices: a polygon needs at least 3 vertices")
+            elif any(len(v) != 2 for v in self.vertices):
+                out.append("domain.vertices: each vertex must have 2 coordinates")
+            elif len(self.boundaries) != len(self.vertices):
+                out.append(
+                    f"domain.boundaries: {len(self.vertices)} vertices need "
+                    f"{len(self.vertices)} edge kinds, got {len(self.boundaries)}"
+                )
+            elif _polygon_area(self.vertices) <= 0:
+                out.append("domain.vertices: polygon must be counter-clockwise with positive area")
+        elif self.shape == "disc":
+            if not self.radius > 0:
+                out.append("domain.radius: a disc needs a positive radius")
+            if len(self.center) != 2:
+                out.append("domain.center: must have 2 coordinates")
+            if (msg := _boundary_names([self.boundary])) is not None:
+                out.append(f"domain.boundary: {msg}")
+        return out
+
+
+@dataclass(frozen=True)
+class MeshSection:
+    h: float = spec(check=positive, doc="element size", unit="m")
+
+
+@dataclass(frozen=True)
+class TimeSection:
+    end: float = spec(check=positive, doc="end time", unit="s")
+    dt: float = spec(check=positive, doc="time step", unit="s")
+
+
+@dataclass(frozen=True)
+class SolverSection:
+    kind: str = spec("gmres-fieldsplit", one_of("gmres-fieldsplit", "mumps"), "linear solver")
+    rtol: float = spec(1e-10, in_range(0.0, 1.0), "relative tolerance of GMRES")
+    max_it: int = spec(1000, positive, "maximum GMRES iterations")
+    nitsche_beta: float = spec(10.0, positive, "Nitsche penalty factor on walls")
+    implicit_tension: bool = spec(True, doc="semi-implicit surface tension (x + dt u)")
+
+
+@dataclass(frozen=True)
+class OutputSection:
+    every: int = spec(10, positive, "steps between outputs")
+    vtk: bool = spec(True, doc="write ParaView files (VTU + PVD)")
+    png: bool = spec(True, doc="write PNG snapshots")
+    progress_every: float = spec(5.0, nonnegative, "seconds between progress lines (0: off)")
+
+
+@dataclass(frozen=True)
+class Case:
+    case: CaseInfo
+    fluid: FluidSection
+    domain: DomainSection
+    mesh: MeshSection
+    time: TimeSection
+    physics: PhysicsSection = field(default_factory=PhysicsSection)
+    solver: SolverSection = field(default_factory=SolverSection)
+    output: OutputSection = field(default_factory=OutputSection)
+    source: str = "<memory>"
+
+    def problems(self) -> list[str]:
+        out = self.domain.problems()
+        if len(self.physics.gravity) != 2:
+            out.append("physics.gravity: must have 2 components (2D)")
+        if self.time.dt > self.time.end:
+            out.append(f"time.dt: {self.time.dt} is longer than time.end = {self.time.end}")
+        return out
+
+
+SECTIONS: dict[str, type] = {
+    f.name: typing.get_type_hints(Case)[f.name] for f in fields(Case) if f.name != "source"
+}
+
+
+# -- type checking ----------------------------------------------------------------------------
+def _polygon_area(v) -> float:
+    return 0.5 * sum(
+        v[i][0] * v[(i + 1) % len(v)][1] - v[(i + 1) % len(v)][0] * v[i][1] for i in range(len(v))
+    )
+
+
+def _convert(value: Any, hint: Any) -> Any:
+    """Convert a TOML value to ``hint``; raise TypeError with a readable message."""
+    origin = typing.get_origin(hint)
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TypeError(f"must be a number, got {type(value).__name__} {value!r}")
+        if not math.isfinite(value):
+            raise TypeError(f"must be finite, got {value}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"must be an integer, got {type(value).__name__} {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise TypeError(f"must be true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise TypeError(f"must be a string, got {type(value).__name__} {value!r}")
+        return value
+    if origin is list:
+        (item,) = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise TypeError(f"must be a list, got {type(value).__name__} {value!r}")
+        return [_convert(v, item) for v in value]
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(hint):
+            try:
+                return _convert(value, arg)
+            except TypeError:
+                pass
+        raise TypeError(f"has the wrong type: {value!r}")
+    raise TypeError(f"unsupported field type {hint}")  # pragma: no cover
+
+
+def _build_section(cls: type, name: str, raw: Any, problems: list[str]):
+    if not isinstance(raw, Mapping):
+        problems.append(f"[{name}]: must be a table, got {type(raw).__name__}")
+        return None
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in fields(cls)}
+    for key in raw:
+        if key not in known:
+            near = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean {name}.{near[0]}?)" if near else ""
+            problems.append(f"{name}.{key}: unknown key{hint}")
+    values = {}
+    ok = True
+    for key, f in known.items():
+        if key not in raw:
+            if f.default is MISSING and f.default_factory is MISSING:
+                problems.append(f"{name}.{key}: missing (required: {f.metadata.get('doc', '')})")
+                ok = False
+            continue
+        try:
+            val = _convert(raw[key], hints[key])
+        except TypeError as e:
+            problems.append(f"{name}.{key}: {e}")
+            ok = False
+            continue
+        check = f.metadata.get("check")
+        if check is not None and (msg := check(val)) is not None:
+            problems.append(f"{name}.{key}: {msg}")
+            ok = False
+            continue
+        values[key] = val
+    return cls(**values) if ok else None
+
+
+def case_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> Case:
+    """Validate a parsed case; raise ``CaseError`` listing every problem."""
+    problems: list[str] = []
+    for key in data:
+        if key not in SECTIONS:
+            near = difflib.get_close_matches(key, SECTIONS, n=1)
+            hint = f" (did you mean [{near[0]}]?)" if near else ""
+            problems.append(f"[{key}]: unknown section{hint}")
+    built = {}
+    for name, cls in SECTIONS.items():
+        default = next(f for f in fields(Case) if f.name == name)
+        if name not in data:
+            if default.default_factory is MISSING:
+                problems.append(f"[{name}]: missing section")
+            continue
+        built[name] = _build_section(cls, name, data[name], problems)
+    if problems or any(v is None for v in built.values()):
+        raise CaseError(source, problems)
+    case = Case(**built, source=source)
+    if more := case.problems():
+        raise CaseError(source, more)
+    return case
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``section.key=value`` -> (["section", "key"], value); the value is read as TOML, and a
+    bare word that is not valid TOML is taken as a string (``solver.kind=mumps``)."""
+    if "=" not in text:
+        raise ValueError(f"override {text!r} must look like section.key=value")
+    path, _, raw = text.partition("=")
+    keys = path.strip().split(".")
+    if len(keys) < 2 or not all(keys):
+        raise ValueError(f"override {text!r}: the key must be section.key")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return keys, value
+
+
+def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """A copy of ``data`` with each ``section.key=value`` set."""
+    import copy
+
+    out = copy.deepcopy(data)
+    for text in overrides:
+        keys, value = parse_override(text)
+        node = out
+        for k in keys[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"override {text!r}: {k} is not a table")
+        node[keys[-1]] = value
+    return out
+
+
+def load_case(path: str | Path, overrides: Sequence[str] = ()) -> Case:
+    """Read, override and validate a case file."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            data = tomllib.load(fh)
+    except FileNotFoundError:
+        raise CaseError(str(path), ["file not found"]) from None
+    except tomllib.TOMLDecodeError as e:
+        raise CaseError(str(path), [f"not valid TOML: {e}"]) from None
+    try:
+        data = apply_overrides(data, overrides)
+    except ValueError as e:
+        raise CaseError(str(path), [str(e)]) from None
+    return case_from_dict(data, source=str(path))

@@ -1,0 +1,59 @@
+"""Command line: ``pfemdem validate CASE.toml`` and ``pfemdem run CASE.toml --out DIR``.
+
+Exit codes: 0 success, 2 invalid case or arguments, 1 the run failed (outputs so far kept).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+
+from . import __version__
+from .case import CaseError, load_case
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="pfemdem", description="PFEM-DEM fluid-granular flows.")
+    p.add_argument("--version", action="version", version=f"pfemdem-fenicsx {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    for name, help_ in (("validate", "check a case file"), ("run", "run a case")):
+        sp = sub.add_parser(name, help=help_)
+        sp.add_argument("case", help="case file (TOML)")
+        sp.add_argument(
+            "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+            help="override a case value, e.g. --set mesh.h=0.01 --set time.end=0.5",
+        )  # fmt: skip
+        if name == "run":
+            sp.add_argument("--out", required=True, help="output directory")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        case = load_case(args.case, args.overrides)
+    except CaseError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if args.command == "validate":
+        print(f"{args.case}: valid case '{case.case.name}'")
+        return 0
+
+    from mpi4py import MPI
+
+    from .stepper import SimulationError, run_case
+
+    comm = MPI.COMM_WORLD
+    try:
+        run_case(case, args.out, comm)
+    except SimulationError as e:
+        if comm.rank == 0:
+            print(f"error: run failed: {e}\n(outputs written so far are in {args.out})",
+                  file=sys.stderr)  # fmt: skip
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

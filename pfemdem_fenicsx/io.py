@@ -1,0 +1,256 @@
+"""Run outputs: CSV metrics, VTU/PVD files for ParaView, PNG snapshots.
+
+Meshes change every step in PFEM, so each output is a self-contained VTU file (gathered on rank
+0) listed in a PVD collection that ParaView opens as a time series. The PVD and the CSV files
+are rewritten or flushed at every output, so a run that stops half-way leaves readable files.
+Only rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from mpi4py import MPI
+
+import dolfinx
+import numpy as np
+
+from .metrics import node_to_dof
+
+_VTK_CELL = {(1, 2): 3, (2, 3): 5, (3, 4): 10}  # (tdim, nv) -> VTK_LINE, TRIANGLE, TETRA
+
+
+class CSVWriter:
+    """Rows of named values; the header is fixed by the first row. Rank 0 writes, flushes each
+    row, and refuses a row whose keys differ from the header's."""
+
+    def __init__(self, path: str | Path, comm: MPI.Comm):
+        self.path = Path(path)
+        self.comm = comm
+        self._fh = None
+        self._writer = None
+        self.columns: list[str] | None = None
+
+    def write(self, row: Mapping[str, Any]) -> None:
+        if self.columns is None:
+            self.columns = list(row)
+        elif list(row) != self.columns:
+            raise ValueError(f"{self.path.name}: row keys {list(row)} differ from {self.columns}")
+        if self.comm.rank != 0:
+            return
+        if self._fh is None:
+            self._fh = open(self.path, "w", newline="")
+            self._writer = csv.writer(self._fh)
+            self._writer.writerow(self.columns)
+        self._writer.writerow([_fmt(row[c]) for c in self.columns])
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float | np.floating):
+        return repr(float(v)) if math.isfinite(v) else str(float(v))
+    return str(v)
+
+
+def read_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Columns of a CSV written by ``CSVWriter`` as float arrays (strings left as they are)."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    out: dict[str, np.ndarray] = {}
+    for key in rows[0] if rows else []:
+        col = [r[key] for r in rows]
+        try:
+            out[key] = np.array(col, dtype=float)
+        except ValueError:
+            out[key] = np.array(col)
+    return out
+
+
+# -- gathering a P1 state on rank 0 -----------------------------------------------------------
+def gather_p1(
+    msh: dolfinx.mesh.Mesh,
+    functions: Sequence[dolfinx.fem.Function] = (),
+    facet_tags: dolfinx.mesh.MeshTags | None = None,
+) -> dict[str, Any] | None:
+    """Points, owned cells, P1 nodal values and tagged facets of every rank, joined on rank 0.
+
+    Nodes shared by two ranks appear once per rank (harmless for visualisation). Returns None
+    on the other ranks.
+    """
+    comm = msh.comm
+    tdim, gdim = msh.topology.dim, msh.geometry.dim
+    x = msh.geometry.x[:, :gdim]
+    ncell = msh.topology.index_map(tdim).size_local
+    cells = msh.geometry.dofmaps[0][:ncell]
+    data = {}
+    for f in functions:
+        V = f.function_space
+        bs = V.dofmap.index_map_bs
+        data[f.name] = f.x.array.reshape(-1, bs)[node_to_dof(V)]
+    edges = np.empty((0, tdim), dtype=np.int32)
+    edge_vals = np.empty(0, dtype=np.int32)
+    if facet_tags is not None and len(facet_tags.indices):
+        nf = msh.topology.index_map(tdim - 1).size_local
+        own = facet_tags.indices < nf
+        edges = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, facet_tags.indices[own])
+        edge_vals = facet_tags.values[own]
+    parts = comm.gather((x, cells, data, edges, edge_vals), root=0)
+    if comm.rank != 0:
+        return None
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts])
+    out = {
+        "points": np.concatenate([p[0] for p in parts]),
+        "cells": np.concatenate([p[1] + o for p, o in zip(parts, offsets)]),
+        "edges": np.concatenate([p[3] + o for p, o in zip(parts, offsets)]).astype(np.int64),
+        "edge_values": np.concatenate([p[4] for p in parts]),
+        "point_data": {k: np.concatenate([p[2][k] for p in parts]) for k in data},
+    }
+    return out
+
+
+# -- VTU / PVD --------------------------------------------------------------------------------
+def _b64(arr: np.ndarray) -> str:
+    raw = np.ascontiguousarray(arr).tobytes()
+    return base64.b64encode(np.uint64(len(raw)).tobytes() + raw).decode("ascii")
+
+
+def _data_array(name: str, arr: np.ndarray, ncomp: int | None = None) -> str:
+    arr = np.asarray(arr)
+    vtype = {"f": "Float64", "i": "Int64", "u": "UInt8"}[arr.dtype.kind]
+    arr = arr.astype({"Float64": np.float64, "Int64": np.int64, "UInt8": np.uint8}[vtype])
+    nc = ncomp or (arr.shape[1] if arr.ndim > 1 else 1)
+    return (
+        f'<DataArray type="{vtype}" Name="{name}" NumberOfComponents="{nc}" format="binary">'
+        f"{_b64(arr.ravel())}</DataArray>\n"
+    )
+
+
+def write_vtu(
+    path: str | Path,
+    points: np.ndarray,
+    cells: np.ndarray,
+    point_data: Mapping[str, np.ndarray] | None = None,
+    edges: np.ndarray | None = None,
+    edge_values: np.ndarray | None = None,
+) -> None:
+    """An unstructured-grid VTU file: simplices, optional boundary edges with a "boundary"
+    cell field (0 on the simplices), and P1 point fields (vectors padded to 3 components)."""
+    pts = np.zeros((len(points), 3))
+    pts[:, : points.shape[1]] = points
+    cells = np.asarray(cells, dtype=np.int64)
+    tdim = cells.shape[1] - 1
+    blocks = [cells]
+    types = [np.full(len(cells), _VTK_CELL[(tdim, cells.shape[1])], dtype=np.uint8)]
+    cell_tag = [np.zeros(len(cells), dtype=np.int64)]
+    if edges is not None and len(edges):
+        blocks.append(np.asarray(edges, dtype=np.int64))
+        types.append(np.full(len(edges), _VTK_CELL[(tdim - 1, edges.shape[1])], dtype=np.uint8))
+        cell_tag.append(np.asarray(edge_values, dtype=np.int64))
+    conn = np.concatenate([b.ravel() for b in blocks])
+    offs = np.cumsum(np.concatenate([np.full(len(b), b.shape[1]) for b in blocks]))
+    ncells = sum(len(b) for b in blocks)
+    pd = ""
+    for name, vals in (point_data or {}).items():
+        v = np.asarray(vals, dtype=np.float64)
+        if v.ndim == 2 and v.shape[1] == 1:
+            v = v[:, 0]
+        if v.ndim == 2 and v.shape[1] < 3:
+            v = np.hstack([v, np.zeros((len(v), 3 - v.shape[1]))])
+        pd += _data_array(name, v)
+    xml = (
+        '<?xml version="1.0"?>\n'
+        '<VTKFile type="UnstructuredGrid" version="1.0" byte_order="LittleEndian" '
+        'header_type="UInt64">\n<UnstructuredGrid>\n'
+        f'<Piece NumberOfPoints="{len(pts)}" NumberOfCells="{ncells}">\n'
+        f"<PointData>\n{pd}</PointData>\n"
+        f"<CellData>\n{_data_array('boundary', np.concatenate(cell_tag))}</CellData>\n"
+        f"<Points>\n{_data_array('Points', pts, 3)}</Points>\n"
+        "<Cells>\n"
+        f"{_data_array('connectivity', conn)}{_data_array('offsets', offs)}"
+        f"{_data_array('types', np.concatenate(types))}"
+        "</Cells>\n</Piece>\n</UnstructuredGrid>\n</VTKFile>\n"
+    )
+    Path(path).write_text(xml)
+
+
+class PVDWriter:
+    """A ParaView time series: one VTU per output, the .pvd index rewritten each time."""
+
+    def __init__(self, directory: str | Path, name: str, comm: MPI.Comm):
+        self.dir = Path(directory)
+        self.name = name
+        self.comm = comm
+        self.entries: list[tuple[float, str]] = []
+
+    @property
+    def pvd_path(self) -> Path:
+        return self.dir / f"{self.name}.pvd"
+
+    def write(
+        self,
+        t: float,
+        msh: dolfinx.mesh.Mesh,
+        functions: Sequence[dolfinx.fem.Function],
+        facet_tags=None,
+    ) -> dict | None:
+        """Write one output; returns the gathered data on rank 0 (None elsewhere)."""
+        g = gather_p1(msh, functions, facet_tags)
+        if self.comm.rank != 0:
+            return None
+        fname = f"{self.name}_{len(self.entries):05d}.vtu"
+        write_vtu(
+            self.dir / fname, g["points"], g["cells"], g["point_data"], g["edges"],
+            g["edge_values"],
+        )  # fmt: skip
+        self.entries.append((t, fname))
+        items = "\n".join(
+            f'  <DataSet timestep="{tt:.9g}" part="0" file="{f}"/>' for tt, f in self.entries
+        )
+        self.pvd_path.write_text(
+            '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
+            f"<Collection>\n{items}\n</Collection>\n</VTKFile>\n"
+        )
+        return g
+
+
+# -- PNG ----------------------------------------------------------------------------------------
+def plot_state(path: str | Path, g: Mapping[str, Any], title: str = "") -> None:
+    """PNG of pressure (colour) and velocity (arrows) from ``gather_p1`` output on rank 0."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.tri import Triangulation
+
+    pts, cells, pd = g["points"], g["cells"], g["point_data"]
+    tri = Triangulation(pts[:, 0], pts[:, 1], cells)
+    span = np.ptp(pts, axis=0)
+    fig, ax = plt.subplots(figsize=(7, max(2.5, 7 * span[1] / max(span[0], 1e-12))))
+    if "pressure" in pd:
+        tc = ax.tripcolor(tri, pd["pressure"].ravel(), shading="gouraud", cmap="viridis")
+        fig.colorbar(tc, ax=ax, label="pressure [Pa]")
+    ax.triplot(tri, lw=0.1, color="k", alpha=0.3)
+    if "velocity" in pd:
+        u = pd["velocity"]
+        step = max(1, len(pts) // 400)
+        speed = np.linalg.norm(u, axis=1)
+        title = f"{title}   max |u| = {speed.max():.3g} m/s"
+        if speed.max() > 0:  # arrows are scaled to the largest speed: read it in the title
+            ax.quiver(pts[::step, 0], pts[::step, 1], u[::step, 0], u[::step, 1], color="w")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
