@@ -217,8 +217,9 @@ class BlockSystem:
         self.a, self.L, self.u, self.p = a, L, u, p
         self.linear_solver = linear_solver
         self.A = dolfinx.fem.petsc.create_matrix(a, kind="mpi")
-        self.b = dolfinx.fem.petsc.create_vector([u.function_space, p.function_space], kind="mpi")
-        self.x = self.A.createVecRight()
+        spaces = [u.function_space, p.function_space]
+        self.b = dolfinx.fem.petsc.create_vector(spaces, kind="mpi")
+        self.x = dolfinx.fem.petsc.create_vector(spaces, kind="mpi")  # ghosted, for assign
         V, Q = u.function_space, p.function_space
         self.n_u_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
         self.n_p_owned = Q.dofmap.index_map.size_local

@@ -1,0 +1,9 @@
+import pfemdem_fenicsx  # noqa: F401  (orders the dolfinx-solver imports first)
+import pytest
+
+SOLVERS = ["gmres-fieldsplit", "mumps"]
+
+
+@pytest.fixture(params=SOLVERS)
+def solver_kind(request):
+    return request.param

@@ -1,0 +1,50 @@
+"""Issue test 5: the same problem on 1 rank (COMM_SELF) and on all ranks gives the same answer.
+
+Run under ``mpiexec -n 2`` by ``make test``; on one rank there is nothing to compare, so the
+test is skipped there.
+"""
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+import ufl
+from problems import RHO, G, hydrostatic_tank, l2, poiseuille
+
+from pfemdem_fenicsx import metrics
+
+
+def functionals(s, comm):
+    """Mesh-numbering-independent numbers of a solution."""
+    x = ufl.SpatialCoordinate(s.msh)
+    return np.array([
+        l2(comm, s.p, s.msh),
+        metrics.kinetic_energy(s.u, 1.0),
+        metrics.max_abs(s.u),
+        metrics.extrema(s.p)[1],
+        l2(comm, s.u, s.msh),
+        l2(comm, s.p * x[0], s.msh),
+    ])  # fmt: skip
+
+
+CASES = {
+    "hydrostatic": lambda comm, kind: hydrostatic_tank(comm, kind, tilted=True),
+    "poiseuille": lambda comm, kind: poiseuille(comm, kind, ny=16),
+}
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("name", list(CASES))
+def test_serial_equals_parallel(name, solver_kind):
+    world = MPI.COMM_WORLD
+    if world.size == 1:
+        pytest.skip("needs mpiexec -n 2 or more")
+    serial = functionals(CASES[name](MPI.COMM_SELF, solver_kind), MPI.COMM_SELF)
+    par = functionals(CASES[name](world, solver_kind), world)
+    scale = np.maximum(np.abs(serial), 1e-30)
+    if name == "hydrostatic":  # u is round-off: compare it against the velocity scale instead
+        scale[1:3] = [0.5 * RHO * G, (G * 1.0) ** 0.5]
+        scale[4] = (G * 1.0) ** 0.5
+    rel = np.abs(par - serial) / scale
+    print(name, solver_kind, "relative differences:", rel)
+    assert (rel < 1e-8).all()
