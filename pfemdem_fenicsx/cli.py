@@ -21,9 +21,13 @@ def _parser() -> argparse.ArgumentParser:
         sp = sub.add_parser(name, help=help_)
         sp.add_argument("case", help="case file (TOML)")
         sp.add_argument(
-            "--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
+            "--set",
+            dest="overrides",
+            action="append",
+            default=[],
+            metavar="SECTION.KEY=VALUE",
             help="override a case value, e.g. --set mesh.h=0.01 --set time.end=0.5",
-        )  # fmt: skip
+        )
         if name == "run":
             sp.add_argument("--out", required=True, help="output directory")
     return p
@@ -49,8 +53,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_case(case, args.out, comm)
     except SimulationError as e:
         if comm.rank == 0:
-            print(f"error: run failed: {e}\n(outputs written so far are in {args.out})",
-                  file=sys.stderr)  # fmt: skip
+            print(
+                f"error: run failed: {e}\n(outputs written so far are in {args.out})",
+                file=sys.stderr,
+            )
         return 1
     return 0
 

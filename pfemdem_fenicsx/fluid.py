@@ -82,22 +82,38 @@ def fluid_residual(u, p, u_t, p_t, c: Mapping[str, Any], *, dx, ds, beta, implic
     gamma. ``ds`` is a measure whose subdomain ids are the ``Boundary`` tags.
     """
     vol = forms.vans_form(
-        u, p, u_t, p_t, u_n=c["u_n"], eps=c["eps"], v=c["v"], f=c["f"], rho=c["rho"],
-        eta=c["eta"], dt=c["dt"], g=c["g"], dx=dx,
-    )  # fmt: skip
+        u,
+        p,
+        u_t,
+        p_t,
+        u_n=c["u_n"],
+        eps=c["eps"],
+        v=c["v"],
+        f=c["f"],
+        rho=c["rho"],
+        eta=c["eta"],
+        dt=c["dt"],
+        g=c["g"],
+        dx=dx,
+    )
     wall = dict(w=c["w"], eps=c["eps"], eta=c["eta"], rho=c["rho"], dt=c["dt"], beta=beta)
     return (
         vol
         + forms.nitsche_wall_form(u, p, u_t, p_t, ds=ds(SLIP_TAGS), projector="normal", **wall)
         + forms.nitsche_wall_form(u, p, u_t, p_t, ds=ds(NO_SLIP_TAGS), projector="full", **wall)
-        + forms.nitsche_wall_form(
-            u, p, u_t, p_t, ds=ds(OPEN_TAGS), projector="tangential", **wall
+        + forms.nitsche_wall_form(u, p, u_t, p_t, ds=ds(OPEN_TAGS), projector="tangential", **wall)
+        + forms.traction_form(
+            u_t, -c["p0"] * ufl.FacetNormal(ufl.domain.extract_unique_domain(u_t)), ds(OPEN_TAGS)
         )
-        + forms.traction_form(u_t, -c["p0"] * ufl.FacetNormal(ufl.domain.extract_unique_domain(u_t)), ds(OPEN_TAGS))
         + forms.free_surface_form(
-            u, u_t, p0=c["p0"], gamma=c["gamma"], dt=c["dt"], ds=ds(FREE_TAGS),
+            u,
+            u_t,
+            p0=c["p0"],
+            gamma=c["gamma"],
+            dt=c["dt"],
+            ds=ds(FREE_TAGS),
             implicit_tension=implicit_tension,
-        )  # fmt: skip
+        )
     )
 
 
@@ -307,9 +323,16 @@ class FluidSolver:
         dx = ufl.Measure("dx", domain=domain, metadata=md)
         ds = ufl.Measure("ds", domain=domain, metadata=md)
         F = self._residual(
-            u, p, u_t, p_t, c, dx=dx, ds=ds, beta=self.settings.nitsche_beta,
+            u,
+            p,
+            u_t,
+            p_t,
+            c,
+            dx=dx,
+            ds=ds,
+            beta=self.settings.nitsche_beta,
             implicit_tension=self.settings.implicit_tension,
-        )  # fmt: skip
+        )
         a, L = split_blocks(F)
         if any(blk is None for row in a for blk in row) or any(blk is None for blk in L):
             raise ValueError("the residual must give all four bilinear and both linear blocks")

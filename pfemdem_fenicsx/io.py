@@ -209,9 +209,13 @@ class PVDWriter:
             return None
         fname = f"{self.name}_{len(self.entries):05d}.vtu"
         write_vtu(
-            self.dir / fname, g["points"], g["cells"], g["point_data"], g["edges"],
+            self.dir / fname,
+            g["points"],
+            g["cells"],
+            g["point_data"],
+            g["edges"],
             g["edge_values"],
-        )  # fmt: skip
+        )
         self.entries.append((t, fname))
         items = "\n".join(
             f'  <DataSet timestep="{tt:.9g}" part="0" file="{f}"/>' for tt, f in self.entries
@@ -226,9 +230,9 @@ class PVDWriter:
 # -- PNG ----------------------------------------------------------------------------------------
 def plot_state(path: str | Path, g: Mapping[str, Any], title: str = "") -> None:
     """PNG of pressure (colour) and velocity (arrows) from ``gather_p1`` output on rank 0."""
-    import matplotlib
+    import matplotlib as mpl
 
-    matplotlib.use("Agg")
+    mpl.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.tri import Triangulation
 

@@ -169,9 +169,12 @@ def rectangle_mesh(
         "left": dolfinx.mesh.DiagonalType.left,
     }[diagonal]
     msh = dolfinx.mesh.create_rectangle(
-        comm, [np.asarray(corner0, float), np.asarray(corner1, float)], list(n),
-        dolfinx.mesh.CellType.triangle, diagonal=diag,
-    )  # fmt: skip
+        comm,
+        [np.asarray(corner0, float), np.asarray(corner1, float)],
+        list(n),
+        dolfinx.mesh.CellType.triangle,
+        diagonal=diag,
+    )
     (x0, y0), (x1, y1) = corner0, corner1
     verts = np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
     segments = np.stack([verts, np.roll(verts, -1, axis=0)], axis=1)

@@ -62,9 +62,12 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
     )
     s = case.solver
     settings = SolverSettings(
-        kind=s.kind, rtol=s.rtol, max_it=s.max_it, nitsche_beta=s.nitsche_beta,
+        kind=s.kind,
+        rtol=s.rtol,
+        max_it=s.max_it,
+        nitsche_beta=s.nitsche_beta,
         implicit_tension=s.implicit_tension,
-    )  # fmt: skip
+    )
     return FluidSolver(comm, props, settings)
 
 
@@ -76,12 +79,18 @@ def _say(comm: MPI.Comm, msg: str) -> None:
 def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
     out = Path(out)
+    problem = None
     if comm.rank == 0:
-        if out.exists() and not out.is_dir():
-            raise SimulationError(f"output path {out} exists and is not a directory")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "case.json").write_text(json.dumps(asdict(case), indent=2))
-    comm.barrier()
+        try:
+            if out.exists() and not out.is_dir():
+                raise OSError("exists and is not a directory")
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "case.json").write_text(json.dumps(asdict(case), indent=2))
+        except OSError as e:
+            problem = f"output path {out}: {e}"
+    problem = comm.bcast(problem, root=0)  # every rank stops, none waits for the others
+    if problem:
+        raise SimulationError(problem)
     timer = StageTimer()
     wall0 = time.perf_counter()
     with timer("remesh"):
@@ -126,7 +135,9 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 else:
                     g = gather_p1(msh, fields, ft)
                 if case.output.png and comm.rank == 0:
-                    plot_state(out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s")
+                    plot_state(
+                        out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s"
+                    )
 
     t, step, its = 0.0, 0, 0
     last_report = time.perf_counter()
@@ -149,9 +160,10 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 el = now - wall0
                 eta = el / step * (n_steps - step)
                 _say(
-                    comm, f"  step {step}/{n_steps}  t = {t:.4g} s  its = {its}  "
+                    comm,
+                    f"  step {step}/{n_steps}  t = {t:.4g} s  its = {its}  "
                     f"{1e3 * el / step:.1f} ms/step  ETA {eta:.0f} s",
-                )  # fmt: skip
+                )
     except SolverError as e:
         raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
     finally:
@@ -160,5 +172,7 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             timer.write_csv(out / "timings.csv")
         solver.destroy()
     wall = time.perf_counter() - wall0
-    _say(comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table())
+    _say(
+        comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
+    )
     return RunSummary(steps=step, t=t, wall_s=wall, out=out)

@@ -1,5 +1,6 @@
-import pfemdem_fenicsx  # noqa: F401  (orders the dolfinx-solver imports first)
 import pytest
+
+import pfemdem_fenicsx  # noqa: F401  (orders the dolfinx-solver imports first)
 
 SOLVERS = ["gmres-fieldsplit", "mumps"]
 

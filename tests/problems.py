@@ -13,8 +13,15 @@ from pfemdem_fenicsx.tags import Boundary as B
 RHO, ETA, G = 1000.0, 1.0e-3, 9.81
 
 
-def hydrostatic_tank(comm: MPI.Comm, kind: str, tilted: bool, h: float = 0.05, H: float = 1.0,
-                     steps: int = 3, dt: float = 0.01) -> FluidSolver:  # fmt: skip
+def hydrostatic_tank(
+    comm: MPI.Comm,
+    kind: str,
+    tilted: bool,
+    h: float = 0.05,
+    H: float = 1.0,
+    steps: int = 3,
+    dt: float = 0.01,
+) -> FluidSolver:
     """Water at rest: free-slip walls, free surface at y = H. Tilted: side walls at 45 deg."""
     W = 1.0
     if tilted:  # a trapezoid widening upwards, walls at 45 degrees
@@ -22,7 +29,9 @@ def hydrostatic_tank(comm: MPI.Comm, kind: str, tilted: bool, h: float = 0.05, H
     else:
         verts = [[0.0, 0.0], [W, 0.0], [W, H], [0.0, H]]
     msh, ft = polygon_mesh(comm, verts, [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], h=h)
-    s = FluidSolver(comm, FluidProperties(RHO, ETA, (0.0, -G)), SolverSettings(kind=kind, rtol=1e-12))
+    s = FluidSolver(
+        comm, FluidProperties(RHO, ETA, (0.0, -G)), SolverSettings(kind=kind, rtol=1e-12)
+    )
     s.set_mesh(msh, ft)
     for _ in range(steps):
         s.solve(dt)
@@ -34,17 +43,29 @@ def poiseuille(comm: MPI.Comm, kind: str, ny: int = 32, length: float = 4.0) -> 
     """Flow between no-slip plates y = 0, 1 driven by a body force G along x; open ends with
     zero normal traction and no tangential velocity. Exact: u = G y (1 - y) / (2 nu)."""
     msh, ft = rectangle_mesh(
-        comm, [0.0, 0.0], [length, 1.0], [int(length * ny), ny],
+        comm,
+        [0.0, 0.0],
+        [length, 1.0],
+        [int(length * ny), ny],
         [B.NO_SLIP, B.OPEN, B.NO_SLIP, B.OPEN],
-    )  # fmt: skip
-    s = FluidSolver(comm, FluidProperties(1.0, 1.0, (8.0, 0.0)), SolverSettings(kind=kind, rtol=1e-12))
+    )
+    s = FluidSolver(
+        comm, FluidProperties(1.0, 1.0, (8.0, 0.0)), SolverSettings(kind=kind, rtol=1e-12)
+    )
     s.set_mesh(msh, ft)
     s.solve(1.0e6)  # a step much longer than the viscous time: steady state
     return s
 
 
-def droplet(comm: MPI.Comm, kind: str, h: float, radius: float = 0.1, gamma: float = 0.0728,
-            steps: int = 10, dt: float = 1e-3) -> FluidSolver:  # fmt: skip
+def droplet(
+    comm: MPI.Comm,
+    kind: str,
+    h: float,
+    radius: float = 0.1,
+    gamma: float = 0.0728,
+    steps: int = 10,
+    dt: float = 1e-3,
+) -> FluidSolver:
     """A disc of water with surface tension and no gravity."""
     verts = disc_vertices([0.0, 0.0], radius, h)
     msh, ft = polygon_mesh(comm, verts, [B.FREE_SURFACE] * len(verts), h)

@@ -34,23 +34,28 @@ def test_residual_blocks_validate(cell, gdim):
     F = fluid_residual(u, p, ut, pt, c, dx=dx, ds=ds, beta=10.0, implicit_tension=True)
     a, L = split_blocks(F)
     assert all(blk is not None for row in a for blk in row) and all(b is not None for b in L)
-    for i, row in enumerate(a):
-        for j, blk in enumerate(row):
+    for row in a:
+        for blk in row:
             fd = ufl.algorithms.compute_form_data(blk)  # raises on an ill-formed form
             assert [arg.number() for arg in blk.arguments()] == [0, 1]
             assert fd.rank == 2
     for blk in L:
         assert ufl.algorithms.compute_form_data(blk).rank == 1
     # facet integrals exist for every boundary kind the solver colours
-    ids = {itg.subdomain_id() for row in a for blk in row for itg in blk.integrals()
-           if itg.integral_type() == "exterior_facet"}  # fmt: skip
+    ids = {
+        itg.subdomain_id()
+        for row in a
+        for blk in row
+        for itg in blk.integrals()
+        if itg.integral_type() == "exterior_facet"
+    }
     flat = {i for s in ids for i in (s if isinstance(s, tuple) else (s,))}
     assert {1, 2, 3, 4, 5} <= flat
 
 
 def test_pure_fluid_is_eps_one():
     """With eps = 1, v and f drop out: the continuity residual is div u + PSPG."""
-    domain, (u, p, ut, pt), c = abstract_setup()
+    domain, (u, p, _, pt), c = abstract_setup()
     dx = ufl.Measure("dx", domain=domain)
     one = ufl.as_ufl(1.0)
     kw = dict(u_n=c["u_n"], f=c["f"], rho=c["rho"], eta=c["eta"], dt=c["dt"], g=c["g"], dx=dx)

@@ -48,9 +48,20 @@ def solve_mms(comm, n, kind):
     n_ = ufl.FacetNormal(msh)
     zero = ufl.as_vector([0.0, 0.0])
     F = forms.vans_form(
-        u, p, ut, pt, u_n=ue, eps=eps, v=v, f=zero, rho=rho, eta=eta, dt=dt,
-        g=source / (eps * rho), dx=dx,
-    )  # fmt: skip
+        u,
+        p,
+        ut,
+        pt,
+        u_n=ue,
+        eps=eps,
+        v=v,
+        f=zero,
+        rho=rho,
+        eta=eta,
+        dt=dt,
+        g=source / (eps * rho),
+        dx=dx,
+    )
     F += forms.nitsche_wall_form(
         u, p, ut, pt, w=ue, eps=eps, eta=eta, rho=rho, dt=dt, ds=ds(1), projector="full"
     )

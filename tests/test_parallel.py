@@ -17,14 +17,16 @@ from pfemdem_fenicsx import metrics
 def functionals(s, comm):
     """Mesh-numbering-independent numbers of a solution."""
     x = ufl.SpatialCoordinate(s.msh)
-    return np.array([
-        l2(comm, s.p, s.msh),
-        metrics.kinetic_energy(s.u, 1.0),
-        metrics.max_abs(s.u),
-        metrics.extrema(s.p)[1],
-        l2(comm, s.u, s.msh),
-        l2(comm, s.p * x[0], s.msh),
-    ])  # fmt: skip
+    return np.array(
+        [
+            l2(comm, s.p, s.msh),
+            metrics.kinetic_energy(s.u, 1.0),
+            metrics.max_abs(s.u),
+            metrics.extrema(s.p)[1],
+            l2(comm, s.u, s.msh),
+            l2(comm, s.p * x[0], s.msh),
+        ]
+    )
 
 
 CASES = {

@@ -1,0 +1,96 @@
+"""The command-line contract: validate, run, --set, outputs, exit codes."""
+
+import subprocess
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from pfemdem_fenicsx.io import read_csv
+
+ROOT = Path(__file__).resolve().parents[1]
+TANK = ROOT / "cases" / "hydrostatic_tank.toml"
+REQUIRED = {"t", "dt", "n_nodes", "n_cells", "fluid_area", "kinetic_energy"}
+
+
+def pfemdem(*args):
+    return subprocess.run(
+        [sys.executable, "-m", "pfemdem_fenicsx.cli", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def test_validate_ok_and_bad(tmp_path):
+    r = pfemdem("validate", TANK)
+    assert r.returncode == 0, r.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TANK.read_text().replace("density = 1000.0", "density = -5.0"))
+    r = pfemdem("validate", bad)
+    assert r.returncode == 2
+    assert "fluid.density: must be positive" in r.stderr and str(bad) in r.stderr
+    r = pfemdem("validate", TANK, "--set", "time.dt=abc")
+    assert r.returncode == 2 and "time.dt: must be a number" in r.stderr
+
+
+def test_run_writes_contract_outputs(tmp_path):
+    out = tmp_path / "run"
+    r = pfemdem(
+        "run",
+        TANK,
+        "--out",
+        out,
+        "--set",
+        "time.end=0.04",
+        "--set",
+        "output.every=2",
+        "--set",
+        "mesh.h=0.05",
+    )
+    assert r.returncode == 0, r.stderr
+    m = read_csv(out / "metrics.csv")
+    assert REQUIRED <= set(m)
+    assert np.allclose(m["t"], [0.0, 0.02, 0.04])  # every 2 steps of 0.01, plus t = 0
+    assert np.allclose(m["fluid_area"], 0.5)  # the 1 x 0.5 tank of the case
+    assert (m["kinetic_energy"] < 1e-12).all()  # water at rest stays at rest
+    timings = read_csv(out / "timings.csv")
+    assert list(timings) == ["stage", "calls", "total_s"]
+    assert {"remesh", "assembly", "solve", "dem", "coupling", "output"} <= set(timings["stage"])
+    solve_calls = timings["calls"][list(timings["stage"]).index("solve")]
+    assert solve_calls == 4
+    pvd = ET.parse(out / "fluid.pvd").getroot()
+    files = [d.get("file") for d in pvd.iter("DataSet")]
+    assert len(files) == 3 and all((out / f).exists() for f in files)
+    assert len(list(out.glob("snapshot_*.png"))) == 3
+    assert "mesh:" in r.stdout and "stage" in r.stdout  # progress and the timing table
+
+
+def test_failed_run_says_why_and_keeps_outputs(tmp_path):
+    out = tmp_path / "fail"
+    # one GMRES iteration to 1e-14 cannot converge: the solver reports divergence
+    r = pfemdem(
+        "run",
+        TANK,
+        "--out",
+        out,
+        "--set",
+        "solver.max_it=1",
+        "--set",
+        "solver.rtol=1e-14",
+        "--set",
+        "mesh.h=0.1",
+    )
+    assert r.returncode == 1
+    assert "run failed" in r.stderr and "KSP reason" in r.stderr
+    m = read_csv(out / "metrics.csv")  # the initial row was written and is readable
+    assert len(m["t"]) == 1 and m["t"][0] == 0.0
+    assert (out / "timings.csv").exists()
+
+
+def test_out_must_be_a_directory(tmp_path):
+    f = tmp_path / "file"
+    f.write_text("x")
+    r = pfemdem("run", TANK, "--out", f, "--set", "mesh.h=0.1")
+    assert r.returncode == 1 and "not a directory" in r.stderr

@@ -1,0 +1,88 @@
+"""Outputs and diagnostics: VTU files read back, exact P1 integrals, timers."""
+
+from mpi4py import MPI
+
+import dolfinx
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx import metrics
+from pfemdem_fenicsx.io import CSVWriter, PVDWriter, read_csv
+from pfemdem_fenicsx.mesh import rectangle_mesh
+from pfemdem_fenicsx.tags import Boundary as B
+from pfemdem_fenicsx.timing import StageTimer
+
+
+def linear_fields(comm):
+    msh, ft = rectangle_mesh(comm, [0, 0], [2, 1], [8, 4], [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL])
+    V = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    Q = dolfinx.fem.functionspace(msh, ("Lagrange", 1))
+    u = dolfinx.fem.Function(V, name="velocity")
+    u.interpolate(lambda x: np.vstack([1 + x[0], 2 * x[1]]))
+    p = dolfinx.fem.Function(Q, name="pressure")
+    p.interpolate(lambda x: 3 * x[0] - x[1])
+    return msh, ft, u, p
+
+
+@pytest.mark.mpi
+def test_exact_p1_integrals():
+    msh, _, u, p = linear_fields(MPI.COMM_WORLD)
+    assert metrics.fluid_area(msh) == pytest.approx(2.0, rel=1e-13)
+    # int_0^2 int_0^1 (1 + x)^2 + 4 y^2 = 26/3 + 8/3 = 34/3; KE = rho/2 of that
+    assert metrics.kinetic_energy(u, 2.0) == pytest.approx(34.0 / 3.0, rel=1e-12)
+    assert metrics.integral(p) == pytest.approx(6.0 - 1.0, rel=1e-12)
+    assert metrics.max_abs(u) == pytest.approx(np.hypot(3.0, 2.0), rel=1e-12)
+    assert metrics.extrema(p) == pytest.approx((-1.0, 6.0))
+    assert metrics.sizes(msh) == (9 * 5 + 8 * 4, 4 * 8 * 4)
+
+
+@pytest.mark.mpi
+def test_vtu_pvd_read_back(tmp_path):
+    pv = pytest.importorskip("pyvista")
+    comm = MPI.COMM_WORLD
+    out = comm.bcast(tmp_path, root=0)
+    msh, ft, u, p = linear_fields(comm)
+    w = PVDWriter(out, "fluid", comm)
+    w.write(0.0, msh, [u, p], ft)
+    w.write(0.5, msh, [u, p], ft)
+    if comm.rank != 0:
+        return
+    grid = pv.read(out / "fluid_00001.vtu")
+    tri = grid.extract_cells(np.flatnonzero(grid.celltypes == 5))
+    assert tri.n_cells == 128
+    pts, pres = grid.points, grid.point_data["pressure"]
+    assert np.allclose(pres, 3 * pts[:, 0] - pts[:, 1])  # fields sit on the right nodes
+    vel = grid.point_data["velocity"]
+    assert np.allclose(vel[:, 0], 1 + pts[:, 0]) and np.allclose(vel[:, 2], 0)
+    edges = grid.celltypes == 3  # boundary edges, coloured
+    assert edges.sum() == 2 * (8 + 4)
+    colours = grid.cell_data["boundary"][edges]
+    assert set(colours) == {int(B.WALL), int(B.FREE_SURFACE)}
+    assert (colours == B.FREE_SURFACE).sum() == 8
+    series = pv.get_reader(out / "fluid.pvd")
+    assert list(series.time_values) == [0.0, 0.5]
+
+
+def test_csv_writer_header_is_fixed(tmp_path):
+    w = CSVWriter(tmp_path / "m.csv", MPI.COMM_SELF)
+    w.write({"t": 0.0, "x": 1})
+    w.write({"t": 0.5, "x": 2})
+    with pytest.raises(ValueError, match="differ"):
+        w.write({"t": 1.0})
+    w.close()
+    m = read_csv(tmp_path / "m.csv")
+    assert m["t"].tolist() == [0.0, 0.5] and m["x"].tolist() == [1.0, 2.0]
+
+
+def test_stage_timer(tmp_path):
+    timer = StageTimer()
+    with timer("solve"):
+        sum(range(1000))
+    with timer("solve"):
+        pass
+    timer.add("remesh", 0.25)
+    assert timer.calls["solve"] == 2 and timer.totals["remesh"] == 0.25
+    timer.write_csv(tmp_path / "t.csv")
+    t = read_csv(tmp_path / "t.csv")
+    assert list(t["stage"][:6]) == ["remesh", "assembly", "solve", "dem", "coupling", "output"]
+    assert "share" in timer.table()
