@@ -241,6 +241,11 @@ class BlockSystem:
         self.n_p_owned = Q.dofmap.index_map.size_local
 
     def assemble(self) -> None:
+        """Assemble A and b and hand A to the linear solver."""
+        self.assemble_forms()
+        self.setup_solver()
+
+    def assemble_forms(self) -> None:
         self.A.zeroEntries()
         dolfinx.fem.petsc.assemble_matrix(self.A, self.a)
         self.A.assemble()
@@ -248,6 +253,8 @@ class BlockSystem:
             bl.set(0.0)
         dolfinx.fem.petsc.assemble_vector(self.b, self.L)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+    def setup_solver(self) -> None:
         self.linear_solver.set_operator(self.A, self.n_u_owned, self.n_p_owned)
 
     def solve(self) -> int:
