@@ -135,7 +135,50 @@ class MeshSection:
 @dataclass(frozen=True)
 class TimeSection:
     end: float = spec(check=positive, doc="end time", unit="s")
-    dt: float = spec(check=positive, doc="time step", unit="s")
+    dt: float = spec(0.0, nonnegative, "time step (fixed-mesh runs; PFEM runs use [pfem])", "s")
+
+
+@dataclass(frozen=True)
+class PFEMSection:
+    region: list[list[float]] = spec(doc="polygon of the initial fluid, counter-clockwise", unit="m")
+    h_min: float = spec(check=positive, doc="element size at the free surface", unit="m")
+    h_max: float = spec(check=positive, doc="largest element size in the bulk", unit="m")
+    growth: float = spec(0.5, positive, "growth of the size with distance to the surface")
+    alpha: float = spec(1.2, in_range(1.0, 10.0), "alpha-shape tolerance of eq (19)")
+    cfl: float = spec(0.5, positive, "C in dt = C h_min / max|u|")
+    dt_min: float = spec(1e-6, positive, "smallest time step", "s")
+    dt_max: float = spec(1e-3, positive, "largest time step", "s")
+    advection: str = spec("trapezoidal", one_of("trapezoidal", "eq22", "euler"), "eq (22)")
+    insert_ratio: float = spec(0.75, positive, "insert a node when circumradius > ratio * h")
+    remove_ratio: float = spec(0.5, in_range(0.0, 1.0), "remove a node when an edge < ratio * h")
+    wall_tol: float = spec(0.01, positive, "on a wall: within wall_tol * h (section 4.3)")
+
+    def problems(self) -> list[str]:
+        out = []
+        if len(self.region) < 3 or any(len(v) != 2 for v in self.region):
+            out.append("pfem.region: a polygon of at least 3 points with 2 coordinates each")
+        elif _polygon_area(self.region) <= 0:
+            out.append("pfem.region: polygon must be counter-clockwise with positive area")
+        if self.h_min > self.h_max:
+            out.append(f"pfem.h_min: {self.h_min} exceeds pfem.h_max = {self.h_max}")
+        if self.dt_min > self.dt_max:
+            out.append(f"pfem.dt_min: {self.dt_min} exceeds pfem.dt_max = {self.dt_max}")
+        return out
+
+
+@dataclass(frozen=True)
+class WallSection:
+    name: str = spec(doc="wall name")
+    points: list[list[float]] = spec(doc="polyline; the fluid is on the left of each segment")
+    velocity: list[float] = spec([0.0, 0.0], doc="rigid translation velocity", unit="m/s")
+    start: float = spec(0.0, nonnegative, "time the wall starts moving", "s")
+    stop: float = spec(1e30, nonnegative, "time the wall stops moving (default: never)", "s")
+
+
+@dataclass(frozen=True)
+class MetricsSection:
+    front_length: float = spec(0.0, nonnegative, "a: adds T = t sqrt(2 g / a), Z = x_front / a")
+    front_origin: float = spec(0.0, doc="x from which the front is measured", unit="m")
 
 
 @dataclass(frozen=True)
@@ -159,16 +202,42 @@ class OutputSection:
 class Case:
     case: CaseInfo
     fluid: FluidSection
-    domain: DomainSection
-    mesh: MeshSection
     time: TimeSection
+    domain: DomainSection | None = None
+    mesh: MeshSection | None = None
+    pfem: PFEMSection | None = None
+    walls: list[WallSection] = field(default_factory=list)
+    metrics: MetricsSection = field(default_factory=MetricsSection)
     physics: PhysicsSection = field(default_factory=PhysicsSection)
     solver: SolverSection = field(default_factory=SolverSection)
     output: OutputSection = field(default_factory=OutputSection)
     source: str = "<memory>"
 
+    @property
+    def is_pfem(self) -> bool:
+        return self.pfem is not None
+
     def problems(self) -> list[str]:
-        out = self.domain.problems()
+        out = []
+        if (self.domain is None) == (self.pfem is None):
+            out.append("case: give exactly one of [domain] (fixed mesh) and [pfem] (particles)")
+        if self.domain is not None:
+            out += self.domain.problems()
+            if self.mesh is None:
+                out.append("[mesh]: missing section (needed with [domain])")
+            if not self.time.dt > 0:
+                out.append("time.dt: must be positive for a fixed-mesh run")
+        if self.pfem is not None:
+            out += self.pfem.problems()
+            if not self.walls:
+                out.append("[[walls]]: a PFEM case needs at least one wall")
+        for i, w in enumerate(self.walls):
+            if len(w.points) < 2 or any(len(p) != 2 for p in w.points):
+                out.append(f"walls[{i}].points: a polyline of at least 2 points, 2 coordinates")
+            if len(w.velocity) != 2:
+                out.append(f"walls[{i}].velocity: must have 2 components")
+            if w.stop < w.start:
+                out.append(f"walls[{i}].stop: {w.stop} is before walls[{i}].start = {w.start}")
         if len(self.physics.gravity) != 2:
             out.append("physics.gravity: must have 2 components (2D)")
         if self.time.dt > self.time.end:
@@ -176,9 +245,19 @@ class Case:
         return out
 
 
+def _section_class(hint):
+    """The dataclass behind a section's type: X, X | None or list[X]."""
+    for arg in (hint, *typing.get_args(hint)):
+        if isinstance(arg, type) and hasattr(arg, "__dataclass_fields__"):
+            return arg
+    raise TypeError(hint)  # pragma: no cover
+
+
+_HINTS = typing.get_type_hints(Case)
 SECTIONS: dict[str, type] = {
-    f.name: typing.get_type_hints(Case)[f.name] for f in fields(Case) if f.name != "source"
+    f.name: _section_class(_HINTS[f.name]) for f in fields(Case) if f.name != "source"
 }
+LIST_SECTIONS = {f.name for f in fields(Case) if typing.get_origin(_HINTS[f.name]) is list}
 
 
 # -- type checking ----------------------------------------------------------------------------
@@ -270,8 +349,16 @@ def case_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> Case:
     for name, cls in SECTIONS.items():
         default = next(f for f in fields(Case) if f.name == name)
         if name not in data:
-            if default.default_factory is MISSING:
+            if default.default is MISSING and default.default_factory is MISSING:
                 problems.append(f"[{name}]: missing section")
+            continue
+        if name in LIST_SECTIONS:
+            raw = data[name]
+            if not isinstance(raw, list):
+                problems.append(f"[[{name}]]: must be an array of tables ([[{name}]])")
+                continue
+            items = [_build_section(cls, f"{name}[{i}]", r, problems) for i, r in enumerate(raw)]
+            built[name] = None if any(x is None for x in items) else items
             continue
         built[name] = _build_section(cls, name, data[name], problems)
     if problems or any(v is None for v in built.values()):

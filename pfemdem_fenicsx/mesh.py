@@ -97,8 +97,18 @@ def tag_facets_by_segments(
     )
 
 
-def polygon_points_cells(vertices: npt.ArrayLike, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Triangulate a simple polygon with gmsh at mesh size ``h``; returns (points, triangles)."""
+def polygon_points_cells(
+    vertices: npt.ArrayLike,
+    h: float,
+    refine_edges: Sequence[int] | None = None,
+    h_max: float | None = None,
+    growth: float = 0.5,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Triangulate a simple polygon with gmsh; returns (points, triangles).
+
+    Size ``h`` everywhere, or, with ``refine_edges`` (indices of edges i -> i+1), a size that is
+    h on those edges and grows as h + growth * distance up to ``h_max``.
+    """
     import gmsh
 
     verts = np.asarray(vertices, dtype=np.float64)
@@ -117,6 +127,15 @@ def polygon_points_cells(vertices: npt.ArrayLike, h: float) -> tuple[np.ndarray,
         loop = gmsh.model.geo.addCurveLoop(lines)
         gmsh.model.geo.addPlaneSurface([loop])
         gmsh.model.geo.synchronize()
+        if refine_edges is not None and h_max is not None and h_max > h:
+            fd = gmsh.model.mesh.field.add("Distance")
+            gmsh.model.mesh.field.setNumbers(fd, "CurvesList", [lines[i] for i in refine_edges])
+            gmsh.model.mesh.field.setNumber(fd, "Sampling", 200)
+            fm = gmsh.model.mesh.field.add("MathEval")
+            gmsh.model.mesh.field.setString(fm, "F", f"Min({h_max}, {h} + {growth} * F{fd})")
+            gmsh.model.mesh.field.setAsBackgroundMesh(fm)
+            gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+            gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()
@@ -187,3 +206,75 @@ def disc_vertices(center: Sequence[float], radius: float, h: float) -> np.ndarra
     n = max(8, int(np.ceil(2 * np.pi * radius / h)))
     th = 2 * np.pi * np.arange(n) / n
     return np.column_stack([center[0] + radius * np.cos(th), center[1] + radius * np.sin(th)])
+
+
+def create_mesh_with_facet_tags(
+    comm: MPI.Comm,
+    points: np.ndarray | None,
+    cells: np.ndarray | None,
+    edges: np.ndarray | None,
+    values: np.ndarray | None,
+    root: int = 0,
+) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:
+    """``create_mesh`` plus facet tags given on rank ``root`` as vertex pairs (indices into
+    ``points``) and their values; dolfinx sends each tag to the rank owning its facet."""
+    import dolfinx.graph
+    import dolfinx.io
+
+    msh = create_mesh(comm, points, cells, root=root)
+    tdim = msh.topology.dim
+    if comm.rank == root:
+        ent = np.ascontiguousarray(edges, dtype=np.int64)
+        val = np.ascontiguousarray(values, dtype=np.int32)
+    else:
+        ent = np.empty((0, tdim), dtype=np.int64)
+        val = np.empty(0, dtype=np.int32)
+    local_ent, local_val = dolfinx.io.distribute_entity_data(msh, tdim - 1, ent, val)
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    tags = dolfinx.mesh.meshtags_from_entities(
+        msh, tdim - 1, dolfinx.graph.adjacencylist(local_ent), local_val.astype(np.int32)
+    )
+    return msh, tags
+
+
+class ParticleMap:
+    """Moves nodal values between particle arrays on rank ``root`` and P1 Functions.
+
+    ``used[i]`` is the particle behind input point i of ``create_mesh`` (held on ``root``).
+    Built once per mesh; each transfer is one scatter or gather of the values.
+    """
+
+    def __init__(self, V: dolfinx.fem.FunctionSpace, used: np.ndarray | None, root: int = 0):
+        from .metrics import node_to_dof
+
+        msh = V.mesh
+        self.comm, self.root = msh.comm, root
+        self.bs = V.dofmap.index_map_bs
+        inp = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
+        n_dofs = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        self.n_owned = V.dofmap.index_map.size_local
+        dof_input = np.empty(n_dofs, dtype=np.int64)
+        dof_input[node_to_dof(V)] = inp
+        self.dof_input = dof_input
+        all_inputs = self.comm.gather(dof_input, root=root)
+        if self.comm.rank == root:
+            self._particles = [np.asarray(used)[d] for d in all_inputs]
+
+    def to_function(self, values: np.ndarray | None, f: dolfinx.fem.Function) -> None:
+        """Set f from per-particle values (N, bs) or (N,) given on ``root``."""
+        if self.comm.rank == self.root:
+            v = np.asarray(values).reshape(len(values), -1)
+            parts = [v[p] for p in self._particles]
+        else:
+            parts = None
+        mine = self.comm.scatter(parts, root=self.root)
+        f.x.array[:] = mine.ravel()
+
+    def from_function(self, f: dolfinx.fem.Function, out: np.ndarray | None) -> None:
+        """Write the owned nodal values of f into ``out`` (N, bs) or (N,) on ``root``."""
+        vals = f.x.array.reshape(-1, self.bs)[: self.n_owned]
+        parts = self.comm.gather(vals, root=self.root)
+        if self.comm.rank == self.root:
+            o = out.reshape(len(out), -1)
+            for p, v in zip(self._particles, parts):
+                o[p[: len(v)]] = v

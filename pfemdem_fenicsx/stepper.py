@@ -23,7 +23,17 @@ from . import metrics
 from .case import Case
 from .fluid import FluidProperties, FluidSolver, SolverError, SolverSettings
 from .io import CSVWriter, PVDWriter, gather_p1, plot_state
-from .mesh import disc_vertices, polygon_mesh
+from . import alpha_shape
+from .mesh import (
+    ParticleMap,
+    create_mesh_with_facet_tags,
+    disc_vertices,
+    polygon_mesh,
+    polygon_points_cells,
+)
+from .particles import FluidParticles, advect
+from .remesh import RemeshSettings, Triangulation, adapt, colour_edges, size_field, triangulate
+from .walls import Wall, WallSet, left_normals, project_crossings
 from .tags import Boundary
 from .timing import StageTimer
 
@@ -76,8 +86,8 @@ def _say(comm: MPI.Comm, msg: str) -> None:
         print(msg, flush=True)
 
 
-def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
-    """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
+def prepare_output(case: Case, out: str | Path, comm: MPI.Comm) -> Path:
+    """Create the output directory (rank 0) and write the case as run; every rank agrees."""
     out = Path(out)
     problem = None
     if comm.rank == 0:
@@ -91,6 +101,14 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     problem = comm.bcast(problem, root=0)  # every rank stops, none waits for the others
     if problem:
         raise SimulationError(problem)
+    return out
+
+
+def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+    """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
+    if case.is_pfem:
+        return run_pfem(case, out, comm)
+    out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()
     with timer("remesh"):
@@ -176,3 +194,274 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
     )
     return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+
+
+# -- PFEM ---------------------------------------------------------------------------------------
+def walls_for(case: Case) -> WallSet:
+    return WallSet(
+        [Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop)
+         for w in case.walls]
+    )  # fmt: skip
+
+
+def remesh_settings_for(case: Case) -> RemeshSettings:
+    p = case.pfem
+    return RemeshSettings(
+        h_min=p.h_min, h_max=p.h_max, growth=p.growth, alpha=p.alpha, wall_tol=p.wall_tol,
+        insert_ratio=p.insert_ratio, remove_ratio=p.remove_ratio,
+    )  # fmt: skip
+
+
+def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidParticles:
+    """Particles at the nodes of a gmsh mesh of the initial region, fine at its free edges."""
+    region = np.asarray(case.pfem.region, dtype=float)
+    ends = np.roll(region, -1, axis=0)
+    tol = np.full(len(region), s.wall_tol * s.h_min)
+    free = np.flatnonzero(colour_edges(region, ends, walls, tol) == Boundary.FREE_SURFACE)
+    x, _ = polygon_points_cells(region, s.h_min, refine_edges=free, h_max=s.h_max, growth=s.growth)
+    # the same size field as gmsh's: distance to points sampled along the free edges
+    samples = [
+        region[i] + np.linspace(0, 1, int(np.ceil(np.linalg.norm(ends[i] - region[i]) / s.h_min)) + 1)[:, None]
+        * (ends[i] - region[i])
+        for i in free
+    ]  # fmt: skip
+    surface = np.concatenate(samples) if samples else np.empty((0, 2))
+    n = len(x)
+    return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=size_field(x, surface, s))
+
+
+@dataclass
+class StepMesh:
+    """What the remesher hands to the solver each step (rank 0 arrays)."""
+
+    tri: Triangulation
+    inserted: int
+    removed: int
+
+
+@dataclass
+class AreaBudget:
+    """Where the fluid area goes, summed over the run (m^2, signed; negative = lost):
+    the flow itself (discrete divergence, advection), particles put back on walls, the alpha
+    shape (triangles it cuts or adds when a new cloud is triangulated) and the adaptation."""
+
+    advection: float = 0.0
+    walls: float = 0.0
+    alpha: float = 0.0
+    adaptation: float = 0.0
+    last_area: float | None = None  # area of the old cells at the advected positions
+
+    def add(self, **kw: float) -> None:
+        for k, v in kw.items():
+            setattr(self, k, getattr(self, k) + float(v))
+
+
+def remesh_particles(
+    parts: FluidParticles,
+    walls: WallSet,
+    s: RemeshSettings,
+    budget: AreaBudget | None = None,
+    adapt_mesh: bool = True,
+) -> tuple[FluidParticles, StepMesh]:
+    """Triangulate, alpha-shape, colour, adapt (Figure 4 points 1-4); rank 0 only."""
+    budget = budget or AreaBudget()
+    tri = triangulate(parts.x, parts.h, walls, s)
+    area = alpha_shape.signed_areas(parts.x, tri.cells).sum()
+    if budget.last_area is not None:
+        budget.add(alpha=area - budget.last_area)
+    inserted = removed = 0
+    if adapt_mesh:
+        # the size field from this step's free surface, then insertion and removal
+        parts.h = size_field(parts.x, parts.x[tri.free_surface_nodes], s)
+        x, f, _, inserted, removed = adapt(parts.x, parts.fields(), tri, parts.h, s)
+        if inserted or removed:
+            parts = FluidParticles.from_fields(x, f)
+            tri = triangulate(parts.x, parts.h, walls, s)
+            budget.add(adaptation=alpha_shape.signed_areas(parts.x, tri.cells).sum() - area)
+    return parts, StepMesh(tri, inserted, removed)
+
+
+def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+    """The loop of the paper's Figure 4 for the fluid alone: remesh, solve, advect."""
+    out = prepare_output(case, out, comm)
+    root = comm.rank == 0
+    timer = StageTimer()
+    wall0 = time.perf_counter()
+    pf = case.pfem
+    s = remesh_settings_for(case)
+    walls = walls_for(case)
+    g = np.asarray(case.physics.gravity, dtype=float)
+    rho = case.fluid.density
+    with timer("remesh"):
+        parts = initial_particles(case, walls, s) if root else None
+    with timer("assembly"):
+        solver = fluid_solver_for(case, comm)
+    metrics_csv = CSVWriter(out / "metrics.csv", comm)
+    pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
+    t, step, its, dt = 0.0, 0, 0, pf.dt_max
+    t_end = case.time.end
+    area0 = None
+    budget = AreaBudget()
+    last_report = time.perf_counter()
+    _say(comm, f"[{case.case.name}] PFEM: {parts.n if root else 0} particles, {comm.size} rank(s)")
+
+    try:
+        while True:
+            walls.move_to(t)
+            with timer("remesh"):
+                if root:
+                    parts, sm = remesh_particles(parts, walls, s, budget)
+                    tri = sm.tri
+                    used = tri.used
+                    local = np.full(parts.n, -1, dtype=np.int64)
+                    local[used] = np.arange(len(used))
+                    pts, cells = parts.x[used], local[tri.cells]
+                    edges, colours = local[tri.edges], tri.colours
+                else:
+                    pts = cells = edges = colours = used = None
+                msh, ft = create_mesh_with_facet_tags(comm, pts, cells, edges, colours)
+            with timer("assembly"):
+                solver.set_mesh(msh, ft)
+                vmap, qmap = ParticleMap(solver.V, used), ParticleMap(solver.Q, used)
+                vmap.to_function(parts.u if root else None, solver.fields["u_n"])
+                qmap.to_function(parts.p if root else None, solver.p)
+                w = wall_velocity(parts.x, walls, s) if root else None
+                vmap.to_function(w, solver.fields["w"])
+            done = t >= t_end * (1 - 1e-12)
+            if step % case.output.every == 0 or done:
+                with timer("output"):
+                    area = metrics.fluid_area(msh)
+                    area0 = area if area0 is None else area0
+                    row = pfem_metrics(case, t, msh, solver, parts, sm if root else None, comm)
+                    parts_of_loss = comm.bcast(
+                        {f"area_{k}": getattr(budget, k) / area0
+                         for k in ("advection", "walls", "alpha", "adaptation")} if root else None,
+                        root=0,
+                    )
+                    row = {"t": t, "dt": dt, "step": step, **row, "area_change": area / area0 - 1,
+                           **parts_of_loss, "iterations": its}  # fmt: skip
+                    metrics_csv.write(row)
+                    write_state(case, out, pvd, msh, solver, ft, t, step, comm)
+            if done:
+                break
+            # time step from the velocities at the start of the step (section 4.7)
+            umax = metrics.max_abs(solver.fields["u_n"])
+            dt = float(np.clip(pf.cfl * pf.h_min / max(umax, 1e-300), pf.dt_min, pf.dt_max))
+            dt = min(dt, t_end - t)
+            with timer("assembly"):
+                solver.assemble(dt)
+            with timer("solve"):
+                its = solver.solve_linear()
+            with timer("remesh"):
+                u_new = np.zeros_like(parts.u) if root else None
+                p_new = np.zeros_like(parts.p) if root else None
+                vmap.from_function(solver.u, u_new)
+                qmap.from_function(solver.p, p_new)
+                if root:
+                    parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection, budget)
+            t += dt
+            step += 1
+            now = time.perf_counter()
+            if case.output.progress_every and now - last_report >= case.output.progress_every:
+                last_report = now
+                el = now - wall0
+                _say(comm, f"  step {step}  t = {t:.4g} / {t_end:g} s  dt = {dt:.3g}  its = {its}"
+                           f"  {1e3 * el / step:.0f} ms/step  ETA {el / t * (t_end - t):.0f} s")
+    except SolverError as e:
+        raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
+    finally:
+        metrics_csv.close()
+        if root:
+            timer.write_csv(out / "timings.csv")
+        solver.destroy()
+    wall = time.perf_counter() - wall0
+    _say(comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table())
+    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+
+
+def wall_velocity(x: np.ndarray, walls: WallSet, s: RemeshSettings) -> np.ndarray:
+    """Velocity of the wall each particle sits on (zero off walls), for the Nitsche term."""
+    w = np.zeros_like(x)
+    if walls.moving.any():
+        d, seg, _ = walls.nearest(x, s.wall_tol * s.h_max)
+        on = seg >= 0
+        w[on] = walls.seg_velocity[seg[on]]
+    return w
+
+
+def advance(
+    parts: FluidParticles,
+    tri: Triangulation,
+    u_new: np.ndarray,
+    p_new: np.ndarray,
+    dt: float,
+    g: np.ndarray,
+    walls: WallSet,
+    t: float,
+    scheme: str,
+    budget: AreaBudget,
+) -> FluidParticles:
+    """Advect the particles (eq 22), free ones ballistically, and put back on the walls those
+    that went through one (Figure 9), with their velocity made tangent to it."""
+    free = tri.free
+    u_new[free] = parts.u[free] + dt * g
+    p_new[free] = 0.0
+    x_new = advect(parts.x, parts.u, u_new, dt, scheme)
+    area_moved = alpha_shape.signed_areas(x_new, tri.cells).sum()
+    walls.move_to(t + dt)
+    x_new, hit, seg = project_crossings(walls, parts.x, x_new)
+    if len(hit):
+        n = left_normals(walls.a[seg], walls.b[seg])
+        rel = u_new[hit] - walls.seg_velocity[seg]
+        u_new[hit] -= np.minimum(np.einsum("kd,kd->k", rel, n), 0.0)[:, None] * n
+    area_projected = alpha_shape.signed_areas(x_new, tri.cells).sum()
+    area_before = alpha_shape.signed_areas(parts.x, tri.cells).sum()
+    budget.add(advection=area_moved - area_before, walls=area_projected - area_moved)
+    budget.last_area = area_projected
+    return FluidParticles(x=x_new, u=u_new, p=p_new, h=parts.h)
+
+
+def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -> dict:
+    """Diagnostics of the step's mesh and the velocities at its start."""
+    n_nodes, n_cells = metrics.sizes(msh)
+    if comm.rank == 0:
+        tri = sm.tri
+        xs = parts.x[tri.used]
+        local = dict(
+            front_x=float(xs[:, 0].max()),
+            min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
+            n_free=len(tri.free), inserted=sm.inserted, removed=sm.removed,
+        )  # fmt: skip
+    else:
+        local = None
+    local = comm.bcast(local, root=0)
+    row = {
+        "n_nodes": n_nodes,
+        "n_cells": n_cells,
+        "fluid_area": metrics.fluid_area(msh),
+        "kinetic_energy": metrics.kinetic_energy(solver.fields["u_n"], case.fluid.density),
+        "max_speed": metrics.max_abs(solver.fields["u_n"]),
+        **local,
+    }
+    a = case.metrics.front_length
+    if a > 0:
+        gmag = float(np.linalg.norm(case.physics.gravity))
+        row["T"] = t * np.sqrt(2 * gmag / a)
+        row["Z"] = (local["front_x"] - case.metrics.front_origin) / a
+    return row
+
+
+def write_state(case, out, pvd, msh, solver, ft, t, step, comm) -> None:
+    """VTU (velocity at the start of the step, pressure) and PNG of the current mesh."""
+    if pvd is None and not case.output.png:
+        return
+    u = solver.fields["u_n"]
+    name = u.name
+    u.name = "velocity"
+    try:
+        fields = [u, solver.p]
+        g = pvd.write(t, msh, fields, ft) if pvd is not None else gather_p1(msh, fields, ft)
+    finally:
+        u.name = name
+    if case.output.png and comm.rank == 0:
+        plot_state(out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s")

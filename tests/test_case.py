@@ -66,7 +66,7 @@ def test_unknown_section(tmp_path):
 
 def test_missing_section(tmp_path):
     probs = problems_of(tmp_path, GOOD.replace("[mesh]\nh = 0.1\n", ""))
-    assert probs == ["[mesh]: missing section"]
+    assert probs == ["[mesh]: missing section (needed with [domain])"]
 
 
 def test_wrong_types(tmp_path):
@@ -90,7 +90,7 @@ def test_non_physical_values_all_listed(tmp_path):
     probs = problems_of(tmp_path, text)
     keys = sorted(p.split(":")[0] for p in probs)
     assert keys == ["fluid.density", "fluid.viscosity", "time.dt"]
-    assert all("must be positive" in p for p in probs)
+    assert all("must be positive" in p or "must be non-negative" in p for p in probs)
 
 
 def test_domain_consistency(tmp_path):

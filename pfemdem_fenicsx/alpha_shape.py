@@ -1,0 +1,86 @@
+"""Delaunay triangulation, the alpha-shape filter (eq 19), boundary edges and element quality.
+
+Pure functions over numpy arrays (Leysens et al. 2025, sections 4.1-4.2, Figure 4 points 1-2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import Delaunay
+
+
+def delaunay(x: np.ndarray) -> np.ndarray:
+    """Simplices (M, d+1) of the Delaunay triangulation of points x (N, d), as int64."""
+    if len(x) < x.shape[1] + 1:
+        return np.empty((0, x.shape[1] + 1), dtype=np.int64)
+    tri = Delaunay(x, qhull_options="Qbb Qc Qz Q12")
+    return tri.simplices.astype(np.int64)
+
+
+def signed_areas(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Signed areas of triangles (positive when counter-clockwise)."""
+    a, b, c = x[cells[:, 0]], x[cells[:, 1]], x[cells[:, 2]]
+    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+
+
+def orient(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The same triangles, all counter-clockwise."""
+    cells = cells.copy()
+    flip = signed_areas(x, cells) < 0
+    cells[flip, 1], cells[flip, 2] = cells[flip, 2], cells[flip, 1].copy()
+    return cells
+
+
+def edge_lengths(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Lengths (M, 3) of the edges opposite to vertices 0, 1, 2."""
+    p = x[cells]
+    return np.stack(
+        [np.linalg.norm(p[:, 2] - p[:, 1], axis=1), np.linalg.norm(p[:, 0] - p[:, 2], axis=1),
+         np.linalg.norm(p[:, 1] - p[:, 0], axis=1)], axis=1,
+    )  # fmt: skip
+
+
+def circumradii(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Circumradius R = abc / (4 A) of each triangle (inf for a degenerate one)."""
+    ell = edge_lengths(x, cells)
+    area = np.abs(signed_areas(x, cells))
+    with np.errstate(divide="ignore"):
+        return np.where(area > 0, ell.prod(axis=1) / (4.0 * np.where(area > 0, area, 1)), np.inf)
+
+
+def quality(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Radius ratio 2 r / R in [0, 1] (1 for an equilateral triangle, 0 when degenerate)."""
+    ell = edge_lengths(x, cells)
+    area = np.abs(signed_areas(x, cells))
+    s = 0.5 * ell.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = 8.0 * area**2 / (s * ell.prod(axis=1))
+    return np.nan_to_num(q, nan=0.0)
+
+
+def alpha_filter(
+    x: np.ndarray, cells: np.ndarray, h_nodes: np.ndarray, alpha: float, min_quality: float = 0.0
+) -> np.ndarray:
+    """Mask of the triangles kept by eq (19): R_e < alpha h(x_e), with h of the element the
+    largest of its nodes' values, and of non-zero area (flat triangles on straight walls go)."""
+    R = circumradii(x, cells)
+    h = h_nodes[cells].max(axis=1)
+    keep = R < alpha * h
+    if min_quality > 0:
+        keep &= quality(x, cells) > min_quality
+    return keep
+
+
+def boundary_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Edges that belong to exactly one triangle, oriented as in that (CCW) triangle, and the
+    index of that triangle. For CCW cells the fluid is on the left of each edge."""
+    if len(cells) == 0:
+        return np.empty((0, 2), dtype=np.int64), np.empty(0, dtype=np.int64)
+    e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
+    owner = np.tile(np.arange(len(cells)), 3)
+    key = np.sort(e, axis=1)
+    n = int(cells.max()) + 1
+    k = key[:, 0] * n + key[:, 1]
+    uniq, inv, counts = np.unique(k, return_inverse=True, return_counts=True)
+    once = counts[inv] == 1
+    return e[once], owner[once]

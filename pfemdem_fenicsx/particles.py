@@ -1,0 +1,69 @@
+"""The fluid as a cloud of particles: positions, velocities, pressure (numpy arrays).
+
+Every array lives on rank 0 in a parallel run (the remesher is serial); the fluid solver
+receives and returns nodal values through ``ParticleMap``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+
+@dataclass
+class FluidParticles:
+    """Particle state at the start of a step: x^n, u^n, p^n, and the target size h."""
+
+    x: np.ndarray  # (N, 2) positions
+    u: np.ndarray  # (N, 2) velocities
+    p: np.ndarray  # (N,) pressure
+    h: np.ndarray  # (N,) size-field value at the particle
+
+    @property
+    def n(self) -> int:
+        return len(self.x)
+
+    def fields(self) -> dict[str, np.ndarray]:
+        return {"u": self.u, "p": self.p, "h": self.h}
+
+    @classmethod
+    def from_fields(cls, x: np.ndarray, f: dict[str, np.ndarray]) -> FluidParticles:
+        return cls(x=x, u=f["u"], p=f["p"], h=f["h"])
+
+    def check(self) -> None:
+        n = self.n
+        for name in ("u", "p", "h"):
+            if len(getattr(self, name)) != n:
+                raise ValueError(f"particle field {name} has {len(getattr(self, name))} != {n}")
+        if not (np.isfinite(self.x).all() and np.isfinite(self.u).all()):
+            raise ValueError("non-finite particle positions or velocities")
+
+
+def fill_polygon(vertices: npt.ArrayLike, h: float) -> FluidParticles:
+    """Particles at rest at the nodes of a gmsh mesh of the polygon with size h."""
+    from .mesh import polygon_points_cells
+
+    x, _ = polygon_points_cells(vertices, h)
+    n = len(x)
+    return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=np.full(n, float(h)))
+
+
+def advect(
+    x: np.ndarray, u_old: np.ndarray, u_new: np.ndarray, dt: float, scheme: str = "trapezoidal"
+) -> np.ndarray:
+    """New positions from the velocities at the start and end of the step.
+
+    ``"trapezoidal"`` (default): x + dt (u^n + u^{n+1}) / 2, i.e. x + u^{n+1} dt minus half of
+    the acceleration term (u^{n+1} - u^n) dt: second order, exact for a constant acceleration.
+    ``"eq22"``: eq (22) of the paper as printed, x + u^{n+1} dt + (u^{n+1} - u^n) dt.
+    ``"euler"``: x + u^{n+1} dt.
+    """
+    if scheme == "trapezoidal":
+        return x + 0.5 * dt * (u_old + u_new)
+    if scheme == "eq22":
+        return x + dt * u_new + dt * (u_new - u_old)
+    if scheme == "euler":
+        return x + dt * u_new
+    raise ValueError(f"unknown advection scheme {scheme!r}")

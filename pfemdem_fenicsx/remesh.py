@@ -1,0 +1,156 @@
+"""The PFEM remesher: a particle cloud in, a coloured, adapted triangulation out.
+
+Leysens et al. (2025), Figure 4 points 1-3 and section 4.4: Delaunay triangulation of the
+particles, alpha-shape filter R_e < alpha h(x) (eq 19), boundary edges coloured against the
+walls, and mesh adaptation in the spirit of the paper's reference [25]: a size field that is
+h_min at the free surface and grows with the distance to it up to h_max, nodes inserted in
+elements too large for the size field (fields interpolated linearly) and nodes removed where
+they crowd together. Everything is numpy over whole arrays and runs on one rank (rank 0 in a
+parallel run); dolfinx distributes the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import alpha_shape
+from .tags import Boundary
+from .walls import WallSet
+
+
+@dataclass(frozen=True)
+class RemeshSettings:
+    h_min: float
+    h_max: float
+    growth: float = 0.5  # dh/dd: how fast the size grows away from the free surface
+    alpha: float = 1.2  # eq (19)
+    wall_tol: float = 0.01  # fraction of h: "on a wall" (section 4.3)
+    insert_ratio: float = 0.75  # insert a node when an element's circumradius exceeds this * h
+    remove_ratio: float = 0.5  # remove a node when an edge is shorter than this * h
+    surface_remove_ratio: float = 0.2  # the same for two free-surface nodes
+
+    def __post_init__(self):
+        if not (0 < self.h_min <= self.h_max):
+            raise ValueError(f"need 0 < h_min <= h_max, got {self.h_min}, {self.h_max}")
+        if self.alpha < 1:
+            raise ValueError(f"alpha must be >= 1 (eq 19), got {self.alpha}")
+        if not self.insert_ratio < self.alpha:
+            raise ValueError("insert_ratio must be below alpha: elements are refined before the"
+                             f" alpha shape would remove them ({self.insert_ratio} >= {self.alpha})")
+
+
+@dataclass
+class Triangulation:
+    """The fluid mesh of one step, in particle numbering."""
+
+    cells: np.ndarray  # (M, 3) CCW triangles, particle indices
+    edges: np.ndarray  # (B, 2) boundary edges, fluid on the left
+    colours: np.ndarray  # (B,) Boundary tag of each edge
+    used: np.ndarray  # sorted particle indices that are mesh nodes
+    free: np.ndarray  # particles in no element (they fly ballistically)
+
+    @property
+    def free_surface_nodes(self) -> np.ndarray:
+        return np.unique(self.edges[self.colours == Boundary.FREE_SURFACE])
+
+
+def colour_edges(x0: np.ndarray, x1: np.ndarray, walls: WallSet, tol: np.ndarray) -> np.ndarray:
+    """Boundary tag of each edge (x0_k, x1_k): WALL / MOVING_WALL when both ends and the
+    midpoint are within ``tol`` (per edge) of a wall (section 4.3: "the two particles are on a
+    wall edge"; the midpoint test stops an edge joining two walls across a corner, or a free
+    surface ending on two walls, from being taken for a wall), FREE_SURFACE otherwise."""
+    colours = np.full(len(x0), int(Boundary.FREE_SURFACE), dtype=np.int32)
+    if walls.n_segments == 0 or len(x0) == 0:
+        return colours
+    r = float(np.max(tol))
+    d0, _, _ = walls.nearest(x0, r)
+    d1, _, _ = walls.nearest(x1, r)
+    dm, sm, _ = walls.nearest(0.5 * (x0 + x1), r)
+    on = (d0 <= tol) & (d1 <= tol) & (dm <= tol)
+    moving = np.zeros(len(x0), dtype=bool)
+    moving[on] = walls.moving[sm[on]]
+    colours[on] = np.where(moving[on], int(Boundary.MOVING_WALL), int(Boundary.WALL))
+    return colours
+
+
+def size_field(x: np.ndarray, surface: np.ndarray, s: RemeshSettings) -> np.ndarray:
+    """h(x) = min(h_max, h_min + growth * distance to the nearest free-surface point)."""
+    if len(surface) == 0:
+        return np.full(len(x), s.h_max)
+    d, _ = cKDTree(surface).query(x)
+    return np.minimum(s.h_max, s.h_min + s.growth * d)
+
+
+def triangulate(x: np.ndarray, h: np.ndarray, walls: WallSet, s: RemeshSettings) -> Triangulation:
+    """Delaunay + alpha shape + colouring of the cloud x with per-particle sizes h."""
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    keep = alpha_shape.alpha_filter(x, cells, h, s.alpha)
+    cells = cells[keep]
+    edges, _ = alpha_shape.boundary_edges(cells)
+    tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
+    colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
+    used = np.unique(cells)
+    mask = np.ones(len(x), dtype=bool)
+    mask[used] = False
+    return Triangulation(cells, edges, colours, used, np.flatnonzero(mask))
+
+
+def adapt(
+    x: np.ndarray,
+    fields: dict[str, np.ndarray],
+    tri: Triangulation,
+    h: np.ndarray,
+    s: RemeshSettings,
+) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, int, int]:
+    """Insert nodes in elements too large for h, remove nodes that crowd together.
+
+    Returns the new cloud, its fields (inserted nodes get the linear interpolant of the
+    element's nodal values: exact for the P1 fields of the last solve), the index of each new
+    particle's source (-1 for inserted ones) and the numbers inserted and removed.
+    Free-surface nodes are removed only when two of them nearly coincide, so the alpha shape
+    keeps its outline.
+    """
+    cells = tri.cells
+    n = len(x)
+    h_cell = h[cells].max(axis=1)
+    # insertion: at the centroid of every element whose circumradius exceeds insert_ratio * h,
+    # a margin below the alpha-shape limit alpha * h (eq 19), so that where the size field
+    # shrinks (a free surface coming near) the mesh is refined before the alpha shape would
+    # cut elements out and lose area.
+    big = alpha_shape.circumradii(x, cells) > s.insert_ratio * h_cell
+    new_x = x[cells[big]].mean(axis=1)
+    new_fields = {k: v[cells[big]].mean(axis=1) for k, v in fields.items()}
+    # removal: one end of every edge shorter than remove_ratio * h (surface_remove_ratio for an
+    # edge between two free-surface nodes, which carry the outline); a node that is the kept
+    # end of another short edge stays, so no short edge loses both ends.
+    ell = alpha_shape.edge_lengths(x, cells)
+    e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
+    e_len = np.concatenate([ell[:, 0], ell[:, 1], ell[:, 2]])
+    e_h = 0.5 * (h[e[:, 0]] + h[e[:, 1]])
+    surface = np.zeros(n, dtype=bool)
+    surface[tri.free_surface_nodes] = True
+    # nodes next to the free surface stay too: removing one enlarges the triangles there,
+    # which the alpha shape (with its fine h) would then cut out, losing area
+    near = np.zeros(n, dtype=bool)
+    near[cells[surface[cells].any(axis=1)].ravel()] = True
+    near[tri.edges.ravel()] = True  # and wall nodes: they carry the wall outline
+    lo, hi = np.sort(e, axis=1).T
+    both = surface[lo] & surface[hi]
+    short = e_len < np.where(both, s.surface_remove_ratio, s.remove_ratio) * e_h
+    lo, hi = lo[short], hi[short]
+    # prefer removing a node that is not on the free surface
+    swap = surface[hi] & ~surface[lo]
+    cand = np.where(swap, lo, hi)
+    keeper = np.where(swap, hi, lo)
+    remove = np.zeros(n, dtype=bool)
+    remove[cand] = True
+    remove[keeper] = False
+    remove &= ~near | (surface & np.isin(np.arange(n), cand[both[short]]))
+    kept = np.flatnonzero(~remove)
+    out_x = np.concatenate([x[kept], new_x])
+    out_fields = {k: np.concatenate([v[kept], new_fields[k]]) for k, v in fields.items()}
+    source = np.concatenate([kept, np.full(len(new_x), -1)])
+    return out_x, out_fields, source, int(big.sum()), int(remove.sum())

@@ -1,0 +1,193 @@
+"""Walls that exist only as geometry: segments, their motion, distances and crossings.
+
+Leysens et al. (2025), section 4.3 and Figures 6-7: walls are a 1D mesh of segments, not fluid
+nodes. A boundary edge of the fluid whose two nodes lie within a small distance of a wall is
+coloured as wall; particles that cross a wall during advection are put back on it (Figure 9).
+The segments sit in a k-d tree over their sample points (the "quadtree or equivalent" of the
+paper), so that a query costs O(log M) per point however many segments the walls have.
+
+All kernels are vectorised numpy over points and segments, and written for any dimension of
+the points (segments in 2D; 3D walls would be triangles).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+@dataclass
+class Wall:
+    """A polyline wall. ``velocity`` (m/s) translates it rigidly; ``moving`` selects the
+    MOVING_WALL colour. ``start``/``stop`` bound the time interval in which it moves."""
+
+    name: str
+    points: np.ndarray  # (n, 2) polyline vertices at t = 0
+    velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    start: float = 0.0
+    stop: float = np.inf
+
+    def __post_init__(self):
+        self.points = np.asarray(self.points, dtype=np.float64)
+        self.velocity = np.asarray(self.velocity, dtype=np.float64)
+        if self.points.ndim != 2 or len(self.points) < 2:
+            raise ValueError(f"wall {self.name!r}: a polyline needs at least 2 points")
+        if np.any(np.linalg.norm(np.diff(self.points, axis=0), axis=1) == 0):
+            raise ValueError(f"wall {self.name!r}: repeated consecutive points")
+
+    @property
+    def moving(self) -> bool:
+        return bool(np.any(self.velocity != 0))
+
+    def displacement(self, t: float) -> np.ndarray:
+        """Rigid displacement at time t."""
+        tau = np.clip(t, self.start, self.stop) - self.start
+        return self.velocity * max(tau, 0.0)
+
+    def velocity_at(self, t: float) -> np.ndarray:
+        return self.velocity if self.start <= t < self.stop else np.zeros_like(self.velocity)
+
+
+class WallSet:
+    """All walls as one array of segments at the current time, with a search tree."""
+
+    def __init__(self, walls: Sequence[Wall]):
+        self.walls = list(walls)
+        self._owner = np.concatenate(
+            [np.full(len(w.points) - 1, i) for i, w in enumerate(self.walls)]
+        ).astype(np.int64) if self.walls else np.empty(0, dtype=np.int64)  # fmt: skip
+        self.t = None
+        self.move_to(0.0)
+
+    def move_to(self, t: float) -> None:
+        """Place the segments where they are at time t and rebuild the search tree."""
+        if self.t == t:
+            return
+        self.t = t
+        if not self.walls:
+            self.a = self.b = np.empty((0, 2))
+            self.seg_velocity = np.empty((0, 2))
+            self.moving = np.empty(0, dtype=bool)
+            self._tree = None
+            return
+        pts = [w.points + w.displacement(t) for w in self.walls]
+        self.a = np.concatenate([p[:-1] for p in pts])
+        self.b = np.concatenate([p[1:] for p in pts])
+        self.seg_velocity = np.array([self.walls[i].velocity_at(t) for i in self._owner])
+        self.moving = np.array([self.walls[i].moving for i in self._owner], dtype=bool)
+        # Tree over sample points along the segments, spaced at most the shortest segment
+        # length: a point within r of a segment is within r + spacing/2 of some sample.
+        lengths = np.linalg.norm(self.b - self.a, axis=1)
+        self._spacing = max(lengths.min(), 1e-300)
+        n = np.maximum(1, np.ceil(lengths / self._spacing).astype(int))
+        seg = np.repeat(np.arange(len(lengths)), n + 1)
+        frac = np.concatenate([np.linspace(0, 1, k + 1) for k in n])
+        self._samples = self.a[seg] + frac[:, None] * (self.b - self.a)[seg]
+        self._sample_seg = seg
+        self._tree = cKDTree(self._samples)
+
+    @property
+    def n_segments(self) -> int:
+        return len(self.a)
+
+    def candidates(self, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """Pairs (point index, segment index) with the point possibly within ``radius``."""
+        if self._tree is None or len(points) == 0:
+            return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+        reach = radius + self._spacing
+        pt_tree = cKDTree(points)
+        pairs = pt_tree.query_ball_tree(self._tree, r=reach)
+        counts = np.fromiter((len(p) for p in pairs), dtype=np.int64, count=len(pairs))
+        if counts.sum() == 0:
+            return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+        pi = np.repeat(np.arange(len(points)), counts)
+        si = self._sample_seg[np.concatenate([np.asarray(p, dtype=np.int64) for p in pairs])]
+        key = np.unique(pi * self.n_segments + si)
+        return key // self.n_segments, key % self.n_segments
+
+    def nearest(self, points: np.ndarray, radius: float):
+        """For each point: distance to, index of and closest point on the nearest segment
+        within ``radius`` (distance inf and index -1 where there is none)."""
+        n = len(points)
+        dist = np.full(n, np.inf)
+        idx = np.full(n, -1, dtype=np.int64)
+        closest = np.array(points, dtype=np.float64, copy=True)
+        pi, si = self.candidates(points, radius)
+        if len(pi) == 0:
+            return dist, idx, closest
+        c, d = closest_on_segments(points[pi], self.a[si], self.b[si])
+        order = np.lexsort((d, pi))  # per point, nearest first
+        first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+        ok = d[first] <= radius
+        p = pi[first][ok]
+        dist[p], idx[p], closest[p] = d[first][ok], si[first][ok], c[first][ok]
+        return dist, idx, closest
+
+
+def closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """Closest points on segments [a_k, b_k] to points p_k (all (K, d)), and the distances."""
+    ab = b - a
+    L2 = np.einsum("kd,kd->k", ab, ab)
+    t = np.clip(np.einsum("kd,kd->k", p - a, ab) / np.where(L2 > 0, L2, 1.0), 0.0, 1.0)
+    c = a + t[:, None] * ab
+    return c, np.linalg.norm(p - c, axis=1)
+
+
+def left_normals(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Unit normals on the left of each segment a -> b: the side the fluid is on."""
+    d = b - a
+    n = np.column_stack([-d[:, 1], d[:, 0]])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def segment_crossings(
+    p0: np.ndarray, p1: np.ndarray, a: np.ndarray, b: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Did the path p0_k -> p1_k go through the segment [a_k, b_k] into the solid? (2D)
+
+    The fluid side of a wall is on the left of a -> b. A crossing needs the path to meet the
+    segment (a path starting on the wall counts) and to end strictly on the solid side.
+    Returns (crosses, t) with t the fraction of the path at the crossing.
+    """
+    r = p1 - p0
+    s_ = b - a
+    denom = r[:, 0] * s_[:, 1] - r[:, 1] * s_[:, 0]
+    q = a - p0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (q[:, 0] * s_[:, 1] - q[:, 1] * s_[:, 0]) / denom  # along the path
+        u = (q[:, 0] * r[:, 1] - q[:, 1] * r[:, 0]) / denom  # along the segment
+    solid_side = (s_[:, 0] * (p1 - a)[:, 1] - s_[:, 1] * (p1 - a)[:, 0]) < 0
+    crosses = (denom != 0) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1) & solid_side
+    return crosses, np.where(crosses, t, np.inf)
+
+
+def project_crossings(
+    walls: WallSet, x0: np.ndarray, x1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Put back on the wall every particle whose path x0 -> x1 went into a wall (Figure 9).
+
+    The end point is projected on the first segment the path crossed (its closest point
+    there), which keeps the motion along the wall. Returns the corrected positions, the
+    indices of the corrected particles and the segment each one was put on.
+    """
+    x1 = np.array(x1, dtype=np.float64, copy=True)
+    none = np.empty(0, dtype=np.int64)
+    if walls.n_segments == 0 or len(x0) == 0:
+        return x1, none, none
+    step = np.linalg.norm(x1 - x0, axis=1)
+    mid = 0.5 * (x0 + x1)
+    pi, si = walls.candidates(mid, float(step.max()) * 0.5 + 1e-12)
+    if len(pi) == 0:
+        return x1, none, none
+    crosses, t = segment_crossings(x0[pi], x1[pi], walls.a[si], walls.b[si])
+    pi, si, t = pi[crosses], si[crosses], t[crosses]
+    if len(pi) == 0:
+        return x1, none, none
+    order = np.lexsort((t, pi))  # per particle, the first crossing along its path
+    first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+    hit, seg = pi[first], si[first]
+    x1[hit], _ = closest_on_segments(x1[hit], walls.a[seg], walls.b[seg])
+    return x1, hit, seg
