@@ -20,7 +20,9 @@ def delaunay(x: np.ndarray) -> np.ndarray:
 def signed_areas(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Signed areas of triangles (positive when counter-clockwise)."""
     a, b, c = x[cells[:, 0]], x[cells[:, 1]], x[cells[:, 2]]
-    return 0.5 * ((b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0]))
+    return 0.5 * (
+        (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    )
 
 
 def orient(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -35,9 +37,13 @@ def edge_lengths(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Lengths (M, 3) of the edges opposite to vertices 0, 1, 2."""
     p = x[cells]
     return np.stack(
-        [np.linalg.norm(p[:, 2] - p[:, 1], axis=1), np.linalg.norm(p[:, 0] - p[:, 2], axis=1),
-         np.linalg.norm(p[:, 1] - p[:, 0], axis=1)], axis=1,
-    )  # fmt: skip
+        [
+            np.linalg.norm(p[:, 2] - p[:, 1], axis=1),
+            np.linalg.norm(p[:, 0] - p[:, 2], axis=1),
+            np.linalg.norm(p[:, 1] - p[:, 0], axis=1),
+        ],
+        axis=1,
+    )
 
 
 def circumradii(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -81,6 +87,6 @@ def boundary_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     key = np.sort(e, axis=1)
     n = int(cells.max()) + 1
     k = key[:, 0] * n + key[:, 1]
-    uniq, inv, counts = np.unique(k, return_inverse=True, return_counts=True)
+    _uniq, inv, counts = np.unique(k, return_inverse=True, return_counts=True)
     once = counts[inv] == 1
     return e[once], owner[once]

@@ -140,7 +140,9 @@ class TimeSection:
 
 @dataclass(frozen=True)
 class PFEMSection:
-    region: list[list[float]] = spec(doc="polygon of the initial fluid, counter-clockwise", unit="m")
+    region: list[list[float]] = spec(
+        doc="polygon of the initial fluid, counter-clockwise", unit="m"
+    )
     h_min: float = spec(check=positive, doc="element size at the free surface", unit="m")
     h_max: float = spec(check=positive, doc="largest element size in the bulk", unit="m")
     growth: float = spec(0.5, positive, "growth of the size with distance to the surface")
@@ -179,6 +181,7 @@ class WallSection:
 class MetricsSection:
     front_length: float = spec(0.0, nonnegative, "a: adds T = t sqrt(2 g / a), Z = x_front / a")
     front_origin: float = spec(0.0, doc="x from which the front is measured", unit="m")
+    front_reference: str = spec("", doc="CSV of measured (T, Z), relative to the case file")
 
 
 @dataclass(frozen=True)

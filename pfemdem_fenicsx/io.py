@@ -258,3 +258,39 @@ def plot_state(path: str | Path, g: Mapping[str, Any], title: str = "") -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def read_reference(path: str | Path) -> np.ndarray:
+    """A two-column CSV with '#' comment lines and a header row: returns (n, 2) floats."""
+    rows = []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("#") or not line.strip():
+            continue
+        try:
+            rows.append([float(v) for v in line.split(",")[:2]])
+        except ValueError:
+            continue  # the header
+    return np.array(rows)
+
+
+def plot_front(
+    path: str | Path, T: np.ndarray, Z: np.ndarray, ref: np.ndarray | None, title: str = ""
+) -> None:
+    """PNG of the dimensionless front Z(T) against measured points."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    ax.plot(T, Z, "-", label="pfemdem-fenicsx")
+    if ref is not None and len(ref):
+        ax.plot(ref[:, 0], ref[:, 1], "o", mfc="none", label="Martin & Moyce (1952)")
+    ax.set_xlabel("T = t sqrt(2 g / a)")
+    ax.set_ylabel("Z = x_front / a")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

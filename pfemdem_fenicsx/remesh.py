@@ -38,8 +38,10 @@ class RemeshSettings:
         if self.alpha < 1:
             raise ValueError(f"alpha must be >= 1 (eq 19), got {self.alpha}")
         if not self.insert_ratio < self.alpha:
-            raise ValueError("insert_ratio must be below alpha: elements are refined before the"
-                             f" alpha shape would remove them ({self.insert_ratio} >= {self.alpha})")
+            raise ValueError(
+                "insert_ratio must be below alpha: elements are refined before the"
+                f" alpha shape would remove them ({self.insert_ratio} >= {self.alpha})"
+            )
 
 
 @dataclass

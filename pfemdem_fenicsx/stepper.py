@@ -19,11 +19,18 @@ from mpi4py import MPI
 
 import numpy as np
 
-from . import metrics
+from . import alpha_shape, metrics
 from .case import Case
 from .fluid import FluidProperties, FluidSolver, SolverError, SolverSettings
-from .io import CSVWriter, PVDWriter, gather_p1, plot_state
-from . import alpha_shape
+from .io import (
+    CSVWriter,
+    PVDWriter,
+    gather_p1,
+    plot_front,
+    plot_state,
+    read_csv,
+    read_reference,
+)
 from .mesh import (
     ParticleMap,
     create_mesh_with_facet_tags,
@@ -33,9 +40,9 @@ from .mesh import (
 )
 from .particles import FluidParticles, advect
 from .remesh import RemeshSettings, Triangulation, adapt, colour_edges, size_field, triangulate
-from .walls import Wall, WallSet, left_normals, project_crossings
 from .tags import Boundary
 from .timing import StageTimer
+from .walls import Wall, WallSet, left_normals, project_crossings
 
 
 class SimulationError(RuntimeError):
@@ -199,17 +206,24 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
 # -- PFEM ---------------------------------------------------------------------------------------
 def walls_for(case: Case) -> WallSet:
     return WallSet(
-        [Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop)
-         for w in case.walls]
-    )  # fmt: skip
+        [
+            Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop)
+            for w in case.walls
+        ]
+    )
 
 
 def remesh_settings_for(case: Case) -> RemeshSettings:
     p = case.pfem
     return RemeshSettings(
-        h_min=p.h_min, h_max=p.h_max, growth=p.growth, alpha=p.alpha, wall_tol=p.wall_tol,
-        insert_ratio=p.insert_ratio, remove_ratio=p.remove_ratio,
-    )  # fmt: skip
+        h_min=p.h_min,
+        h_max=p.h_max,
+        growth=p.growth,
+        alpha=p.alpha,
+        wall_tol=p.wall_tol,
+        insert_ratio=p.insert_ratio,
+        remove_ratio=p.remove_ratio,
+    )
 
 
 def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidParticles:
@@ -220,11 +234,10 @@ def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidPar
     free = np.flatnonzero(colour_edges(region, ends, walls, tol) == Boundary.FREE_SURFACE)
     x, _ = polygon_points_cells(region, s.h_min, refine_edges=free, h_max=s.h_max, growth=s.growth)
     # the same size field as gmsh's: distance to points sampled along the free edges
-    samples = [
-        region[i] + np.linspace(0, 1, int(np.ceil(np.linalg.norm(ends[i] - region[i]) / s.h_min)) + 1)[:, None]
-        * (ends[i] - region[i])
-        for i in free
-    ]  # fmt: skip
+    samples = []
+    for i in free:
+        n_i = int(np.ceil(np.linalg.norm(ends[i] - region[i]) / s.h_min)) + 1
+        samples.append(region[i] + np.linspace(0, 1, n_i)[:, None] * (ends[i] - region[i]))
     surface = np.concatenate(samples) if samples else np.empty((0, 2))
     n = len(x)
     return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=size_field(x, surface, s))
@@ -291,7 +304,6 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     s = remesh_settings_for(case)
     walls = walls_for(case)
     g = np.asarray(case.physics.gravity, dtype=float)
-    rho = case.fluid.density
     with timer("remesh"):
         parts = initial_particles(case, walls, s) if root else None
     with timer("assembly"):
@@ -334,12 +346,23 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     area0 = area if area0 is None else area0
                     row = pfem_metrics(case, t, msh, solver, parts, sm if root else None, comm)
                     parts_of_loss = comm.bcast(
-                        {f"area_{k}": getattr(budget, k) / area0
-                         for k in ("advection", "walls", "alpha", "adaptation")} if root else None,
+                        {
+                            f"area_{k}": getattr(budget, k) / area0
+                            for k in ("advection", "walls", "alpha", "adaptation")
+                        }
+                        if root
+                        else None,
                         root=0,
                     )
-                    row = {"t": t, "dt": dt, "step": step, **row, "area_change": area / area0 - 1,
-                           **parts_of_loss, "iterations": its}  # fmt: skip
+                    row = {
+                        "t": t,
+                        "dt": dt,
+                        "step": step,
+                        **row,
+                        "area_change": area / area0 - 1,
+                        **parts_of_loss,
+                        "iterations": its,
+                    }
                     metrics_csv.write(row)
                     write_state(case, out, pvd, msh, solver, ft, t, step, comm)
             if done:
@@ -365,8 +388,11 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             if case.output.progress_every and now - last_report >= case.output.progress_every:
                 last_report = now
                 el = now - wall0
-                _say(comm, f"  step {step}  t = {t:.4g} / {t_end:g} s  dt = {dt:.3g}  its = {its}"
-                           f"  {1e3 * el / step:.0f} ms/step  ETA {el / t * (t_end - t):.0f} s")
+                _say(
+                    comm,
+                    f"  step {step}  t = {t:.4g} / {t_end:g} s  dt = {dt:.3g}  its = {its}"
+                    f"  {1e3 * el / step:.0f} ms/step  ETA {el / t * (t_end - t):.0f} s",
+                )
     except SolverError as e:
         raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
     finally:
@@ -374,16 +400,29 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         if root:
             timer.write_csv(out / "timings.csv")
         solver.destroy()
+    if root and case.metrics.front_length > 0 and case.output.png:
+        front_plot(case, out)
     wall = time.perf_counter() - wall0
-    _say(comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table())
+    _say(
+        comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
+    )
     return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+
+
+def front_plot(case: Case, out: Path) -> None:
+    """front.png: Z(T) of this run against the case's reference data, if any."""
+    m = read_csv(out / "metrics.csv")
+    ref = None
+    if case.metrics.front_reference:
+        ref = read_reference(Path(case.source).parent / case.metrics.front_reference)
+    plot_front(out / "front.png", m["T"], m["Z"], ref, case.case.name)
 
 
 def wall_velocity(x: np.ndarray, walls: WallSet, s: RemeshSettings) -> np.ndarray:
     """Velocity of the wall each particle sits on (zero off walls), for the Nitsche term."""
     w = np.zeros_like(x)
     if walls.moving.any():
-        d, seg, _ = walls.nearest(x, s.wall_tol * s.h_max)
+        _d, seg, _ = walls.nearest(x, s.wall_tol * s.h_max)
         on = seg >= 0
         w[on] = walls.seg_velocity[seg[on]]
     return w
@@ -430,8 +469,10 @@ def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -
         local = dict(
             front_x=float(xs[:, 0].max()),
             min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
-            n_free=len(tri.free), inserted=sm.inserted, removed=sm.removed,
-        )  # fmt: skip
+            n_free=len(tri.free),
+            inserted=sm.inserted,
+            removed=sm.removed,
+        )
     else:
         local = None
     local = comm.bcast(local, root=0)

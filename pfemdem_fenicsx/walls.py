@@ -56,9 +56,13 @@ class WallSet:
 
     def __init__(self, walls: Sequence[Wall]):
         self.walls = list(walls)
-        self._owner = np.concatenate(
-            [np.full(len(w.points) - 1, i) for i, w in enumerate(self.walls)]
-        ).astype(np.int64) if self.walls else np.empty(0, dtype=np.int64)  # fmt: skip
+        self._owner = (
+            np.concatenate(
+                [np.full(len(w.points) - 1, i) for i, w in enumerate(self.walls)]
+            ).astype(np.int64)
+            if self.walls
+            else np.empty(0, dtype=np.int64)
+        )
         self.t = None
         self.move_to(0.0)
 

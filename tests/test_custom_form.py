@@ -23,8 +23,9 @@ def heavier(u, p, u_t, p_t, c, *, dx, ds, beta, implicit_tension):
 
 def test_custom_residual_changes_the_physics():
     comm = MPI.COMM_WORLD
-    msh, ft = polygon_mesh(comm, [[0, 0], [1, 0], [1, 1], [0, 1]],
-                           [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], h=0.1)  # fmt: skip
+    msh, ft = polygon_mesh(
+        comm, [[0, 0], [1, 0], [1, 1], [0, 1]], [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], h=0.1
+    )
     s = FluidSolver(
         comm, FluidProperties(RHO, 1e-3), SolverSettings(kind="mumps"), residual=heavier
     )

@@ -1,0 +1,47 @@
+"""Delaunay, eq (19) alpha filter, boundary edges and element quality on known point sets."""
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx import alpha_shape
+
+
+def grid(nx, ny, h=1.0):
+    x, y = np.meshgrid(np.arange(nx + 1) * h, np.arange(ny + 1) * h)
+    return np.column_stack([x.ravel(), y.ravel()])
+
+
+def test_equilateral_circumradius_and_quality():
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, np.sqrt(3) / 2]])
+    c = np.array([[0, 1, 2]])
+    assert alpha_shape.circumradii(x, c)[0] == pytest.approx(1 / np.sqrt(3), rel=1e-14)
+    assert alpha_shape.quality(x, c)[0] == pytest.approx(1.0, rel=1e-14)
+    flat = np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]])
+    assert alpha_shape.quality(flat, c)[0] == 0.0 and np.isinf(alpha_shape.circumradii(flat, c)[0])
+
+
+def test_square_boundary_edges_orientation():
+    x = grid(4, 3)
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    assert (alpha_shape.signed_areas(x, cells) > 0).all()
+    assert alpha_shape.signed_areas(x, cells).sum() == pytest.approx(12.0)
+    edges, owner = alpha_shape.boundary_edges(cells)
+    assert len(edges) == 2 * (4 + 3)
+    # the fluid is on the left of each boundary edge: the owner's third node is to the left
+    third = np.array([np.setdiff1d(cells[o], e)[0] for o, e in zip(owner, edges)])
+    a, b, c = x[edges[:, 0]], x[edges[:, 1]], x[third]
+    cross = (b - a)[:, 0] * (c - a)[:, 1] - (b - a)[:, 1] * (c - a)[:, 0]
+    assert (cross > 0).all()
+
+
+def test_alpha_filter_recovers_a_non_convex_shape():
+    """An L-shaped cloud: the convex hull fills the notch, the alpha shape does not."""
+    x = grid(10, 10, 0.1)
+    x = x[~((x[:, 0] > 0.55) & (x[:, 1] > 0.55))]  # remove the upper-right quarter
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    keep = alpha_shape.alpha_filter(x, cells, np.full(len(x), 0.1), alpha=1.2)
+    area = alpha_shape.signed_areas(x, cells[keep]).sum()
+    # the notch (0.5, 1] x (0.5, 1] is gone, except the half grid cell at its inner corner that
+    # the alpha shape (R = 0.071 < 1.2 h) rightly keeps: 1 - 0.25 + 0.005
+    assert area == pytest.approx(0.755, rel=1e-12)
+    assert alpha_shape.signed_areas(x, cells).sum() > area + 0.05  # the hull is bigger

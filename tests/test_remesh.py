@@ -1,0 +1,64 @@
+"""Size field and mesh adaptation: insertion interpolates exactly, removal keeps the outline."""
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx import alpha_shape
+from pfemdem_fenicsx.remesh import RemeshSettings, adapt, size_field, triangulate
+from pfemdem_fenicsx.tags import Boundary as B
+from pfemdem_fenicsx.walls import Wall, WallSet
+
+TANK = WallSet([Wall("tank", [[0.0, 1.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])])
+
+
+def test_size_field():
+    s = RemeshSettings(h_min=0.01, h_max=0.05, growth=0.5)
+    x = np.array([[0.0, 0.0], [0.0, 0.02], [0.0, 1.0]])
+    h = size_field(x, np.array([[0.0, 0.0]]), s)
+    assert h == pytest.approx([0.01, 0.02, 0.05])
+    with pytest.raises(ValueError, match="insert_ratio"):
+        RemeshSettings(h_min=0.01, h_max=0.05, insert_ratio=1.3, alpha=1.2)
+
+
+def square_cloud(n):
+    g = np.linspace(0.0, 0.5, n + 1)
+    x, y = np.meshgrid(g, g)
+    return np.column_stack([x.ravel(), y.ravel()])
+
+
+def test_insertion_is_linear_interpolation_and_keeps_area():
+    x = square_cloud(5)  # spacing 0.1
+    s = RemeshSettings(h_min=0.05, h_max=0.05)
+    h = np.full(len(x), 0.05)
+    tri = triangulate(x, np.full(len(x), 0.1), TANK, s)  # meshed at its own spacing
+    f = {"u": np.column_stack([2 * x[:, 0] - x[:, 1], x[:, 1]]), "p": 3 + x[:, 0]}
+    x2, f2, src, inserted, removed = adapt(x, f, tri, h, s)
+    assert inserted == len(tri.cells) and removed == 0  # every element is too big for h=0.05
+    new = src < 0
+    assert np.allclose(f2["u"][new], np.column_stack([2 * x2[new, 0] - x2[new, 1], x2[new, 1]]))
+    assert np.allclose(f2["p"][new], 3 + x2[new, 0])
+    tri2 = triangulate(x2, np.full(len(x2), 0.1), TANK, s)
+    assert alpha_shape.signed_areas(x2, tri2.cells).sum() == pytest.approx(0.25, rel=1e-12)
+
+
+def test_removal_spares_the_outline():
+    x = square_cloud(5)
+    rng = np.random.default_rng(0)
+    crowd = np.array([0.25, 0.25]) + rng.uniform(-0.01, 0.01, size=(4, 2))  # 4 near the centre
+    x = np.vstack([x, crowd])
+    s = RemeshSettings(h_min=0.1, h_max=0.1)
+    h = np.full(len(x), 0.1)
+    tri = triangulate(x, h, TANK, s)
+    outline = np.unique(tri.edges)
+    x2, total = x, 0
+    for _ in range(3):  # one pass removes one end of each short edge; repeat as steps would
+        t2 = triangulate(x2, np.full(len(x2), 0.1), TANK, s)
+        x2, _, _, inserted, removed = adapt(x2, {"p": np.zeros(len(x2))}, t2, h[: len(x2)], s)
+        assert inserted == 0
+        total += removed
+    assert total == 3  # the cluster of four crowded nodes becomes a single node
+
+    assert set(map(tuple, x[outline])) <= set(map(tuple, x2))  # boundary nodes all kept
+    tri2 = triangulate(x2, np.full(len(x2), 0.1), TANK, s)
+    assert alpha_shape.signed_areas(x2, tri2.cells).sum() == pytest.approx(0.25, rel=1e-12)
+    assert (tri2.colours[np.isclose(x2[tri2.edges][:, :, 1], 0.0).all(axis=1)] == B.WALL).all()

@@ -1,0 +1,74 @@
+"""Walls as geometry: distances, colouring, crossings put back on the wall (Figure 9)."""
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx.remesh import colour_edges
+from pfemdem_fenicsx.tags import Boundary as B
+from pfemdem_fenicsx.walls import Wall, WallSet, closest_on_segments, project_crossings
+
+TANK = [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0], [2.0, 1.0]]  # fluid on the left of each segment
+
+
+def test_nearest_matches_brute_force():
+    rng = np.random.default_rng(1)
+    ws = WallSet([Wall("tank", TANK), Wall("gate", [[1.0, 0.9], [1.0, 0.3]])])
+    p = rng.uniform([-0.5, -0.5], [2.5, 1.5], size=(2000, 2))
+    d, _seg, _c = ws.nearest(p, radius=10.0)
+    brute = np.stack(
+        [
+            closest_on_segments(
+                p, np.repeat(ws.a[[k]], len(p), 0), np.repeat(ws.b[[k]], len(p), 0)
+            )[1]
+            for k in range(ws.n_segments)
+        ],
+        axis=1,
+    )
+    assert np.allclose(d, brute.min(axis=1), rtol=0, atol=1e-14)
+    d_small, _seg_small, _ = ws.nearest(p, radius=0.05)
+    within = brute.min(axis=1) <= 0.05
+    assert np.array_equal(np.isfinite(d_small), within)
+
+
+def test_colour_edges():
+    ws = WallSet([Wall("tank", TANK), Wall("gate", [[1.0, 1.0], [1.0, 0.2]], velocity=[0, 0.5])])
+    x0 = np.array([[0.2, 0.0], [0.0, 0.5], [0.0, 0.1], [1.0, 0.4], [0.5, 0.5], [0.0, 0.8]])
+    x1 = np.array([[0.3, 0.0], [0.0, 0.6], [0.1, 0.0], [1.0, 0.5], [0.6, 0.5], [0.3, 0.8]])
+    tol = np.full(len(x0), 1e-3)
+    c = colour_edges(x0, x1, ws, tol)
+    # floor, left wall: wall; across the corner: free; on the moving gate; interior; an edge
+    # from the wall into the fluid: free
+    assert c.tolist() == [
+        B.WALL,
+        B.WALL,
+        B.FREE_SURFACE,
+        B.MOVING_WALL,
+        B.FREE_SURFACE,
+        B.FREE_SURFACE,
+    ]
+
+
+def test_crossing_particles_are_put_on_the_wall():
+    rng = np.random.default_rng(2)
+    ws = WallSet([Wall("tank", TANK)])
+    x0 = rng.uniform([0.0, 0.0], [2.0, 1.0], size=(5000, 2))
+    x1 = x0 + rng.normal(scale=0.2, size=x0.shape)
+    x1c, hit, _ = project_crossings(ws, x0, x1)
+    inside = (x1c[:, 0] >= -1e-12) & (x1c[:, 0] <= 2 + 1e-12) & (x1c[:, 1] >= -1e-12)
+    over_the_top = x1c[:, 1] > 1.0  # the tank is open above y = 1: leaving there is allowed
+    assert (inside | over_the_top).all()  # no particle ends inside a wall's solid side
+    went_out = (x1[:, 0] < 0) | (x1[:, 0] > 2) | (x1[:, 1] < 0)
+    assert went_out[hit].all() and len(hit) > 100
+    # a particle that went through the floor keeps its motion along it
+    x1c2, hit2, _ = project_crossings(ws, np.array([[0.5, 0.1]]), np.array([[0.8, -0.2]]))
+    assert hit2.tolist() == [0] and x1c2[0] == pytest.approx([0.8, 0.0])
+
+
+def test_moving_wall_translates():
+    gate = Wall("gate", [[1.0, 1.0], [1.0, 0.0]], velocity=[0.0, 0.5], start=0.0, stop=1.0)
+    ws = WallSet([gate])
+    ws.move_to(0.5)
+    assert ws.a[0] == pytest.approx([1.0, 1.25]) and ws.b[0] == pytest.approx([1.0, 0.25])
+    ws.move_to(3.0)  # stopped at t = 1
+    assert ws.b[0] == pytest.approx([1.0, 0.5])
+    assert ws.seg_velocity[0] == pytest.approx([0.0, 0.0])
