@@ -145,12 +145,15 @@ class PFEMSection:
     )
     h_min: float = spec(check=positive, doc="element size at the free surface", unit="m")
     h_max: float = spec(check=positive, doc="largest element size in the bulk", unit="m")
+    more_regions: list[list[list[float]]] = spec([], doc="further initial fluid polygons")
     growth: float = spec(0.5, positive, "growth of the size with distance to the surface")
     alpha: float = spec(1.2, in_range(1.0, 10.0), "alpha-shape tolerance of eq (19)")
     cfl: float = spec(0.5, positive, "C in dt = C h_min / max|u|")
     dt_min: float = spec(1e-6, positive, "smallest time step", "s")
     dt_max: float = spec(1e-3, positive, "largest time step", "s")
-    advection: str = spec("trapezoidal", one_of("trapezoidal", "eq22", "euler"), "eq (22)")
+    advection: str = spec(
+        "eq22-half", one_of("eq22-half", "eq22", "euler", "trapezoidal"), "scheme of eq (22)"
+    )
     insert_ratio: float = spec(0.75, positive, "insert a node when circumradius > ratio * h")
     remove_ratio: float = spec(0.5, in_range(0.0, 1.0), "remove a node when an edge < ratio * h")
     wall_tol: float = spec(0.01, positive, "on a wall: within wall_tol * h (section 4.3)")
@@ -161,6 +164,9 @@ class PFEMSection:
             out.append("pfem.region: a polygon of at least 3 points with 2 coordinates each")
         elif _polygon_area(self.region) <= 0:
             out.append("pfem.region: polygon must be counter-clockwise with positive area")
+        for i, r in enumerate(self.more_regions):
+            if len(r) < 3 or any(len(v) != 2 for v in r) or _polygon_area(r) <= 0:
+                out.append(f"pfem.more_regions[{i}]: a counter-clockwise polygon of >= 3 points")
         if self.h_min > self.h_max:
             out.append(f"pfem.h_min: {self.h_min} exceeds pfem.h_max = {self.h_max}")
         if self.dt_min > self.dt_max:
@@ -191,6 +197,7 @@ class SolverSection:
     max_it: int = spec(1000, positive, "maximum GMRES iterations")
     nitsche_beta: float = spec(10.0, positive, "Nitsche penalty factor on walls")
     implicit_tension: bool = spec(True, doc="semi-implicit surface tension (x + dt u)")
+    fallback_to_direct: bool = spec(True, doc="retry a failed GMRES solve with MUMPS")
 
 
 @dataclass(frozen=True)

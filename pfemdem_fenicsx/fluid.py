@@ -59,6 +59,7 @@ class SolverSettings:
     max_it: int = 1000
     nitsche_beta: float = 10.0
     implicit_tension: bool = True
+    fallback_to_direct: bool = True  # retry a failed GMRES solve with MUMPS
     quadrature_degree: int = 3
     petsc_options: Mapping[str, Any] = field(default_factory=dict)
 
@@ -299,6 +300,8 @@ class FluidSolver:
             raise ValueError(f"gravity has {len(properties.gravity)} components, gdim is {gdim}")
         self._residual = residual or fluid_residual
         self.linear_solver = BlockLinearSolver(comm, self.settings, prefix)
+        self._direct: BlockLinearSolver | None = None
+        self.fallbacks = 0
         self.msh = None
         self._compile()
 
@@ -413,8 +416,29 @@ class FluidSolver:
         self.system.assemble()
 
     def solve_linear(self) -> int:
-        """Solve the assembled system into ``u`` and ``p``; returns the iteration count."""
-        return self.system.solve()
+        """Solve the assembled system into ``u`` and ``p``; returns the iteration count.
+
+        If GMRES fails and ``fallback_to_direct`` is set, the step is solved again with MUMPS
+        (counted in ``fallbacks``); a failure of the direct solver raises ``SolverError``.
+        """
+        try:
+            return self.system.solve()
+        except SolverError:
+            if not self.settings.fallback_to_direct or self.settings.kind == "mumps":
+                raise
+        if self._direct is None:
+            from dataclasses import replace
+
+            self._direct = BlockLinearSolver(
+                self.comm, replace(self.settings, kind="mumps"), self.linear_solver.prefix + "lu_"
+            )
+        self.fallbacks += 1
+        self.system.linear_solver = self._direct
+        try:
+            self.system.setup_solver()
+            return self.system.solve()
+        finally:
+            self.system.linear_solver = self.linear_solver
 
     def solve(self, dt: float) -> int:
         """Assemble and solve one step; ``u``, ``p`` hold the result."""
@@ -425,3 +449,5 @@ class FluidSolver:
         if getattr(self, "system", None) is not None:
             self.system.destroy()
         self.linear_solver.destroy()
+        if self._direct is not None:
+            self._direct.destroy()

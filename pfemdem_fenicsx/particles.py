@@ -50,20 +50,25 @@ def fill_polygon(vertices: npt.ArrayLike, h: float) -> FluidParticles:
     return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=np.full(n, float(h)))
 
 
+#: x^{n+1} = x^n + dt u^{n+1} + c dt (u^{n+1} - u^n): the coefficient c of each scheme.
+ADVECTION_SCHEMES = {"euler": 0.0, "trapezoidal": -0.5, "eq22": 1.0, "eq22-half": 0.5}
+
+
 def advect(
-    x: np.ndarray, u_old: np.ndarray, u_new: np.ndarray, dt: float, scheme: str = "trapezoidal"
+    x: np.ndarray, u_old: np.ndarray, u_new: np.ndarray, dt: float, scheme: str = "eq22-half"
 ) -> np.ndarray:
     """New positions from the velocities at the start and end of the step.
 
-    ``"trapezoidal"`` (default): x + dt (u^n + u^{n+1}) / 2, i.e. x + u^{n+1} dt minus half of
-    the acceleration term (u^{n+1} - u^n) dt: second order, exact for a constant acceleration.
-    ``"eq22"``: eq (22) of the paper as printed, x + u^{n+1} dt + (u^{n+1} - u^n) dt.
-    ``"euler"``: x + u^{n+1} dt.
+    All schemes are x^n + dt u^{n+1} + c dt (u^{n+1} - u^n), the family of eq (22):
+    ``"eq22"`` (c = 1) is eq (22) as printed; ``"eq22-half"`` (c = 1/2) is its Taylor form
+    with the factor 1/2 on the acceleration term, a (u^{n+1} - u^n)/dt dt^2 / 2;
+    ``"trapezoidal"`` (c = -1/2) is x^n + dt (u^n + u^{n+1}) / 2, exact for a constant
+    acceleration; ``"euler"`` (c = 0) is x^n + dt u^{n+1}.
+    Measured on the dam break (docs/pfem.md), the area change over the run is linear in c:
+    -2.0% (trapezoidal), -1.0% (euler), +0.9% (eq22), and close to zero for c = 1/2.
     """
-    if scheme == "trapezoidal":
-        return x + 0.5 * dt * (u_old + u_new)
-    if scheme == "eq22":
-        return x + dt * u_new + dt * (u_new - u_old)
-    if scheme == "euler":
-        return x + dt * u_new
-    raise ValueError(f"unknown advection scheme {scheme!r}")
+    try:
+        c = ADVECTION_SCHEMES[scheme]
+    except KeyError:
+        raise ValueError(f"unknown advection scheme {scheme!r}") from None
+    return x + dt * u_new + c * dt * (u_new - u_old)

@@ -109,8 +109,8 @@ def adapt(
 ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, int, int]:
     """Insert nodes in elements too large for h, remove nodes that crowd together.
 
-    Returns the new cloud, its fields (inserted nodes get the linear interpolant of the
-    element's nodal values: exact for the P1 fields of the last solve), the index of each new
+    Returns the new cloud, its fields (inserted nodes get the linear interpolant along the
+    split edge: exact for the P1 fields of the last solve), the index of each new
     particle's source (-1 for inserted ones) and the numbers inserted and removed.
     Free-surface nodes are removed only when two of them nearly coincide, so the alpha shape
     keeps its outline.
@@ -118,17 +118,24 @@ def adapt(
     cells = tri.cells
     n = len(x)
     h_cell = h[cells].max(axis=1)
-    # insertion: at the centroid of every element whose circumradius exceeds insert_ratio * h,
-    # a margin below the alpha-shape limit alpha * h (eq 19), so that where the size field
-    # shrinks (a free surface coming near) the mesh is refined before the alpha shape would
-    # cut elements out and lose area.
+    # insertion: a node at the midpoint of the longest edge of every element whose
+    # circumradius exceeds insert_ratio * h, a margin below the alpha-shape limit alpha * h
+    # (eq 19): where the size field shrinks (a free surface coming near) the mesh is refined
+    # before the alpha shape would cut elements out and lose area. Splitting an edge rather
+    # than inserting a centroid keeps boundary nodes on the outline (a centroid next to a long
+    # boundary edge makes thin triangles that the alpha shape then removes), and a shared edge
+    # gets one node however many of its elements ask for it.
     big = alpha_shape.circumradii(x, cells) > s.insert_ratio * h_cell
-    new_x = x[cells[big]].mean(axis=1)
-    new_fields = {k: v[cells[big]].mean(axis=1) for k, v in fields.items()}
+    ell = alpha_shape.edge_lengths(x, cells)
+    longest = np.argmax(ell[big], axis=1)  # edge opposite to vertex k joins the other two
+    pairs = np.stack([cells[big][np.arange(big.sum()), (longest + 1) % 3],
+                      cells[big][np.arange(big.sum()), (longest + 2) % 3]], axis=1)  # fmt: skip
+    pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+    new_x = x[pairs].mean(axis=1)
+    new_fields = {k: v[pairs].mean(axis=1) for k, v in fields.items()}
     # removal: one end of every edge shorter than remove_ratio * h (surface_remove_ratio for an
     # edge between two free-surface nodes, which carry the outline); a node that is the kept
     # end of another short edge stays, so no short edge loses both ends.
-    ell = alpha_shape.edge_lengths(x, cells)
     e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
     e_len = np.concatenate([ell[:, 0], ell[:, 1], ell[:, 2]])
     e_h = 0.5 * (h[e[:, 0]] + h[e[:, 1]])
@@ -155,4 +162,4 @@ def adapt(
     out_x = np.concatenate([x[kept], new_x])
     out_fields = {k: np.concatenate([v[kept], new_fields[k]]) for k, v in fields.items()}
     source = np.concatenate([kept, np.full(len(new_x), -1)])
-    return out_x, out_fields, source, int(big.sum()), int(remove.sum())
+    return out_x, out_fields, source, len(new_x), int(remove.sum())

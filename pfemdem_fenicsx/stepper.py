@@ -84,6 +84,7 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         max_it=s.max_it,
         nitsche_beta=s.nitsche_beta,
         implicit_tension=s.implicit_tension,
+        fallback_to_direct=s.fallback_to_direct,
     )
     return FluidSolver(comm, props, settings)
 
@@ -227,18 +228,23 @@ def remesh_settings_for(case: Case) -> RemeshSettings:
 
 
 def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidParticles:
-    """Particles at the nodes of a gmsh mesh of the initial region, fine at its free edges."""
-    region = np.asarray(case.pfem.region, dtype=float)
-    ends = np.roll(region, -1, axis=0)
-    tol = np.full(len(region), s.wall_tol * s.h_min)
-    free = np.flatnonzero(colour_edges(region, ends, walls, tol) == Boundary.FREE_SURFACE)
-    x, _ = polygon_points_cells(region, s.h_min, refine_edges=free, h_max=s.h_max, growth=s.growth)
-    # the same size field as gmsh's: distance to points sampled along the free edges
-    samples = []
-    for i in free:
-        n_i = int(np.ceil(np.linalg.norm(ends[i] - region[i]) / s.h_min)) + 1
-        samples.append(region[i] + np.linspace(0, 1, n_i)[:, None] * (ends[i] - region[i]))
-    surface = np.concatenate(samples) if samples else np.empty((0, 2))
+    """Particles at the nodes of gmsh meshes of the initial regions, fine at their free edges
+    (the edges not lying on a wall), coarsening inwards as the size field does."""
+    xs, surface = [], []
+    for region in [case.pfem.region, *case.pfem.more_regions]:
+        region = np.asarray(region, dtype=float)
+        ends = np.roll(region, -1, axis=0)
+        tol = np.full(len(region), s.wall_tol * s.h_min)
+        free = np.flatnonzero(colour_edges(region, ends, walls, tol) == Boundary.FREE_SURFACE)
+        x, _ = polygon_points_cells(
+            region, s.h_min, refine_edges=free, h_max=s.h_max, growth=s.growth
+        )
+        xs.append(x)
+        for i in free:  # the same size field as gmsh's: distance to the free edges
+            n_i = int(np.ceil(np.linalg.norm(ends[i] - region[i]) / s.h_min)) + 1
+            surface.append(region[i] + np.linspace(0, 1, n_i)[:, None] * (ends[i] - region[i]))
+    x = np.concatenate(xs)
+    surface = np.concatenate(surface) if surface else np.empty((0, 2))
     n = len(x)
     return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=size_field(x, surface, s))
 
@@ -362,6 +368,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                         "area_change": area / area0 - 1,
                         **parts_of_loss,
                         "iterations": its,
+                        "fallbacks": solver.fallbacks,
                     }
                     metrics_csv.write(row)
                     write_state(case, out, pvd, msh, solver, ft, t, step, comm)
@@ -446,6 +453,7 @@ def advance(
     u_new[free] = parts.u[free] + dt * g
     p_new[free] = 0.0
     x_new = advect(parts.x, parts.u, u_new, dt, scheme)
+    x_new[free] = advect(parts.x[free], parts.u[free], u_new[free], dt, "trapezoidal")  # exact
     area_moved = alpha_shape.signed_areas(x_new, tri.cells).sum()
     walls.move_to(t + dt)
     x_new, hit, seg = project_crossings(walls, parts.x, x_new)
@@ -468,6 +476,7 @@ def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -
         xs = parts.x[tri.used]
         local = dict(
             front_x=float(xs[:, 0].max()),
+            n_regions=n_regions(tri.cells, parts.n),
             min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
             n_free=len(tri.free),
             inserted=sm.inserted,
@@ -490,6 +499,20 @@ def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -
         row["T"] = t * np.sqrt(2 * gmag / a)
         row["Z"] = (local["front_x"] - case.metrics.front_origin) / a
     return row
+
+
+def n_regions(cells: np.ndarray, n: int) -> int:
+    """Number of connected pieces of fluid (elements sharing a node are connected)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(cells) == 0:
+        return 0
+    i = np.repeat(cells[:, 0], 2)
+    j = cells[:, 1:].ravel()
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return len(np.unique(labels[np.unique(cells)]))
 
 
 def write_state(case, out, pvd, msh, solver, ft, t, step, comm) -> None:

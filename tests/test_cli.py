@@ -80,6 +80,8 @@ def test_failed_run_says_why_and_keeps_outputs(tmp_path):
         "--set",
         "solver.rtol=1e-14",
         "--set",
+        "solver.fallback_to_direct=false",
+        "--set",
         "mesh.h=0.1",
     )
     assert r.returncode == 1
@@ -94,3 +96,12 @@ def test_out_must_be_a_directory(tmp_path):
     f.write_text("x")
     r = pfemdem("run", TANK, "--out", f, "--set", "mesh.h=0.1")
     assert r.returncode == 1 and "not a directory" in r.stderr
+
+
+def test_gmres_failure_falls_back_to_mumps(tmp_path):
+    out = tmp_path / "fallback"
+    args = ["solver.max_it=1", "solver.rtol=1e-14", "mesh.h=0.1", "time.end=0.02"]
+    r = pfemdem("run", TANK, "--out", out, *[a for s in args for a in ("--set", s)])
+    assert r.returncode == 0, r.stderr
+    m = read_csv(out / "metrics.csv")
+    assert (m["kinetic_energy"] < 1e-12).all()  # the direct solves are right

@@ -1,6 +1,7 @@
 """PFEM runs end to end: water at rest stays at rest; the dam break moves, stays in its tank
 and accounts for every bit of area it gains or loses."""
 
+import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from mpi4py import MPI
@@ -62,3 +63,73 @@ def test_dam_break_short(tmp_path):
     for f in sorted(out.glob("fluid_*.vtu")):
         p = pv.read(f).points
         assert p[:, 0].min() >= -1e-12 and p[:, 0].max() <= L + 1e-12 and p[:, 1].min() >= -1e-12
+
+
+def vtu_frames(out):
+    pv = pytest.importorskip("pyvista")
+    frames = []
+    for f in sorted(out.glob("fluid_*.vtu")):
+        g = pv.read(f)
+        tri = g.cells_dict[5]
+        lines = g.cells_dict.get(3, np.empty((0, 2), dtype=int))
+        tags = g.cell_data["boundary"][g.celltypes == 3]
+        frames.append((g.points[:, :2], tri, lines, tags))
+    pvd = ET.parse(out / "fluid.pvd").getroot()
+    times = [float(d.get("timestep")) for d in pvd.iter("DataSet")]  # fmt: skip
+    return times, frames
+
+
+def check_valid_mesh(points, tri, lines, tags):
+    """No zero-area element; every boundary edge appears once, coloured."""
+    from pfemdem_fenicsx import alpha_shape
+
+    area = np.abs(alpha_shape.signed_areas(points, tri))
+    assert area.min() > 0
+
+    # boundary edges of the triangles, by coordinates (the VTU repeats nodes across ranks)
+    def key(edge_list):
+        return {tuple(sorted(map(tuple, np.round(points[k], 12)))) for k in edge_list}
+
+    edges, _ = alpha_shape.boundary_edges(tri)
+    assert len(lines) == len(edges) and key(lines) == key(edges)
+    assert set(np.unique(tags)) <= {1, 2, 3}
+
+
+def test_drop_merges_with_pool(tmp_path):
+    case, m, out = run(tmp_path, "drop_into_pool", "time.end=0.08", "output.png=false")
+    assert m["n_regions"][0] == 2 and m["n_regions"][-1] == 1
+    for frame in vtu_frames(out)[1]:
+        check_valid_mesh(*frame)
+
+
+def test_gate_lifted_releases_the_column(tmp_path):
+    case, m, out = run(tmp_path, "gate_release", "time.end=0.05")
+    a, speed = 0.05715, 0.68
+    tol = case.pfem.wall_tol * case.pfem.h_max
+    assert m["front_x"][-1] > a + 0.02  # water went out under the gate
+    times, frames = vtu_frames(out)
+    for t, (points, tri, lines, tags) in zip(times, frames):
+        check_valid_mesh(points, tri, lines, tags)
+        gate = lines[tags == 2]  # MOVING_WALL edges lie on the gate where it is at time t
+        assert len(gate) > 0
+        assert np.abs(points[gate][..., 0] - a).max() <= tol
+        assert points[gate][..., 1].min() >= speed * t - tol
+        # no node on the far side of the gate above its bottom edge (the gate is a wall there)
+        right = points[:, 0] > a + tol
+        assert (points[right, 1] <= speed * t + case.pfem.h_min).all()
+
+
+@pytest.mark.slow
+def test_dam_break_front_converges(tmp_path):
+    """Halving h_min moves the front Z(T) by less than 2% (T in [1, 3.3])."""
+    runs = []
+    for h_min, h_max in ((0.0015, 0.004), (0.00075, 0.002)):
+        _, m, _ = run(tmp_path / f"h{h_min}", "dam_break_water", f"pfem.h_min={h_min}",
+                      f"pfem.h_max={h_max}", "time.end=0.18", "output.png=false",
+                      "output.vtk=false", "output.every=10")  # fmt: skip
+        runs.append(m)
+        assert np.abs(m["area_change"]).max() < 0.01  # area within 1% until the far wall
+    T = np.linspace(1.0, 3.3, 24)
+    z0 = np.interp(T, runs[0]["T"], runs[0]["Z"])
+    z1 = np.interp(T, runs[1]["T"], runs[1]["Z"])
+    assert (np.abs(z0 - z1) / z1).max() < 0.02
