@@ -96,7 +96,7 @@ def check_valid_mesh(points, tri, lines, tags):
 
 
 def test_drop_merges_with_pool(tmp_path):
-    case, m, out = run(tmp_path, "drop_into_pool", "time.end=0.08", "output.png=false")
+    _, m, out = run(tmp_path, "drop_into_pool", "time.end=0.08", "output.png=false")
     assert m["n_regions"][0] == 2 and m["n_regions"][-1] == 1
     for frame in vtu_frames(out)[1]:
         check_valid_mesh(*frame)
