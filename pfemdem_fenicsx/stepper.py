@@ -337,8 +337,9 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     edges, colours = local[tri.edges], tri.colours
                 else:
                     pts = cells = edges = colours = used = None
+            with timer("mesh"):
                 msh, ft = create_mesh_with_facet_tags(comm, pts, cells, edges, colours)
-            with timer("assembly"):
+            with timer("setup"):
                 solver.set_mesh(msh, ft)
                 vmap, qmap = ParticleMap(solver.V, used), ParticleMap(solver.Q, used)
                 vmap.to_function(parts.u if root else None, solver.fields["u_n"])
@@ -382,7 +383,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 solver.assemble(dt)
             with timer("solve"):
                 its = solver.solve_linear()
-            with timer("remesh"):
+            with timer("advection"):
                 u_new = np.zeros_like(parts.u) if root else None
                 p_new = np.zeros_like(parts.p) if root else None
                 vmap.from_function(solver.u, u_new)

@@ -8,8 +8,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
-#: The stages every run reports, in this order (others may be added by name).
-STAGES = ("remesh", "assembly", "solve", "dem", "coupling", "output")
+#: The stages every run reports, in this order (others may be added by name): remesh
+#: (triangulation, alpha shape, colouring, adaptation; numpy), mesh (dolfinx create_mesh and
+#: facet tags), setup (spaces, forms from the compiled ones, matrix, particle maps), assembly,
+#: solve, advection (gather, advect, wall projection), dem, coupling, output.
+STAGES = ("remesh", "mesh", "setup", "assembly", "solve", "advection", "dem", "coupling", "output")
 
 
 @dataclass

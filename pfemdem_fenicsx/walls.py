@@ -101,6 +101,14 @@ class WallSet:
         """Pairs (point index, segment index) with the point possibly within ``radius``."""
         if self._tree is None or len(points) == 0:
             return np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64)
+        if self.n_segments <= 16:  # a few segments: one vectorised distance test is cheapest
+            _, d = closest_on_segments(
+                np.repeat(points, self.n_segments, axis=0),
+                np.tile(self.a, (len(points), 1)),
+                np.tile(self.b, (len(points), 1)),
+            )
+            hit = np.flatnonzero(d <= radius)
+            return hit // self.n_segments, hit % self.n_segments
         reach = radius + self._spacing
         pt_tree = cKDTree(points)
         pairs = pt_tree.query_ball_tree(self._tree, r=reach)

@@ -10,7 +10,7 @@ from pfemdem_fenicsx import metrics
 from pfemdem_fenicsx.io import CSVWriter, PVDWriter, read_csv
 from pfemdem_fenicsx.mesh import rectangle_mesh
 from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.timing import StageTimer
+from pfemdem_fenicsx.timing import STAGES, StageTimer
 
 
 def linear_fields(comm):
@@ -84,5 +84,5 @@ def test_stage_timer(tmp_path):
     assert timer.calls["solve"] == 2 and timer.totals["remesh"] == 0.25
     timer.write_csv(tmp_path / "t.csv")
     t = read_csv(tmp_path / "t.csv")
-    assert list(t["stage"][:6]) == ["remesh", "assembly", "solve", "dem", "coupling", "output"]
+    assert list(t["stage"][:9]) == list(STAGES)
     assert "share" in timer.table()

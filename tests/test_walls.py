@@ -72,3 +72,25 @@ def test_moving_wall_translates():
     ws.move_to(3.0)  # stopped at t = 1
     assert ws.b[0] == pytest.approx([1.0, 0.5])
     assert ws.seg_velocity[0] == pytest.approx([0.0, 0.0])
+
+
+def test_nearest_with_the_search_tree_many_segments():
+    """Above 16 segments the k-d tree prefilter is used: same answer as brute force."""
+    th = np.linspace(0, np.pi, 101)
+    ws = WallSet([Wall("bowl", np.column_stack([np.cos(th), -np.sin(th)])[::-1])])
+    assert ws.n_segments == 100
+    rng = np.random.default_rng(3)
+    p = rng.uniform([-1.2, -1.2], [1.2, 0.2], size=(3000, 2))
+    d, _, _ = ws.nearest(p, radius=0.1)
+    brute = np.min(
+        [
+            closest_on_segments(
+                p, np.repeat(ws.a[[k]], len(p), 0), np.repeat(ws.b[[k]], len(p), 0)
+            )[1]
+            for k in range(ws.n_segments)
+        ],
+        axis=0,
+    )
+    near = brute <= 0.1
+    assert np.array_equal(np.isfinite(d), near)
+    assert np.allclose(d[near], brute[near], rtol=0, atol=1e-14)

@@ -1,0 +1,91 @@
+"""Per-stage cost of a PFEM water step at several resolutions, and how each stage grows.
+
+The Martin & Moyce column (cases/dam_break_water.toml) with a uniform size h (no grading), so
+that the particle count is set by h: about 5k, 20k and 100k particles by default. Each size
+runs a few steps (the first, with the JIT and set-up, is left out of the per-step figures).
+Prints a table of milliseconds per step and stage, the exponent b of each stage's cost ~ N^b
+between the smallest and largest size, and writes benchmarks/results/pfem_step.csv.
+
+    .venv/bin/python benchmarks/pfem_step.py [--particles 5000 20000 100000] [--steps 8]
+    .venv/bin/mpiexec -n 2 .venv/bin/python benchmarks/pfem_step.py --particles 100000
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import tempfile
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.io import read_csv
+from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.timing import STAGES
+
+ROOT = Path(__file__).resolve().parents[1]
+COLUMN_AREA = 2 * 0.05715**2
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--particles", type=int, nargs="+", default=[5000, 20000, 100000])
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--solver", default="gmres-fieldsplit")
+    ap.add_argument(
+        "--set",
+        dest="extra",
+        action="append",
+        default=[],
+        help="more case overrides, e.g. --set solver.rtol=1e-6",
+    )
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "pfem_step.csv"))
+    args = ap.parse_args()
+    comm = MPI.COMM_WORLD
+    rows = []
+    for n in args.particles:
+        h = float(np.sqrt(2 * COLUMN_AREA / (np.sqrt(3) * n)))  # triangular lattice density
+        res = {}
+        for steps in (1, 1 + args.steps):  # the difference removes the one-off first step
+            dt = 0.5 * h / 1.0  # fixed step of the order of the CFL step at 1 m/s
+            over = [f"pfem.h_min={h}", f"pfem.h_max={h}", f"pfem.dt_max={dt}",
+                    f"pfem.dt_min={dt}", f"time.end={steps * dt}", f"solver.kind={args.solver}",
+                    "output.vtk=false", "output.png=false", f"output.every={10**6}",
+                    "output.progress_every=0", *args.extra]  # fmt: skip
+            case = load_case(ROOT / "cases" / "dam_break_water.toml", over)
+            with tempfile.TemporaryDirectory() as d:
+                d = comm.bcast(d, root=0)
+                run_case(case, Path(d) / "run", comm)
+                if comm.rank == 0:
+                    t = read_csv(Path(d) / "run" / "timings.csv")
+                    m = read_csv(Path(d) / "run" / "metrics.csv")
+                    res[steps] = (dict(zip(t["stage"], t["total_s"])), int(m["n_nodes"][0]))
+        if comm.rank == 0:
+            (t1, nodes), (tn, _) = res[1], res[1 + args.steps]
+            per = {s: 1e3 * (tn.get(s, 0.0) - t1.get(s, 0.0)) / args.steps for s in STAGES}
+            per["total"] = sum(per.values()) - per["output"]
+            rows.append({"ranks": comm.size, "solver": args.solver, "h": h, "nodes": nodes, **per})
+    if comm.rank != 0:
+        return
+    cols = [s for s in STAGES if s not in ("dem", "coupling", "output")] + ["total"]
+    print(f"{'nodes':>8} {'ranks':>5} " + " ".join(f"{c:>10}" for c in cols) + "   [ms per step]")
+    for r in rows:
+        print(f"{r['nodes']:>8} {r['ranks']:>5} " + " ".join(f"{r[c]:>10.1f}" for c in cols))
+    if len(rows) > 1:
+        lo, hi = rows[0], rows[-1]
+        ratio = np.log(hi["nodes"] / lo["nodes"])
+        exps = {c: np.log(max(hi[c], 1e-9) / max(lo[c], 1e-9)) / ratio for c in cols}
+        print(f"{'N^b, b =':>14} " + " ".join(f"{exps[c]:>10.2f}" for c in cols))
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    with open(args.out, "w", newline="") as fh:
+        w = csv.DictWriter(fh, list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
