@@ -157,6 +157,9 @@ class PFEMSection:
     insert_ratio: float = spec(0.75, positive, "insert a node when circumradius > ratio * h")
     remove_ratio: float = spec(0.5, in_range(0.0, 1.0), "remove a node when an edge < ratio * h")
     wall_tol: float = spec(0.01, positive, "on a wall: within wall_tol * h (section 4.3)")
+    adapt_now: bool = spec(
+        False, doc="adapt before the solve and triangulate twice (exact area split)"
+    )
 
     def problems(self) -> list[str]:
         out = []

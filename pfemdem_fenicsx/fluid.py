@@ -329,7 +329,8 @@ class FluidSolver:
             "gamma": ufl.Constant(domain),
         }
         c = {**self._ufl_coeffs, **self._ufl_consts}
-        md = {"quadrature_degree": self.settings.quadrature_degree}
+        qd = self.settings.quadrature_degree
+        md = {"quadrature_degree": qd} if qd > 0 else {}  # <= 0: UFL's estimate per term
         dx = ufl.Measure("dx", domain=domain, metadata=md)
         ds = ufl.Measure("ds", domain=domain, metadata=md)
         F = self._residual(

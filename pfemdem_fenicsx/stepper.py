@@ -280,24 +280,40 @@ def remesh_particles(
     walls: WallSet,
     s: RemeshSettings,
     budget: AreaBudget | None = None,
-    adapt_mesh: bool = True,
+    adapt_now: bool = False,
 ) -> tuple[FluidParticles, StepMesh]:
-    """Triangulate, alpha-shape, colour, adapt (Figure 4 points 1-4); rank 0 only."""
+    """Triangulate, alpha-shape, colour and (with ``adapt_now``) adapt: Figure 4 points 1-4.
+
+    Rank 0 only. The size field for the next adaptation is set from this step's free surface.
+    With ``adapt_now`` the cloud is adapted here and triangulated a second time, which keeps
+    the area budget's alpha-shape and adaptation terms apart; otherwise ``adapt_particles``
+    adapts the advected cloud at the end of the step and one triangulation per step serves
+    (the alpha term then includes the re-triangulation of the adapted cloud).
+    """
     budget = budget or AreaBudget()
     tri = triangulate(parts.x, parts.h, walls, s)
     area = alpha_shape.signed_areas(parts.x, tri.cells).sum()
     if budget.last_area is not None:
         budget.add(alpha=area - budget.last_area)
+    parts.h = size_field(parts.x, parts.x[tri.free_surface_nodes], s)
     inserted = removed = 0
-    if adapt_mesh:
-        # the size field from this step's free surface, then insertion and removal
-        parts.h = size_field(parts.x, parts.x[tri.free_surface_nodes], s)
-        x, f, _, inserted, removed = adapt(parts.x, parts.fields(), tri, parts.h, s)
+    if adapt_now:
+        parts, inserted, removed = adapt_particles(parts, tri, s)
         if inserted or removed:
-            parts = FluidParticles.from_fields(x, f)
             tri = triangulate(parts.x, parts.h, walls, s)
             budget.add(adaptation=alpha_shape.signed_areas(parts.x, tri.cells).sum() - area)
     return parts, StepMesh(tri, inserted, removed)
+
+
+def adapt_particles(
+    parts: FluidParticles, tri: Triangulation, s: RemeshSettings
+) -> tuple[FluidParticles, int, int]:
+    """Insert and remove particles against the size field (section 4.4), using the elements
+    of ``tri`` on the cloud's current positions."""
+    x, f, _, inserted, removed = adapt(parts.x, parts.fields(), tri, parts.h, s)
+    if inserted or removed:
+        parts = FluidParticles.from_fields(x, f)
+    return parts, inserted, removed
 
 
 def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
@@ -320,6 +336,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     t_end = case.time.end
     area0 = None
     budget = AreaBudget()
+    pending = None
     last_report = time.perf_counter()
     _say(comm, f"[{case.case.name}] PFEM: {parts.n if root else 0} particles, {comm.size} rank(s)")
 
@@ -328,7 +345,9 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             walls.move_to(t)
             with timer("remesh"):
                 if root:
-                    parts, sm = remesh_particles(parts, walls, s, budget)
+                    parts, sm = remesh_particles(parts, walls, s, budget, pf.adapt_now)
+                    if pending is not None:  # the counts of the end-of-step adaptation
+                        sm.inserted, sm.removed = pending
                     tri = sm.tri
                     used = tri.used
                     local = np.full(parts.n, -1, dtype=np.int64)
@@ -390,6 +409,10 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 qmap.from_function(solver.p, p_new)
                 if root:
                     parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection, budget)
+            if root and not pf.adapt_now:
+                with timer("remesh"):
+                    parts, *counts = adapt_particles(parts, tri, s)
+                    pending = tuple(counts)
             t += dt
             step += 1
             now = time.perf_counter()

@@ -45,3 +45,32 @@ def test_alpha_filter_recovers_a_non_convex_shape():
     # the alpha shape (R = 0.071 < 1.2 h) rightly keeps: 1 - 0.25 + 0.005
     assert area == pytest.approx(0.755, rel=1e-12)
     assert alpha_shape.signed_areas(x, cells).sum() > area + 0.05  # the hull is bigger
+
+
+def test_delaunay_covers_the_hull():
+    """Every point is a vertex, the triangles tile the convex hull exactly (a triangulation
+    that misses hull triangles, as gmsh.algorithm.triangulate does, would lose fluid along
+    straight walls), and the Delaunay empty-circle property holds."""
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(4)
+    x = np.vstack([rng.random((3000, 2)), grid(10, 10, 0.1)])  # with collinear hull points
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    area = alpha_shape.signed_areas(x, cells)
+    assert area.sum() == pytest.approx(ConvexHull(x).volume, rel=1e-12)
+    assert len(np.unique(cells)) == len(x)
+    # Delaunay: no point inside the circumcircle of a non-flat triangle (checked on a sample)
+    keep = area > 1e-12
+    c = cells[keep][:200]
+    a, b, d = x[c[:, 0]], x[c[:, 1]], x[c[:, 2]]
+    ax, ay, bx, by, dx, dy = a[:, 0], a[:, 1], b[:, 0], b[:, 1], d[:, 0], d[:, 1]
+    den = 2 * (ax * (by - dy) + bx * (dy - ay) + dx * (ay - by))
+    ux = (
+        (ax**2 + ay**2) * (by - dy) + (bx**2 + by**2) * (dy - ay) + (dx**2 + dy**2) * (ay - by)
+    ) / den
+    uy = (
+        (ax**2 + ay**2) * (dx - bx) + (bx**2 + by**2) * (ax - dx) + (dx**2 + dy**2) * (bx - ax)
+    ) / den
+    r2 = (ax - ux) ** 2 + (ay - uy) ** 2
+    dist2 = (x[None, :, 0] - ux[:, None]) ** 2 + (x[None, :, 1] - uy[:, None]) ** 2
+    assert (dist2 >= r2[:, None] * (1 - 1e-9)).all()
