@@ -139,25 +139,29 @@ def adapt(
     e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
     e_len = np.concatenate([ell[:, 0], ell[:, 1], ell[:, 2]])
     e_h = 0.5 * (h[e[:, 0]] + h[e[:, 1]])
+    # Boundary nodes carry the outline and nodes next to the free surface keep the fine
+    # elements there (removing one enlarges triangles that the alpha shape would then cut):
+    # both are "protected" and go only when an edge is nearly degenerate (shorter than
+    # surface_remove_ratio * h, such as two particles put on a wall at almost the same point),
+    # the case where keeping them makes slivers.
     surface = np.zeros(n, dtype=bool)
     surface[tri.free_surface_nodes] = True
-    # nodes next to the free surface stay too: removing one enlarges the triangles there,
-    # which the alpha shape (with its fine h) would then cut out, losing area
-    near = np.zeros(n, dtype=bool)
-    near[cells[surface[cells].any(axis=1)].ravel()] = True
-    near[tri.edges.ravel()] = True  # and wall nodes: they carry the wall outline
+    boundary = np.zeros(n, dtype=bool)
+    boundary[tri.edges.ravel()] = True
+    protected = boundary.copy()
+    protected[cells[surface[cells].any(axis=1)].ravel()] = True
     lo, hi = np.sort(e, axis=1).T
-    both = surface[lo] & surface[hi]
-    short = e_len < np.where(both, s.surface_remove_ratio, s.remove_ratio) * e_h
-    lo, hi = lo[short], hi[short]
-    # prefer removing a node that is not on the free surface
-    swap = surface[hi] & ~surface[lo]
+    tiny = e_len < s.surface_remove_ratio * e_h
+    short = (e_len < s.remove_ratio * e_h) & ~(protected[lo] & protected[hi]) | tiny
+    lo, hi, tiny = lo[short], hi[short], tiny[short]
+    # remove the unprotected end if there is one (else the higher-numbered one, tiny edges only)
+    swap = protected[hi] & ~protected[lo]
     cand = np.where(swap, lo, hi)
     keeper = np.where(swap, hi, lo)
+    ok = ~protected[cand] | tiny
     remove = np.zeros(n, dtype=bool)
-    remove[cand] = True
-    remove[keeper] = False
-    remove &= ~near | (surface & np.isin(np.arange(n), cand[both[short]]))
+    remove[cand[ok]] = True
+    remove[keeper] = False  # no short edge loses both ends in one pass
     kept = np.flatnonzero(~remove)
     out_x = np.concatenate([x[kept], new_x])
     out_fields = {k: np.concatenate([v[kept], new_fields[k]]) for k, v in fields.items()}
