@@ -82,7 +82,7 @@ def size_field(x: np.ndarray, surface: np.ndarray, s: RemeshSettings) -> np.ndar
     """h(x) = min(h_max, h_min + growth * distance to the nearest free-surface point)."""
     if len(surface) == 0:
         return np.full(len(x), s.h_max)
-    d, _ = cKDTree(surface).query(x)
+    d, _ = cKDTree(surface).query(x, workers=-1)
     return np.minimum(s.h_max, s.h_min + s.growth * d)
 
 
