@@ -94,6 +94,39 @@ def _say(comm: MPI.Comm, msg: str) -> None:
         print(msg, flush=True)
 
 
+class Progress:
+    """A progress line (rank 0) at most every ``every`` seconds of wall time: step, time,
+    time step, iterations, cost per step and the time left."""
+
+    def __init__(self, comm: MPI.Comm, every: float, t_end: float):
+        self.comm, self.every, self.t_end = comm, every, t_end
+        self.start = self.last = time.perf_counter()
+
+    def __call__(self, step: int, t: float, dt: float, its: int) -> None:
+        now = time.perf_counter()
+        if not self.every or now - self.last < self.every or step == 0:
+            return
+        self.last = now
+        el = now - self.start
+        eta = el / t * (self.t_end - t) if t > 0 else float("nan")
+        _say(
+            self.comm,
+            f"  step {step}  t = {t:.4g} / {self.t_end:g} s  dt = {dt:.3g}  its = {its}"
+            f"  {1e3 * el / step:.0f} ms/step  ETA {eta:.0f} s",
+        )
+
+
+def finish(
+    case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, step: int, t: float, wall0: float
+) -> RunSummary:
+    """Report the run's cost (table on rank 0) and summarise it."""
+    wall = time.perf_counter() - wall0
+    _say(
+        comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
+    )
+    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+
+
 def prepare_output(case: Case, out: str | Path, comm: MPI.Comm) -> Path:
     """Create the output directory (rank 0) and write the case as run; every rank agrees."""
     out = Path(out)
@@ -166,7 +199,7 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     )
 
     t, step, its = 0.0, 0, 0
-    last_report = time.perf_counter()
+    progress = Progress(comm, case.output.progress_every, t_end)
     try:
         output(0, t, 0)
         while step < n_steps:
@@ -180,16 +213,7 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             step += 1
             if step % case.output.every == 0 or step == n_steps:
                 output(step, t, its)
-            now = time.perf_counter()
-            if case.output.progress_every and now - last_report >= case.output.progress_every:
-                last_report = now
-                el = now - wall0
-                eta = el / step * (n_steps - step)
-                _say(
-                    comm,
-                    f"  step {step}/{n_steps}  t = {t:.4g} s  its = {its}  "
-                    f"{1e3 * el / step:.1f} ms/step  ETA {eta:.0f} s",
-                )
+            progress(step, t, step_dt, its)
     except SolverError as e:
         raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
     finally:
@@ -197,11 +221,7 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         if comm.rank == 0:
             timer.write_csv(out / "timings.csv")
         solver.destroy()
-    wall = time.perf_counter() - wall0
-    _say(
-        comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
-    )
-    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+    return finish(case, out, comm, timer, step, t, wall0)
 
 
 # -- PFEM ---------------------------------------------------------------------------------------
@@ -337,7 +357,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     area0 = None
     budget = AreaBudget()
     pending = None
-    last_report = time.perf_counter()
+    progress = Progress(comm, case.output.progress_every, t_end)
     _say(comm, f"[{case.case.name}] PFEM: {parts.n if root else 0} particles, {comm.size} rank(s)")
 
     try:
@@ -415,15 +435,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     pending = tuple(counts)
             t += dt
             step += 1
-            now = time.perf_counter()
-            if case.output.progress_every and now - last_report >= case.output.progress_every:
-                last_report = now
-                el = now - wall0
-                _say(
-                    comm,
-                    f"  step {step}  t = {t:.4g} / {t_end:g} s  dt = {dt:.3g}  its = {its}"
-                    f"  {1e3 * el / step:.0f} ms/step  ETA {el / t * (t_end - t):.0f} s",
-                )
+            progress(step, t, dt, its)
     except SolverError as e:
         raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
     finally:
@@ -433,11 +445,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         solver.destroy()
     if root and case.metrics.front_length > 0 and case.output.png:
         front_plot(case, out)
-    wall = time.perf_counter() - wall0
-    _say(
-        comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table()
-    )
-    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+    return finish(case, out, comm, timer, step, t, wall0)
 
 
 def front_plot(case: Case, out: Path) -> None:
