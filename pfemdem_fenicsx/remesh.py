@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from . import alpha_shape
 from .tags import Boundary
-from .walls import WallSet
+from .walls import WallSet, crosses_walls, in_solid
 
 
 @dataclass(frozen=True)
@@ -86,11 +86,36 @@ def size_field(x: np.ndarray, surface: np.ndarray, s: RemeshSettings) -> np.ndar
     return np.minimum(s.h_max, s.h_min + s.growth * d)
 
 
+def through_walls(x: np.ndarray, cells: np.ndarray, h: np.ndarray, walls: WallSet) -> np.ndarray:
+    """Elements that reach into a solid: an edge through a wall, or the centroid or an edge
+    midpoint on a wall's solid side. Walls are geometry only, so the Delaunay triangulation
+    connects particles across a thin wall or around a wedge tip; these elements must go."""
+    bad = np.zeros(len(cells), dtype=bool)
+    if walls.n_segments == 0 or len(cells) == 0:
+        return bad
+    reach = float(alpha_shape.edge_lengths(x, cells).max())
+    d, _, _ = walls.nearest(x, reach)
+    near = np.flatnonzero(np.isfinite(d[cells]).any(axis=1))  # only elements by a wall
+    if len(near) == 0:
+        return bad
+    p = x[cells[near]]  # (m, 3, 2)
+    m = len(near)
+    mids = 0.5 * (p[:, [1, 2, 0]] + p[:, [2, 0, 1]])
+    solid = in_solid(walls, np.concatenate([p.mean(axis=1), mids.reshape(-1, 2)]), reach)
+    hit = solid[:m] | solid[m:].reshape(m, 3).any(axis=1)
+    hit |= (
+        crosses_walls(walls, p.reshape(-1, 2), p[:, [1, 2, 0]].reshape(-1, 2)).reshape(m, 3).any(1)
+    )
+    bad[near] = hit
+    return bad
+
+
 def triangulate(x: np.ndarray, h: np.ndarray, walls: WallSet, s: RemeshSettings) -> Triangulation:
     """Delaunay + alpha shape + colouring of the cloud x with per-particle sizes h."""
     cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
     keep = alpha_shape.alpha_filter(x, cells, h, s.alpha)
     cells = cells[keep]
+    cells = cells[~through_walls(x, cells, h, walls)]
     edges, _ = alpha_shape.boundary_edges(cells)
     tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
     colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
@@ -106,6 +131,7 @@ def adapt(
     tri: Triangulation,
     h: np.ndarray,
     s: RemeshSettings,
+    walls: WallSet | None = None,
 ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, int, int]:
     """Insert nodes in elements too large for h, remove nodes that crowd together.
 
@@ -131,6 +157,11 @@ def adapt(
     pairs = np.stack([cells[big][np.arange(big.sum()), (longest + 1) % 3],
                       cells[big][np.arange(big.sum()), (longest + 2) % 3]], axis=1)  # fmt: skip
     pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+    if walls is not None and len(pairs):
+        # an element advected around a wedge tip may span it: no node inside a solid
+        mid = x[pairs].mean(axis=1)
+        reach = float(np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1).max())
+        pairs = pairs[~in_solid(walls, mid, reach)]
     new_x = x[pairs].mean(axis=1)
     new_fields = {k: v[pairs].mean(axis=1) for k, v in fields.items()}
     # removal: one end of every edge shorter than remove_ratio * h (surface_remove_ratio for an

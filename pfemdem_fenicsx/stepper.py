@@ -318,7 +318,7 @@ def remesh_particles(
     parts.h = size_field(parts.x, parts.x[tri.free_surface_nodes], s)
     inserted = removed = 0
     if adapt_now:
-        parts, inserted, removed = adapt_particles(parts, tri, s)
+        parts, inserted, removed = adapt_particles(parts, tri, s, walls)
         if inserted or removed:
             tri = triangulate(parts.x, parts.h, walls, s)
             budget.add(adaptation=alpha_shape.signed_areas(parts.x, tri.cells).sum() - area)
@@ -326,11 +326,11 @@ def remesh_particles(
 
 
 def adapt_particles(
-    parts: FluidParticles, tri: Triangulation, s: RemeshSettings
+    parts: FluidParticles, tri: Triangulation, s: RemeshSettings, walls: WallSet
 ) -> tuple[FluidParticles, int, int]:
     """Insert and remove particles against the size field (section 4.4), using the elements
     of ``tri`` on the cloud's current positions."""
-    x, f, _, inserted, removed = adapt(parts.x, parts.fields(), tri, parts.h, s)
+    x, f, _, inserted, removed = adapt(parts.x, parts.fields(), tri, parts.h, s, walls)
     if inserted or removed:
         parts = FluidParticles.from_fields(x, f)
     return parts, inserted, removed
@@ -431,7 +431,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection, budget)
             if root and not pf.adapt_now:
                 with timer("remesh"):
-                    parts, *counts = adapt_particles(parts, tri, s)
+                    parts, *counts = adapt_particles(parts, tri, s, walls)
                     pending = tuple(counts)
             t += dt
             step += 1

@@ -172,7 +172,9 @@ def segment_crossings(
         t = (q[:, 0] * s_[:, 1] - q[:, 1] * s_[:, 0]) / denom  # along the path
         u = (q[:, 0] * r[:, 1] - q[:, 1] * r[:, 0]) / denom  # along the segment
     solid_side = (s_[:, 0] * (p1 - a)[:, 1] - s_[:, 1] * (p1 - a)[:, 0]) < 0
-    crosses = (denom != 0) & (t >= 0) & (t <= 1) & (u >= 0) & (u <= 1) & solid_side
+    eps = 1e-9  # a path through a wall vertex (a wedge tip) must not slip between segments
+    crosses = (denom != 0) & (t >= -eps) & (t <= 1 + eps) & (u >= -eps) & (u <= 1 + eps)
+    crosses &= solid_side
     return crosses, np.where(crosses, t, np.inf)
 
 
@@ -202,4 +204,59 @@ def project_crossings(
     first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
     hit, seg = pi[first], si[first]
     x1[hit], _ = closest_on_segments(x1[hit], walls.a[seg], walls.b[seg])
+    # a projection at a concave corner can land behind the other wall: put it on that one
+    still = np.flatnonzero(in_solid(walls, x1[hit], float(step.max()) + 1e-12))
+    if len(still):
+        _, s2, c2 = walls.nearest(x1[hit[still]], float(step.max()) + 1e-12)
+        x1[hit[still]], seg[still] = c2, s2
     return x1, hit, seg
+
+
+def in_solid(walls: WallSet, points: np.ndarray, radius: float) -> np.ndarray:
+    """Points within ``radius`` of a wall that lie on its solid side (right of a -> b).
+
+    The side is taken from the nearest segments; where several are equally near (a point whose
+    closest wall point is a shared vertex) the point is solid only if it is on the solid side
+    of all of them, so the fluid around a convex corner (a wedge tip) stays fluid.
+    """
+    out = np.zeros(len(points), dtype=bool)
+    pi, si = walls.candidates(points, radius)
+    if len(pi) == 0:
+        return out
+    _, d = closest_on_segments(points[pi], walls.a[si], walls.b[si])
+    n = left_normals(walls.a[si], walls.b[si])
+    # on the wall (to round-off, as projected particles are) is not in the solid
+    scale = np.linalg.norm(walls.b[si] - walls.a[si], axis=1)
+    solid = np.einsum("kd,kd->k", points[pi] - walls.a[si], n) < -1e-10 * scale
+    dmin = np.full(len(points), np.inf)
+    np.minimum.at(dmin, pi, d)
+    nearest = d <= dmin[pi] * (1 + 1e-9) + 1e-15
+    fluid_vote = np.zeros(len(points), dtype=bool)
+    np.logical_or.at(fluid_vote, pi[nearest], ~solid[nearest])
+    hit = np.zeros(len(points), dtype=bool)
+    hit[pi[nearest]] = True
+    out[hit] = ~fluid_vote[hit]
+    return out
+
+
+def crosses_walls(walls: WallSet, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
+    """Segments p0_k -> p1_k that pass through a wall: they properly intersect a wall
+    segment (touching it at an end, as edges of particles on a wall do, does not count)."""
+    out = np.zeros(len(p0), dtype=bool)
+    if walls.n_segments == 0 or len(p0) == 0:
+        return out
+    half = 0.5 * np.linalg.norm(p1 - p0, axis=1)
+    pi, si = walls.candidates(0.5 * (p0 + p1), float(half.max()) + 1e-15)
+    if len(pi) == 0:
+        return out
+    r = p1[pi] - p0[pi]
+    s_ = walls.b[si] - walls.a[si]
+    denom = r[:, 0] * s_[:, 1] - r[:, 1] * s_[:, 0]
+    q = walls.a[si] - p0[pi]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (q[:, 0] * s_[:, 1] - q[:, 1] * s_[:, 0]) / denom
+        u = (q[:, 0] * r[:, 1] - q[:, 1] * r[:, 0]) / denom
+    eps = 1e-9
+    proper = (denom != 0) & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
+    out[pi[proper]] = True
+    return out

@@ -75,7 +75,7 @@ def vtu_frames(out):
         tags = g.cell_data["boundary"][g.celltypes == 3]
         frames.append((g.points[:, :2], tri, lines, tags))
     pvd = ET.parse(out / "fluid.pvd").getroot()
-    times = [float(d.get("timestep")) for d in pvd.iter("DataSet")]  # fmt: skip
+    times = [float(d.get("timestep")) for d in pvd.iter("DataSet")]
     return times, frames
 
 
@@ -124,12 +124,40 @@ def test_dam_break_front_converges(tmp_path):
     """Halving h_min moves the front Z(T) by less than 2% (T in [1, 3.3])."""
     runs = []
     for h_min, h_max in ((0.0015, 0.004), (0.00075, 0.002)):
-        _, m, _ = run(tmp_path / f"h{h_min}", "dam_break_water", f"pfem.h_min={h_min}",
-                      f"pfem.h_max={h_max}", "time.end=0.18", "output.png=false",
-                      "output.vtk=false", "output.every=10")  # fmt: skip
+        _, m, _ = run(
+            tmp_path / f"h{h_min}",
+            "dam_break_water",
+            f"pfem.h_min={h_min}",
+            f"pfem.h_max={h_max}",
+            "time.end=0.18",
+            "output.png=false",
+            "output.vtk=false",
+            "output.every=10",
+        )
         runs.append(m)
         assert np.abs(m["area_change"]).max() < 0.01  # area within 1% until the far wall
     T = np.linspace(1.0, 3.3, 24)
     z0 = np.interp(T, runs[0]["T"], runs[0]["Z"])
     z1 = np.interp(T, runs[1]["T"], runs[1]["Z"])
     assert (np.abs(z0 - z1) / z1).max() < 0.02
+
+
+def test_block_splits_on_a_wedge(tmp_path):
+    """A block falling on a wedge tip separates into two pieces, one each side, and no node
+    ever gets inside the wedge or under the floor (walls exist only as geometry)."""
+    from pfemdem_fenicsx.stepper import walls_for
+    from pfemdem_fenicsx.walls import in_solid
+
+    case, m, out = run(tmp_path, "wedge_split", "time.end=0.13", "output.png=false")
+    walls = walls_for(case)
+    assert m["n_regions"][0] == 1 and m["n_regions"].max() >= 2
+    _, frames = vtu_frames(out)
+    for points, tri, lines, tags in frames:
+        check_valid_mesh(points, tri, lines, tags)
+        assert not in_solid(walls, points, 0.05).any()
+    points, tri = frames[-1][0], frames[-1][1]
+    # no element joins the left and right halves any more
+    assert not (
+        (points[tri][:, :, 0].min(axis=1) < -1e-3) & (points[tri][:, :, 0].max(axis=1) > 1e-3)
+    ).any()
+    assert (points[:, 0] < -0.01).any() and (points[:, 0] > 0.01).any()

@@ -62,3 +62,31 @@ def test_removal_spares_the_outline():
     tri2 = triangulate(x2, np.full(len(x2), 0.1), TANK, s)
     assert alpha_shape.signed_areas(x2, tri2.cells).sum() == pytest.approx(0.25, rel=1e-12)
     assert (tri2.colours[np.isclose(x2[tri2.edges][:, :, 1], 0.0).all(axis=1)] == B.WALL).all()
+
+
+def test_elements_through_a_wall_are_removed():
+    """Particles on both sides of a thin wall: Delaunay connects them, the mesh must not."""
+    from pfemdem_fenicsx.remesh import through_walls
+
+    g = np.linspace(-0.05, 0.05, 11)
+    x, y = np.meshgrid(g, np.linspace(0.0, 0.05, 6))
+    x = np.column_stack([x.ravel(), y.ravel()]) + np.array([0.005, 0.0])  # columns off x = 0
+    # a thin vertical plate at x = 0 from the floor up, as a closed polyline (fluid outside)
+    plate = WallSet(
+        [
+            Wall(
+                "plate",
+                [[-0.06, 0.0], [-1e-4, 0.0], [-1e-4, 0.1], [1e-4, 0.1], [1e-4, 0.0], [0.06, 0.0]],
+            )
+        ]
+    )
+    s = RemeshSettings(h_min=0.01, h_max=0.01)
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    cells = cells[alpha_shape.alpha_filter(x, cells, np.full(len(x), 0.01), 1.2)]
+    bad = through_walls(x, cells, np.full(len(x), 0.01), plate)
+    spans = (x[cells][:, :, 0].min(axis=1) < 0) & (x[cells][:, :, 0].max(axis=1) > 0)
+    assert np.array_equal(bad, spans) and spans.sum() > 0
+    tri = triangulate(x, np.full(len(x), 0.01), plate, s)
+    assert not (
+        (x[tri.cells][:, :, 0].min(axis=1) < 0) & (x[tri.cells][:, :, 0].max(axis=1) > 0)
+    ).any()

@@ -94,3 +94,35 @@ def test_nearest_with_the_search_tree_many_segments():
     near = brute <= 0.1
     assert np.array_equal(np.isfinite(d), near)
     assert np.allclose(d[near], brute[near], rtol=0, atol=1e-14)
+
+
+WEDGE = [[-0.1, 0.15], [-0.1, 0.0], [-0.01, 0.0], [0.0, 0.03], [0.01, 0.0], [0.1, 0.0], [0.1, 0.15]]
+
+
+def test_in_solid_around_a_wedge():
+    from pfemdem_fenicsx.walls import in_solid
+
+    ws = WallSet([Wall("wedge", WEDGE)])
+    p = np.array(
+        [
+            [0.0, 0.02],  # inside the wedge
+            [0.0, 0.031],  # just above its tip: fluid
+            [-0.005, 0.015],  # exactly on its left face: not solid
+            [-0.006, 0.015],  # left of the left face: fluid
+            [0.05, -0.001],  # under the floor
+            [0.05, 0.001],  # above the floor
+        ]
+    )
+    assert in_solid(ws, p, 0.05).tolist() == [True, False, False, False, True, False]
+
+
+def test_path_through_a_wall_vertex_is_caught():
+    """A particle falling exactly onto the wedge tip must not slip between the two faces."""
+    ws = WallSet([Wall("wedge", WEDGE)])
+    x0 = np.array([[0.0, 0.031], [-1e-12, 0.0305]])
+    x1 = np.array([[0.0, 0.029], [1e-12, 0.0295]])
+    x1c, hit, _ = project_crossings(ws, x0, x1)
+    from pfemdem_fenicsx.walls import in_solid
+
+    assert sorted(hit.tolist()) == [0, 1]
+    assert not in_solid(ws, x1c, 0.05).any()
