@@ -201,6 +201,12 @@ class SolverSection:
     nitsche_beta: float = spec(10.0, positive, "Nitsche penalty factor on walls")
     implicit_tension: bool = spec(True, doc="semi-implicit surface tension (x + dt u)")
     fallback_to_direct: bool = spec(True, doc="retry a failed GMRES solve with MUMPS")
+    petsc: list[str] = spec(
+        [], doc='extra PETSc options under the solver prefix: ["fieldsplit_u_pc_type=jacobi"]'
+    )
+
+    def problems(self) -> list[str]:
+        return [f"solver.petsc: {o!r} is not key=value" for o in self.petsc if "=" not in o]
 
 
 @dataclass(frozen=True)
@@ -244,6 +250,7 @@ class Case:
             out += self.pfem.problems()
             if not self.walls:
                 out.append("[[walls]]: a PFEM case needs at least one wall")
+        out += self.solver.problems()
         for i, w in enumerate(self.walls):
             if len(w.points) < 2 or any(len(p) != 2 for p in w.points):
                 out.append(f"walls[{i}].points: a polyline of at least 2 points, 2 coordinates")

@@ -85,6 +85,7 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         nitsche_beta=s.nitsche_beta,
         implicit_tension=s.implicit_tension,
         fallback_to_direct=s.fallback_to_direct,
+        petsc_options=dict(o.split("=", 1) for o in s.petsc),
     )
     return FluidSolver(comm, props, settings)
 
