@@ -21,6 +21,7 @@ def run(tmp_path, name, *overrides):
     case = load_case(ROOT / "cases" / f"{name}.toml", list(overrides))
     out = MPI.COMM_WORLD.bcast(tmp_path / name, root=0)
     run_case(case, out, MPI.COMM_WORLD)
+    MPI.COMM_WORLD.barrier()  # rank 0 has written and closed every file
     return case, read_csv(out / "metrics.csv"), out
 
 
@@ -49,6 +50,7 @@ def test_water_at_rest_stays_at_rest_5s(tmp_path):
     assert np.abs(top - 0.1).max() < case.pfem.h_min / 10
 
 
+@pytest.mark.mpi
 def test_dam_break_short(tmp_path):
     case, m, out = run(tmp_path, "demo", "time.end=0.06", "output.png=false", "output.every=5")
     # the column collapses: the front advances every output
