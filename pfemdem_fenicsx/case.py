@@ -146,6 +146,12 @@ class PFEMSection:
     h_min: float = spec(check=positive, doc="element size at the free surface", unit="m")
     h_max: float = spec(check=positive, doc="largest element size in the bulk", unit="m")
     more_regions: list[list[list[float]]] = spec([], doc="further initial fluid polygons")
+    initial_velocity: list[float] = spec(
+        [0.0, 0.0], doc="u0 of u(x) = u0 + G (x - x_c)", unit="m/s"
+    )
+    initial_velocity_gradient: list[list[float]] = spec(
+        [[0.0, 0.0], [0.0, 0.0]], doc="G of u(x) = u0 + G (x - x_c), x_c the region's centroid"
+    )
     growth: float = spec(0.5, positive, "growth of the size with distance to the surface")
     alpha: float = spec(1.2, in_range(1.0, 10.0), "alpha-shape tolerance of eq (19)")
     cfl: float = spec(0.5, positive, "C in dt = C h_min / max|u|")
@@ -170,6 +176,13 @@ class PFEMSection:
         for i, r in enumerate(self.more_regions):
             if len(r) < 3 or any(len(v) != 2 for v in r) or _polygon_area(r) <= 0:
                 out.append(f"pfem.more_regions[{i}]: a counter-clockwise polygon of >= 3 points")
+        if len(self.initial_velocity) != 2:
+            out.append("pfem.initial_velocity: must have 2 components")
+        G = self.initial_velocity_gradient
+        if len(G) != 2 or any(len(r) != 2 for r in G):
+            out.append("pfem.initial_velocity_gradient: must be a 2 x 2 matrix")
+        elif abs(G[0][0] + G[1][1]) > 1e-12 * (1 + max(abs(v) for r in G for v in r)):
+            out.append("pfem.initial_velocity_gradient: must be trace-free (incompressible)")
         if self.h_min > self.h_max:
             out.append(f"pfem.h_min: {self.h_min} exceeds pfem.h_max = {self.h_max}")
         if self.dt_min > self.dt_max:

@@ -267,7 +267,10 @@ def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidPar
     x = np.concatenate(xs)
     surface = np.concatenate(surface) if surface else np.empty((0, 2))
     n = len(x)
-    return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=size_field(x, surface, s))
+    region = np.asarray(case.pfem.region, dtype=float)
+    G = np.asarray(case.pfem.initial_velocity_gradient, dtype=float)
+    u = np.asarray(case.pfem.initial_velocity, dtype=float) + (x - region.mean(axis=0)) @ G.T
+    return FluidParticles(x=x, u=u, p=np.zeros(n), h=size_field(x, surface, s))
 
 
 @dataclass

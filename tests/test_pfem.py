@@ -163,3 +163,14 @@ def test_block_splits_on_a_wedge(tmp_path):
         (points[tri][:, :, 0].min(axis=1) < -1e-3) & (points[tri][:, :, 0].max(axis=1) > 1e-3)
     ).any()
     assert (points[:, 0] < -0.01).any() and (points[:, 0] > 0.01).any()
+
+
+def test_stretched_ligament_breaks_up(tmp_path):
+    """A strip stretched by a straining flow (a jet's ligament) thins and tears into pieces;
+    every piece is a valid mesh region."""
+    _, m, out = run(
+        tmp_path, "stretching_ligament", "time.end=0.3", "output.every=25", "output.png=false"
+    )
+    assert m["n_regions"][0] == 1 and m["n_regions"][-1] >= 2
+    for frame in vtu_frames(out)[1]:
+        check_valid_mesh(*frame)
