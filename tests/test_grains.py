@@ -78,7 +78,6 @@ def test_disc_on_a_moving_belt_is_carried_by_friction():
     assert g.w[0] * R == pytest.approx(2 * U / 3, rel=1e-2)
 
 
-@pytest.mark.slow  # 20 s: the relaxed Jacobi needs many sweeps in a stack (see grains.py)
 def test_column_at_rest_carries_its_weight():
     """Five discs stacked on the floor for 1 s: overlaps below 1e-3 r, no drift above 1e-4 r,
     and the floor's normal impulse per step equals the column's weight times dt."""
@@ -94,3 +93,28 @@ def test_column_at_rest_carries_its_weight():
     d = np.linalg.norm(np.diff(g.y, axis=0), axis=1)
     assert (2 * R - d).max() < 1e-3 * R and R - g.y[0, 1] < 1e-3 * R
     assert np.abs(g.y - y).max() < 1e-4 * R
+
+
+def test_contact_colours_share_no_body():
+    from pfemdem_fenicsx.grains import colour_contacts
+
+    rng = np.random.default_rng(5)
+    i = rng.integers(0, 200, 2000)
+    j = np.where(rng.random(2000) < 0.2, -1, rng.integers(0, 200, 2000))
+    j = np.where(j == i, -1, j)  # no body in contact with itself
+    groups = colour_contacts(i, j)
+    assert np.array_equal(np.sort(np.concatenate(groups)), np.arange(2000))
+    for k in groups:
+        bodies = np.concatenate([i[k], j[k][j[k] >= 0]])
+        assert len(np.unique(bodies)) == len(bodies)
+
+
+@pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
+def test_both_contact_solvers_roll_the_disc(method):
+    th = np.radians(20)
+    down, normal = np.array([np.cos(th), -np.sin(th)]), np.array([np.sin(th), np.cos(th)])
+    walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down])])
+    g = Grains.discs(normal * R, R, 2500.0)
+    for _ in range(100):
+        step(g, 1e-3, [0.0, -G], walls, mu=0.3, mu_wall=0.3, tol=1e-10, method=method)
+    assert g.v[0] @ down / 0.1 == pytest.approx(2 / 3 * G * np.sin(th), rel=1e-2)
