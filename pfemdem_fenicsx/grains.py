@@ -130,18 +130,20 @@ def warm_start(c: Contacts, previous: Contacts | None) -> None:
 def colour_contacts(i: np.ndarray, j: np.ndarray) -> list[np.ndarray]:
     """Split contacts into groups in which no two share a body (j < 0, a wall, is shared by
     none), greedily and vectorised: each round takes every contact that is the first, among
-    those left, to touch both of its bodies."""
+    those left, on both of its bodies."""
     if np.any(i == j):
         raise ValueError("a contact joins a body to itself")
     left = np.arange(len(i))
+    nb = int(max(i.max(initial=-1), j.max(initial=-1))) + 1
     groups = []
     while len(left):
-        ii, jj = i[left], j[left]
-        bodies = np.concatenate([ii, np.where(jj < 0, -1 - np.arange(len(jj)), jj)])
-        _, first = np.unique(bodies, return_index=True)
-        is_first = np.zeros(len(bodies), dtype=bool)
-        is_first[first] = True
-        take = is_first[: len(left)] & is_first[len(left) :]
+        # a contact goes in this group if it is the lowest-numbered one left on each of its
+        # bodies; the first contact left always is, so every round makes progress
+        first = np.full(nb, len(i))
+        np.minimum.at(first, i[left], left)
+        on = j[left] >= 0
+        np.minimum.at(first, j[left][on], left[on])
+        take = (first[i[left]] == left) & (~on | (first[np.maximum(j[left], 0)] == left))
         groups.append(left[take])
         left = left[~take]
     return groups

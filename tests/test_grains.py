@@ -107,6 +107,9 @@ def test_contact_colours_share_no_body():
     for k in groups:
         bodies = np.concatenate([i[k], j[k][j[k] >= 0]])
         assert len(np.unique(bodies)) == len(bodies)
+    # a triangle of three discs in mutual contact needs three colours
+    tri = colour_contacts(np.array([0, 1, 2]), np.array([1, 2, 0]))
+    assert sorted(len(k) for k in tri) == [1, 1, 1]
 
 
 @pytest.mark.parametrize("method", ["gauss-seidel", "jacobi"])
