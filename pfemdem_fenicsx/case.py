@@ -336,6 +336,12 @@ def _convert(value: Any, hint: Any) -> Any:
     raise TypeError(f"unsupported field type {hint}")  # pragma: no cover
 
 
+def _suggest(key: str, known, pattern: str) -> str:
+    """' (did you mean ...?)' with the nearest known name, or ''."""
+    near = difflib.get_close_matches(key, known, n=1)
+    return f" (did you mean {pattern.format(near[0])}?)" if near else ""
+
+
 def _build_section(cls: type, name: str, raw: Any, problems: list[str]):
     if not isinstance(raw, Mapping):
         problems.append(f"[{name}]: must be a table, got {type(raw).__name__}")
@@ -344,9 +350,7 @@ def _build_section(cls: type, name: str, raw: Any, problems: list[str]):
     known = {f.name: f for f in fields(cls)}
     for key in raw:
         if key not in known:
-            near = difflib.get_close_matches(key, known, n=1)
-            hint = f" (did you mean {name}.{near[0]}?)" if near else ""
-            problems.append(f"{name}.{key}: unknown key{hint}")
+            problems.append(f"{name}.{key}: unknown key{_suggest(key, known, name + '.{}')}")
     values = {}
     ok = True
     for key, f in known.items():
@@ -375,9 +379,7 @@ def case_from_dict(data: Mapping[str, Any], source: str = "<memory>") -> Case:
     problems: list[str] = []
     for key in data:
         if key not in SECTIONS:
-            near = difflib.get_close_matches(key, SECTIONS, n=1)
-            hint = f" (did you mean [{near[0]}]?)" if near else ""
-            problems.append(f"[{key}]: unknown section{hint}")
+            problems.append(f"[{key}]: unknown section{_suggest(key, SECTIONS, '[{}]')}")
     built = {}
     for name, cls in SECTIONS.items():
         default = next(f for f in fields(Case) if f.name == name)

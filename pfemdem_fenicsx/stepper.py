@@ -13,6 +13,7 @@ import json
 import math
 import time
 from dataclasses import asdict, dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 from mpi4py import MPI
@@ -69,6 +70,12 @@ def build_domain(case: Case, comm: MPI.Comm):
     return polygon_mesh(comm, verts, tags, h)
 
 
+def same_named(section, target: type) -> dict:
+    """The fields of a case section that ``target`` (a dataclass) has under the same name."""
+    names = {f.name for f in dataclass_fields(target)}
+    return {f.name: getattr(section, f.name) for f in dataclass_fields(section) if f.name in names}
+
+
 def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
     props = FluidProperties(
         density=case.fluid.density,
@@ -77,15 +84,9 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         surface_tension=case.fluid.surface_tension,
         p0=case.fluid.p0,
     )
-    s = case.solver
     settings = SolverSettings(
-        kind=s.kind,
-        rtol=s.rtol,
-        max_it=s.max_it,
-        nitsche_beta=s.nitsche_beta,
-        implicit_tension=s.implicit_tension,
-        fallback_to_direct=s.fallback_to_direct,
-        petsc_options=dict(o.split("=", 1) for o in s.petsc),
+        **same_named(case.solver, SolverSettings),
+        petsc_options=dict(o.split("=", 1) for o in case.solver.petsc),
     )
     return FluidSolver(comm, props, settings)
 
@@ -236,16 +237,7 @@ def walls_for(case: Case) -> WallSet:
 
 
 def remesh_settings_for(case: Case) -> RemeshSettings:
-    p = case.pfem
-    return RemeshSettings(
-        h_min=p.h_min,
-        h_max=p.h_max,
-        growth=p.growth,
-        alpha=p.alpha,
-        wall_tol=p.wall_tol,
-        insert_ratio=p.insert_ratio,
-        remove_ratio=p.remove_ratio,
-    )
+    return RemeshSettings(**same_named(case.pfem, RemeshSettings))
 
 
 def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidParticles:

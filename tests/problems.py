@@ -13,6 +13,14 @@ from pfemdem_fenicsx.tags import Boundary as B
 RHO, ETA, G = 1000.0, 1.0e-3, 9.81
 
 
+def march(s: FluidSolver, steps: int, dt: float) -> FluidSolver:
+    """Take ``steps`` implicit-Euler steps on the solver's fixed mesh."""
+    for _ in range(steps):
+        s.solve(dt)
+        s.fields["u_n"].x.array[:] = s.u.x.array
+    return s
+
+
 def hydrostatic_tank(
     comm: MPI.Comm,
     kind: str,
@@ -33,10 +41,7 @@ def hydrostatic_tank(
         comm, FluidProperties(RHO, ETA, (0.0, -G)), SolverSettings(kind=kind, rtol=1e-12)
     )
     s.set_mesh(msh, ft)
-    for _ in range(steps):
-        s.solve(dt)
-        s.fields["u_n"].x.array[:] = s.u.x.array
-    return s
+    return march(s, steps, dt)
 
 
 def poiseuille(comm: MPI.Comm, kind: str, ny: int = 32, length: float = 4.0) -> FluidSolver:
@@ -72,10 +77,7 @@ def droplet(
     props = FluidProperties(RHO, ETA, (0.0, 0.0), surface_tension=gamma)
     s = FluidSolver(comm, props, SolverSettings(kind=kind, rtol=1e-12))
     s.set_mesh(msh, ft)
-    for _ in range(steps):
-        s.solve(dt)
-        s.fields["u_n"].x.array[:] = s.u.x.array
-    return s
+    return march(s, steps, dt)
 
 
 def l2(comm: MPI.Comm, expr, msh) -> float:

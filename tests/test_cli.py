@@ -23,6 +23,11 @@ def pfemdem(*args):
     )
 
 
+def run_tank(out, *overrides):
+    """pfemdem run on the tank case with each override as a --set."""
+    return pfemdem("run", TANK, "--out", out, *[a for o in overrides for a in ("--set", o)])
+
+
 def test_validate_ok_and_bad(tmp_path):
     r = pfemdem("validate", TANK)
     assert r.returncode == 0, r.stderr
@@ -37,18 +42,7 @@ def test_validate_ok_and_bad(tmp_path):
 
 def test_run_writes_contract_outputs(tmp_path):
     out = tmp_path / "run"
-    r = pfemdem(
-        "run",
-        TANK,
-        "--out",
-        out,
-        "--set",
-        "time.end=0.04",
-        "--set",
-        "output.every=2",
-        "--set",
-        "mesh.h=0.05",
-    )
+    r = run_tank(out, "time.end=0.04", "output.every=2", "mesh.h=0.05")
     assert r.returncode == 0, r.stderr
     m = read_csv(out / "metrics.csv")
     assert REQUIRED <= set(m)
@@ -70,18 +64,11 @@ def test_run_writes_contract_outputs(tmp_path):
 def test_failed_run_says_why_and_keeps_outputs(tmp_path):
     out = tmp_path / "fail"
     # one GMRES iteration to 1e-14 cannot converge: the solver reports divergence
-    r = pfemdem(
-        "run",
-        TANK,
-        "--out",
+    r = run_tank(
         out,
-        "--set",
         "solver.max_it=1",
-        "--set",
         "solver.rtol=1e-14",
-        "--set",
         "solver.fallback_to_direct=false",
-        "--set",
         "mesh.h=0.1",
     )
     assert r.returncode == 1
@@ -94,14 +81,13 @@ def test_failed_run_says_why_and_keeps_outputs(tmp_path):
 def test_out_must_be_a_directory(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
-    r = pfemdem("run", TANK, "--out", f, "--set", "mesh.h=0.1")
+    r = run_tank(f, "mesh.h=0.1")
     assert r.returncode == 1 and "not a directory" in r.stderr
 
 
 def test_gmres_failure_falls_back_to_mumps(tmp_path):
     out = tmp_path / "fallback"
-    args = ["solver.max_it=1", "solver.rtol=1e-14", "mesh.h=0.1", "time.end=0.02"]
-    r = pfemdem("run", TANK, "--out", out, *[a for s in args for a in ("--set", s)])
+    r = run_tank(out, "solver.max_it=1", "solver.rtol=1e-14", "mesh.h=0.1", "time.end=0.02")
     assert r.returncode == 0, r.stderr
     m = read_csv(out / "metrics.csv")
     assert (m["kinetic_energy"] < 1e-12).all()  # the direct solves are right

@@ -10,12 +10,9 @@ from pfemdem_fenicsx.walls import Wall, WallSet, closest_on_segments, project_cr
 TANK = [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0], [2.0, 1.0]]  # fluid on the left of each segment
 
 
-def test_nearest_matches_brute_force():
-    rng = np.random.default_rng(1)
-    ws = WallSet([Wall("tank", TANK), Wall("gate", [[1.0, 0.9], [1.0, 0.3]])])
-    p = rng.uniform([-0.5, -0.5], [2.5, 1.5], size=(2000, 2))
-    d, _seg, _c = ws.nearest(p, radius=10.0)
-    brute = np.stack(
+def brute_distances(ws, p):
+    """(N, M) distances from every point to every segment, one segment at a time."""
+    return np.stack(
         [
             closest_on_segments(
                 p, np.repeat(ws.a[[k]], len(p), 0), np.repeat(ws.b[[k]], len(p), 0)
@@ -24,6 +21,14 @@ def test_nearest_matches_brute_force():
         ],
         axis=1,
     )
+
+
+def test_nearest_matches_brute_force():
+    rng = np.random.default_rng(1)
+    ws = WallSet([Wall("tank", TANK), Wall("gate", [[1.0, 0.9], [1.0, 0.3]])])
+    p = rng.uniform([-0.5, -0.5], [2.5, 1.5], size=(2000, 2))
+    d, _seg, _c = ws.nearest(p, radius=10.0)
+    brute = brute_distances(ws, p)
     assert np.allclose(d, brute.min(axis=1), rtol=0, atol=1e-14)
     d_small, _seg_small, _ = ws.nearest(p, radius=0.05)
     within = brute.min(axis=1) <= 0.05
@@ -82,15 +87,7 @@ def test_nearest_with_the_search_tree_many_segments():
     rng = np.random.default_rng(3)
     p = rng.uniform([-1.2, -1.2], [1.2, 0.2], size=(3000, 2))
     d, _, _ = ws.nearest(p, radius=0.1)
-    brute = np.min(
-        [
-            closest_on_segments(
-                p, np.repeat(ws.a[[k]], len(p), 0), np.repeat(ws.b[[k]], len(p), 0)
-            )[1]
-            for k in range(ws.n_segments)
-        ],
-        axis=0,
-    )
+    brute = brute_distances(ws, p).min(axis=1)
     near = brute <= 0.1
     assert np.array_equal(np.isfinite(d), near)
     assert np.allclose(d[near], brute[near], rtol=0, atol=1e-14)
