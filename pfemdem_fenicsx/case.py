@@ -191,12 +191,54 @@ class PFEMSection:
 
 
 @dataclass(frozen=True)
+class GrainsSection:
+    region: list[list[float]] = spec(
+        doc="polygon filled with grains, counter-clockwise (bottom rows first)", unit="m"
+    )
+    radius: float = spec(check=positive, doc="mean grain radius r", unit="m")
+    density: float = spec(check=positive, doc="grain density", unit="kg/m^3")
+    count: int = spec(0, nonnegative, "number of grains (give count or mass)")
+    mass: float = spec(0.0, nonnegative, "total grain mass per unit depth (or count)", "kg/m")
+    polydispersity: float = spec(1.0, in_range(1.0, 10.0), "k: radii uniform in [r/k, r k]")
+    friction: float = spec(0.5, nonnegative, "Coulomb coefficient between grains")
+    wall_friction: float = spec(0.5, nonnegative, "Coulomb coefficient between grains and walls")
+    seed: int = spec(0, nonnegative, "seed of the radii (same seed, same grains)")
+    tolerance: float = spec(
+        1e-3, positive, "contact solver: largest correction of a sweep, times dt, below tol * r"
+    )
+    max_iter: int = spec(1000, positive, "contact solver: most sweeps per step")
+    method: str = spec("gauss-seidel", one_of("gauss-seidel", "jacobi"), "contact solver")
+    substep_fraction: float = spec(
+        0.1, in_range(1e-3, 1.0), "sub-steps: a grain moves at most this fraction of d_min"
+    )
+    settle: bool = spec(True, doc="pack the grains under gravity before t = 0")
+    settle_dt: float = spec(5e-4, positive, "time step of the settling phase", "s")
+    settle_speed: float = spec(0.05, positive, "settled when no grain is faster", "m/s")
+    settle_max_time: float = spec(5.0, positive, "give up settling after this long", "s")
+    settle_max_iter: int = spec(200, positive, "contact sweeps per settling step")
+    rest_speed: float = spec(
+        0.0, nonnegative, "end the run once no grain is faster (0: run to time.end)", "m/s"
+    )
+
+    def problems(self) -> list[str]:
+        out = []
+        if len(self.region) < 3 or any(len(v) != 2 for v in self.region):
+            out.append("grains.region: a polygon of at least 3 points with 2 coordinates each")
+        elif _polygon_area(self.region) <= 0:
+            out.append("grains.region: polygon must be counter-clockwise with positive area")
+        if (self.count > 0) == (self.mass > 0):
+            out.append("grains: give exactly one of grains.count and grains.mass")
+        return out
+
+
+@dataclass(frozen=True)
 class WallSection:
     name: str = spec(doc="wall name")
     points: list[list[float]] = spec(doc="polyline; the fluid is on the left of each segment")
     velocity: list[float] = spec([0.0, 0.0], doc="rigid translation velocity", unit="m/s")
     start: float = spec(0.0, nonnegative, "time the wall starts moving", "s")
     stop: float = spec(1e30, nonnegative, "time the wall stops moving (default: never)", "s")
+    remove: float = spec(1e30, nonnegative, "time after which the wall is gone (a gate)", "s")
 
 
 @dataclass(frozen=True)
@@ -204,6 +246,9 @@ class MetricsSection:
     front_length: float = spec(0.0, nonnegative, "a: adds T = t sqrt(2 g / a), Z = x_front / a")
     front_origin: float = spec(0.0, doc="x from which the front is measured", unit="m")
     front_reference: str = spec("", doc="CSV of measured (T, Z), relative to the case file")
+    column_width: float = spec(
+        0.0, nonnegative, "L0: adds runout = (x_front - origin - L0) / L0, height = H / L0", "m"
+    )
 
 
 @dataclass(frozen=True)
@@ -233,11 +278,12 @@ class OutputSection:
 @dataclass(frozen=True)
 class Case:
     case: CaseInfo
-    fluid: FluidSection
     time: TimeSection
+    fluid: FluidSection | None = None
     domain: DomainSection | None = None
     mesh: MeshSection | None = None
     pfem: PFEMSection | None = None
+    grains: GrainsSection | None = None
     walls: list[WallSection] = field(default_factory=list)
     metrics: MetricsSection = field(default_factory=MetricsSection)
     physics: PhysicsSection = field(default_factory=PhysicsSection)
@@ -249,10 +295,29 @@ class Case:
     def is_pfem(self) -> bool:
         return self.pfem is not None
 
+    @property
+    def is_dry(self) -> bool:
+        """Grains alone: no fluid at all."""
+        return self.grains is not None and self.domain is None and self.pfem is None
+
     def problems(self) -> list[str]:
         out = []
-        if (self.domain is None) == (self.pfem is None):
-            out.append("case: give exactly one of [domain] (fixed mesh) and [pfem] (particles)")
+        if self.domain is not None and self.pfem is not None:
+            out.append("case: give only one of [domain] (fixed mesh) and [pfem] (particles)")
+        elif self.domain is None and self.pfem is None and self.grains is None:
+            out.append(
+                "case: give one of [domain] (fixed mesh), [pfem] (particles) or [grains] (dry)"
+            )
+        if (self.domain is not None or self.pfem is not None) and self.fluid is None:
+            out.append("[fluid]: missing section (needed with [domain] or [pfem])")
+        if self.grains is not None:
+            out += self.grains.problems()
+            if self.pfem is not None or self.domain is not None:
+                out.append("[grains]: grains with a fluid come with the coupling (not yet)")
+            if not self.walls:
+                out.append("[[walls]]: a grains case needs at least one wall")
+            if self.is_dry and not self.time.dt > 0:
+                out.append("time.dt: must be positive for a grains run")
         if self.domain is not None:
             out += self.domain.problems()
             if self.mesh is None:

@@ -11,29 +11,33 @@ same pairs had at the previous step.
 Contact frame of a contact between body i and body j (j = -1 for a wall): n is the unit
 normal from i to j, t = (-n_y, n_x). The relative velocity at the contact point is
 u = v_j - v_i - (omega_i r_i + omega_j r_j) t, the impulse p = p_n n + p_t t acts on j (and -p
-on i), and the torques are -r p_t on both bodies.
+on i), and the torques are -r p_t on both bodies. A wall contact's second body is a body of
+infinite mass that moves with the wall.
 
-Work in progress (issue 4): disc-disc and disc-wall contacts and the solver exist and are
-tested on the analytic cases (slope rolling and sliding, drop, moving belt, a resting stack);
-packed-column generation, sub-stepping, outputs and the dry collapse do not. On a stack of five
-discs at rest (tol 1e-8 m/s) a cold start takes 519 Jacobi or 137 Gauss-Seidel sweeps, a warm
-start 1-8 Gauss-Seidel sweeps per step.
+Bodies are stored as generalised velocities V = (v_x, v_y, omega) so that the solver's kernels
+are written once over the rows of V; a 3D version would have six columns and spheres.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .walls import WallSet, closest_on_segments
+
+METHODS = ("gauss-seidel", "jacobi")
 
 
 @dataclass
 class Grains:
     """Disc state: positions y (n, 2), velocities v (n, 2), angular velocities w (n,),
-    radii r (n,), masses m (n,); moments of inertia of uniform discs, I = m r^2 / 2."""
+    radii r (n,), masses m (n,) per unit depth; moments of inertia of uniform discs,
+    I = m r^2 / 2."""
 
     y: np.ndarray
     v: np.ndarray
@@ -46,6 +50,10 @@ class Grains:
     def inertia(self) -> np.ndarray:
         return 0.5 * self.m * self.r**2
 
+    @property
+    def count(self) -> int:
+        return len(self.m)
+
     @classmethod
     def discs(cls, y, r, density: float) -> Grains:
         y = np.atleast_2d(np.asarray(y, dtype=float))
@@ -55,7 +63,131 @@ class Grains:
         m = density * np.pi * r**2  # per unit depth (2D discs)
         return cls(y=y, v=np.zeros_like(y), w=np.zeros(len(y)), r=r, m=m)
 
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy (J per unit depth)."""
+        return float(
+            0.5 * (self.m * np.einsum("nd,nd->n", self.v, self.v)).sum()
+            + 0.5 * (self.inertia * self.w**2).sum()
+        )
 
+    def max_speed(self) -> float:
+        return float(np.sqrt(np.einsum("nd,nd->n", self.v, self.v).max())) if self.count else 0.0
+
+
+# -- creating grains ---------------------------------------------------------------------------
+def polydisperse_radii(n: int, radius: float, ratio: float, rng: np.random.Generator):
+    """n radii uniform in [radius / ratio, radius * ratio] (the paper's polydispersity)."""
+    if radius <= 0 or ratio < 1:
+        raise ValueError(f"need radius > 0 and ratio >= 1, got {radius}, {ratio}")
+    return rng.uniform(radius / ratio, radius * ratio, n)
+
+
+def _inside_polygon(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """Even-odd point-in-polygon test, vectorised over points and edges."""
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = p[:, 0:1], p[:, 1:2]
+    cond = (a[:, 1] > y) != (b[:, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xc = a[:, 0] + (y - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    return (np.count_nonzero(cond & (x < xc), axis=1) % 2) == 1
+
+
+def fill_polygon(
+    polygon,
+    radius: float,
+    density: float,
+    ratio: float = 1.0,
+    count: int | None = None,
+    mass: float | None = None,
+    seed: int = 0,
+) -> Grains:
+    """Discs of mean radius ``radius`` and polydispersity ``ratio`` in a polygon, bottom first.
+
+    The centres sit on a hexagonal lattice of spacing 2 r_max, at least r_max from the
+    polygon's edges, filled from the lowest row up; give ``count`` discs or a ``mass`` (per
+    unit depth: radii are drawn until their mass reaches it). Raises ``ValueError`` if the
+    polygon holds fewer. Radii come from a seeded generator: the same call gives the same
+    grains. Settle them (``settle``) to get a packed column.
+    """
+    if (count is None) == (mass is None):
+        raise ValueError("give exactly one of count and mass")
+    rng = np.random.default_rng(seed)
+    if count is not None:
+        if count < 1:
+            raise ValueError(f"count must be positive, got {count}")
+        r = polydisperse_radii(count, radius, ratio, rng)
+    else:
+        if mass <= 0:
+            raise ValueError(f"mass must be positive, got {mass}")
+        mean_m = density * np.pi * radius**2 * (ratio**2 + 1 + ratio**-2) / 3
+        r = polydisperse_radii(int(2 * mass / mean_m) + 10, radius, ratio, rng)
+        cum = np.cumsum(density * np.pi * r**2)
+        n = int(np.searchsorted(cum, mass))  # the first n + 1 reach the mass
+        if n + 1 < len(r) and n > 0 and abs(cum[n - 1] - mass) < abs(cum[n] - mass):
+            n -= 1
+        r = r[: n + 1]
+    poly = np.asarray(polygon, dtype=float)
+    rmax = radius * ratio
+    s = 2 * rmax * (1 + 1e-6)
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    rows = np.arange(lo[1] + rmax, hi[1], s * np.sqrt(3) / 2)
+    cols = np.arange(lo[0] + rmax, hi[0] + s, s)
+    X, Y = np.meshgrid(cols, rows)
+    X = X + 0.5 * s * (np.arange(len(rows)) % 2)[:, None]
+    p = np.column_stack([X.ravel(), Y.ravel()])
+    p = p[_inside_polygon(p, poly)]
+    a, b = poly, np.roll(poly, -1, axis=0)
+    if len(p):
+        _, d = closest_on_segments(
+            np.repeat(p, len(a), axis=0), np.tile(a, (len(p), 1)), np.tile(b, (len(p), 1))
+        )
+        p = p[d.reshape(len(p), len(a)).min(axis=1) >= rmax * (1 - 1e-9)]
+    if len(p) < len(r):
+        raise ValueError(
+            f"the region holds {len(p)} discs of radius up to {rmax:g} m, {len(r)} asked for"
+        )
+    p = p[np.lexsort((p[:, 0], p[:, 1]))][: len(r)]
+    return Grains.discs(deposit(p, r, rmax), r, density)
+
+
+def deposit(p: np.ndarray, r: np.ndarray, rmax: float) -> np.ndarray:
+    """Drop lattice discs straight down, row by row from the lowest, until each touches a disc
+    already placed below or reaches the lowest lattice site of its column: the geometric part
+    of settling (the discs then need only small motions to come to rest). Rows, not discs,
+    are looped over; each row is one vectorised query."""
+    p = p.copy()
+    rows = np.unique(np.round(p[:, 1] / rmax, 6))
+    row_of = np.searchsorted(rows, np.round(p[:, 1] / rmax, 6))
+    # lowest lattice site under each disc: the floor it would sit on with radius rmax
+    xs = cKDTree(p[:, :1])
+    floor = np.array([p[nb, 1].min() for nb in xs.query_ball_point(p[:, :1], 0.5 * rmax)])
+    floor = floor - rmax + r
+    placed = np.zeros(len(p), dtype=bool)
+    for k in range(len(rows)):
+        now = np.flatnonzero(row_of == k)
+        y = floor[now].copy()
+        if placed.any():
+            below = np.flatnonzero(placed)
+            tree = cKDTree(p[below, :1])
+            cand = tree.query_ball_point(p[now, :1], r[now] + rmax)
+            cnt = np.fromiter((len(c) for c in cand), dtype=np.int64, count=len(cand))
+            if cnt.sum():
+                who = np.repeat(np.arange(len(now)), cnt)
+                other = below[np.concatenate([np.asarray(c, dtype=np.int64) for c in cand])]
+                dx = p[now[who], 0] - p[other, 0]
+                reach = (r[now[who]] + r[other]) ** 2 - dx**2
+                ok = reach > 0
+                h = np.full(len(who), -np.inf)
+                h[ok] = p[other[ok], 1] + np.sqrt(reach[ok])
+                top = np.full(len(now), -np.inf)
+                np.maximum.at(top, who, h)
+                y = np.maximum(y, top)
+        p[now, 1] = np.minimum(p[now, 1], y)
+        placed[now] = True
+    return p
+
+
+# -- contacts ----------------------------------------------------------------------------------
 @dataclass
 class Contacts:
     """Candidate contacts of one step: bodies (j = -1 for a wall), normal, gap, and for wall
@@ -68,6 +200,7 @@ class Contacts:
     wall_velocity: np.ndarray
     mu: np.ndarray
     key: np.ndarray  # identifies the pair across steps: i, and j or the wall segment
+    wall_segment: np.ndarray  # segment index for wall contacts, -1 otherwise
     p_n: np.ndarray = field(default=None)
     p_t: np.ndarray = field(default=None)
 
@@ -80,30 +213,38 @@ class Contacts:
     def count(self) -> int:
         return len(self.i)
 
+    @property
+    def active(self) -> int:
+        """Contacts that carry an impulse."""
+        return int(np.count_nonzero(self.p_n > 0))
+
 
 def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: float) -> Contacts:
     """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
     step's motion), with their normals and gaps."""
-    rmax = float(g.r.max()) if len(g.r) else 0.0
-    pairs = cKDTree(g.y).query_pairs(2 * rmax + margin, output_type="ndarray")
+    nb = g.count
+    rmax = float(g.r.max()) if nb else 0.0
+    if nb > 1:
+        pairs = cKDTree(g.y).query_pairs(2 * rmax + margin, output_type="ndarray")
+    else:
+        pairs = np.empty((0, 2), dtype=np.int64)
     i, j = pairs[:, 0], pairs[:, 1]
     d = g.y[j] - g.y[i]
-    dist = np.linalg.norm(d, axis=1)
+    dist = np.sqrt(np.einsum("kd,kd->k", d, d))
     gap = dist - g.r[i] - g.r[j]
     keep = gap < margin
     i, j, d, dist, gap = i[keep], j[keep], d[keep], dist[keep], gap[keep]
     n = d / dist[:, None]
     wv = np.zeros((len(i), 2))
     mus = np.full(len(i), mu)
-    nb = len(g.m)
     key = i * (nb + 1) + j
-    if walls is not None and walls.n_segments:
+    seg = np.full(len(i), -1)
+    if walls is not None and walls.n_segments and nb:
         pi, si = walls.candidates(g.y, rmax + margin)
         c, dw = closest_on_segments(g.y[pi], walls.a[si], walls.b[si])
         gw = dw - g.r[pi]
         ok = (gw < margin) & (dw > 0)
         pi, si, c, dw, gw = pi[ok], si[ok], c[ok], dw[ok], gw[ok]
-        # one contact per disc and wall point: the nearest segment of each disc-corner pair
         nw = (c - g.y[pi]) / dw[:, None]
         i = np.concatenate([i, pi])
         j = np.concatenate([j, np.full(len(pi), -1)])
@@ -112,7 +253,10 @@ def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: 
         wv = np.concatenate([wv, walls.seg_velocity[si]])
         mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
         key = np.concatenate([key, -(pi * (walls.n_segments + 1) + si + 1)])
-    return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key)
+        seg = np.concatenate([seg, si])
+    return Contacts(
+        i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg
+    )
 
 
 def warm_start(c: Contacts, previous: Contacts | None) -> None:
@@ -127,33 +271,91 @@ def warm_start(c: Contacts, previous: Contacts | None) -> None:
     c.p_t[same] = previous.p_t[order][pos[same]]
 
 
-def colour_contacts(i: np.ndarray, j: np.ndarray) -> list[np.ndarray]:
-    """Split contacts into groups in which no two share a body (j < 0, a wall, is shared by
-    none), greedily and vectorised: each round takes every contact that is the first, among
-    those left, on both of its bodies."""
+def colour_contacts(i: np.ndarray, j: np.ndarray, seed: int = 0) -> list[np.ndarray]:
+    """Split contacts into colours in which no two share a body (j < 0, a wall, is shared by
+    none), vectorised greedy colouring of Jones-Plassmann's kind.
+
+    Each round takes the contacts whose priority is the lowest among the uncoloured contacts
+    on each of their bodies (they share no body with one another) and gives each the lowest
+    colour not yet used on either of its bodies, tracked as a bit mask per body. Priorities
+    are a seeded random permutation: in contact order a chain of touching discs would take
+    one round per disc. The number of colours stays close to the sequential greedy one (at
+    most twice the largest number of contacts on a body, minus one).
+    """
     if np.any(i == j):
         raise ValueError("a contact joins a body to itself")
-    left = np.arange(len(i))
+    n = len(i)
     nb = int(max(i.max(initial=-1), j.max(initial=-1))) + 1
-    groups = []
+    left = np.random.default_rng(seed).permutation(n)  # contacts left, in priority order
+    colour = np.empty(n, dtype=np.int64)
+    used = np.zeros(nb + 1, dtype=np.uint64)  # colours used on each body; slot nb: walls
     while len(left):
-        # a contact goes in this group if it is the lowest-numbered one left on each of its
-        # bodies; the first contact left always is, so every round makes progress
-        first = np.full(nb, len(i))
-        np.minimum.at(first, i[left], left)
-        on = j[left] >= 0
-        np.minimum.at(first, j[left][on], left[on])
-        take = (first[i[left]] == left) & (~on | (first[np.maximum(j[left], 0)] == left))
-        groups.append(left[take])
+        il, jl = i[left], j[left]
+        on = jl >= 0
+        rank = np.arange(len(left))
+        # fancy assignment keeps the last of repeated indices: write in reverse so that the
+        # lowest rank lands in each body's slot
+        fi = np.full(nb, len(left))
+        fi[il[::-1]] = rank[::-1]
+        fj = np.full(nb, len(left))
+        fj[jl[on][::-1]] = rank[on][::-1]
+        first = np.minimum(fi, fj)
+        take = (first[il] == rank) & (~on | (first[np.maximum(jl, 0)] == rank))
+        k = left[take]
+        ib, jb = i[k], np.where(j[k] >= 0, j[k], nb)
+        busy = used[ib] | np.where(j[k] >= 0, used[jb], np.uint64(0))
+        free = ~busy & (busy + np.uint64(1))  # lowest clear bit
+        if np.any(free == 0):
+            raise RuntimeError("more than 64 contact colours: a body has over 32 contacts")
+        colour[k] = np.log2(free.astype(np.float64)).astype(np.int64)
+        used[ib] |= free
+        used[jb] |= np.where(j[k] >= 0, free, np.uint64(0))
         left = left[~take]
-    return groups
+    order = np.argsort(colour, kind="stable")
+    bounds = np.searchsorted(colour[order], np.arange(colour.max(initial=-1) + 2))
+    return [order[bounds[c] : bounds[c + 1]] for c in range(len(bounds) - 1)]
 
 
+# -- the contact problem -----------------------------------------------------------------------
 @dataclass
 class SolveInfo:
     iterations: int
     residual: float
     contacts: Contacts | None
+    converged: bool = True
+
+
+def _body_arrays(g: Grains, c: Contacts):
+    """Generalised velocities V (bodies then one infinite-mass body per wall contact), their
+    inverse masses, and each contact's two body rows a, b."""
+    nb = g.count
+    wall = c.j < 0
+    nw = int(np.count_nonzero(wall))
+    b = c.j.copy()
+    b[wall] = nb + np.arange(nw)
+    V = np.zeros((nb + nw, 3))
+    V[:nb, :2], V[:nb, 2] = g.v, g.w
+    V[nb:, :2] = c.wall_velocity[wall]
+    inv = np.zeros((nb + nw, 3))
+    inv[:nb, 0] = inv[:nb, 1] = 1.0 / g.m
+    inv[:nb, 2] = 1.0 / g.inertia
+    rb = np.where(wall, 0.0, g.r[np.maximum(c.j, 0)])
+    return V, inv, c.i, b, g.r[c.i], rb
+
+
+def contact_operators(n: np.ndarray, ra: np.ndarray, rb: np.ndarray):
+    """Per contact, the rows G_a, G_b (k, 2, 3) that map the two bodies' generalised
+    velocities to the relative velocity (u_n, u_t) = G_b V_b - G_a V_a, so that an impulse P
+    changes them by inv_M_a G_a^T P (with a minus sign) and inv_M_b G_b^T P."""
+    k = len(n)
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    Ga = np.zeros((k, 2, 3))
+    Gb = np.zeros((k, 2, 3))
+    Ga[:, 0, :2] = Gb[:, 0, :2] = n
+    Ga[:, 1, :2] = Gb[:, 1, :2] = t
+    Ga[:, 1, 2] = ra
+    Gb[:, 1, 2] = -rb
+    return Ga, Gb
 
 
 def solve_contacts(
@@ -161,75 +363,126 @@ def solve_contacts(
     c: Contacts,
     dt: float,
     tol: float,
-    max_iter: int = 10000,
+    max_iter: int = 1000,
     relax: float = 1.0,
     method: str = "gauss-seidel",
 ) -> SolveInfo:
     """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
 
-    ``"gauss-seidel"``: contacts are coloured so that no two of a colour share a body, and the
-    colours are swept in turn, each with whole-array operations. ``"jacobi"``: all contacts at
-    once, each body receiving the mean of its contacts' corrections (times ``relax``).
-    Convergence: the largest change of a contact's relative velocity in a sweep is below
-    ``tol`` (m/s).
+    The impulses of ``c`` are the starting point (a warm start) and are assumed already
+    applied to the velocities. ``"gauss-seidel"``: contacts are coloured so that no two of a
+    colour share a body, and the colours are swept in turn, each with whole-array operations.
+    ``"jacobi"``: all contacts at once, each body receiving its contacts' corrections divided
+    by their number (times ``relax``). Per contact the normal and tangential parts decouple
+    for discs (W_nt = 0), so the local problem is solved exactly: Signorini on the end-of-step
+    gap, u_n >= -gap / dt, then the Coulomb cone. Convergence: the largest change of a
+    contact's relative velocity in a sweep is below ``tol`` (m/s).
     """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     if c.count == 0:
         return SolveInfo(0, 0.0, c)
-    n = c.n
-    t = np.column_stack([-n[:, 1], n[:, 0]])
-    wall = c.j < 0
-    jj = np.where(wall, 0, c.j)
-    inv_m = 1.0 / g.m
-    inv_I = 1.0 / g.inertia
-    ri = g.r[c.i]
-    rj = np.where(wall, 0.0, g.r[jj])
-    im_j = np.where(wall, 0.0, inv_m[jj])
-    iI_j = np.where(wall, 0.0, inv_I[jj])
-    W_nn = inv_m[c.i] + im_j
-    W_tt = inv_m[c.i] + im_j + ri**2 * inv_I[c.i] + rj**2 * iI_j
-    target = -c.gap / dt  # Signorini on the gap at the end of the step: u_n >= -gap / dt
-    nb = len(g.m)
-    counts = np.bincount(c.i, minlength=nb) + np.bincount(jj[~wall], minlength=nb)
-    share = relax / np.maximum(counts[c.i], np.where(wall, 1, counts[jj]))
-    p_n, p_t = c.p_n.copy(), c.p_t.copy()
-    if method == "jacobi":
-        groups = [np.arange(c.count)]
-    elif method == "gauss-seidel":
-        groups = colour_contacts(c.i, c.j)
-        share = np.ones(c.count)  # contacts of one colour share no body: full corrections
+    V, inv, a, b, ra, rb = _body_arrays(g, c)
+    Ga, Gb = contact_operators(c.n, ra, rb)
+    Ra = inv[a][:, None, :] * Ga  # velocity change of a per unit impulse (before the minus)
+    Rb = inv[b][:, None, :] * Gb
+    W = np.einsum("kcd,kcd->kc", Ga, Ra) + np.einsum("kcd,kcd->kc", Gb, Rb)  # W_nn, W_tt
+    iW = 1.0 / W
+    target = -c.gap / dt
+    mu = c.mu
+    P = np.column_stack([c.p_n, c.p_t])
+    if method == "gauss-seidel":
+        groups = colour_contacts(a, np.where(c.j < 0, -1, b))
+        order = np.concatenate(groups)
+        bounds = np.cumsum([0] + [len(k) for k in groups])
+        # contiguous colours: every per-colour array below is a slice, not a copy
+        a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P = (
+            x[order] for x in (a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P)
+        )
+        slices = [slice(s, e) for s, e in zip(bounds[:-1], bounds[1:], strict=True)]
     else:
-        raise ValueError(f"method must be 'gauss-seidel' or 'jacobi', not {method!r}")
+        order = None
+        slices = [slice(0, c.count)]
+        nrows = len(V)
+        count = np.bincount(a, minlength=nrows) + np.bincount(b, minlength=nrows)
+        # one share per contact, so that both bodies receive the same impulse correction
+        share = (relax / np.maximum(count[a], count[b]))[:, None]
     res = np.inf
-    for it in range(1, max_iter + 1):  # noqa: B007  (it is reported after the loop)
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007
         res = 0.0
-        for k in groups:
-            ik, jk, wk = c.i[k], jj[k], wall[k]
-            vj = np.where(wk[:, None], c.wall_velocity[k], g.v[jk])
-            wj = np.where(wk, 0.0, g.w[jk])
-            rel = vj - g.v[ik]
-            un = np.einsum("kd,kd->k", rel, n[k])
-            ut = np.einsum("kd,kd->k", rel, t[k]) - (g.w[ik] * ri[k] + wj * rj[k])
-            pn_new = np.maximum(0.0, p_n[k] - (un - target[k]) / W_nn[k])
-            pt_new = np.clip(p_t[k] - ut / W_tt[k], -c.mu[k] * pn_new, c.mu[k] * pn_new)
-            dpn, dpt = pn_new - p_n[k], pt_new - p_t[k]
-            # a contact's own velocity change for its full correction, as the residual
-            res = max(res, float(np.max(np.abs(dpn) * W_nn[k] + np.abs(dpt) * W_tt[k])))
-            dpn = dpn * share[k]
-            dpt = dpt * share[k]
-            p_n[k] += dpn
-            p_t[k] += dpt
-            dp = dpn[:, None] * n[k] + dpt[:, None] * t[k]
-            # -dp on i, +dp on j, torques -r dp_t on both
-            on = ~wk
-            for d in range(2):
-                g.v[:, d] -= np.bincount(ik, dp[:, d], minlength=nb) * inv_m
-                g.v[:, d] += np.bincount(jk[on], dp[on, d], minlength=nb) * inv_m
-            g.w -= np.bincount(ik, ri[k] * dpt, minlength=nb) * inv_I
-            g.w -= np.bincount(jk[on], rj[k][on] * dpt[on], minlength=nb) * inv_I
+        for s in slices:
+            Va, Vb = V[a[s]], V[b[s]]
+            U = np.einsum("kcd,kd->kc", Gb[s], Vb) - np.einsum("kcd,kd->kc", Ga[s], Va)
+            Ps = P[s]
+            pn = np.maximum(Ps[:, 0] - (U[:, 0] - target[s]) * iW[s, 0], 0.0)
+            lim = mu[s] * pn
+            pt = np.minimum(np.maximum(Ps[:, 1] - U[:, 1] * iW[s, 1], -lim), lim)
+            dP = np.column_stack([pn - Ps[:, 0], pt - Ps[:, 1]])
+            res = max(res, float(np.abs(dP * W[s]).max()))
+            if order is not None:
+                P[s] = np.column_stack([pn, pt])
+                V[a[s]] = Va - np.einsum("kc,kcd->kd", dP, Ra[s])
+                V[b[s]] = Vb + np.einsum("kc,kcd->kd", dP, Rb[s])
+            else:
+                dP *= share  # each contact takes a share of its correction
+                P += dP
+                dVa = np.einsum("kc,kcd->kd", dP, Ra)
+                dVb = np.einsum("kc,kcd->kd", dP, Rb)
+                for d in range(3):
+                    V[:, d] -= np.bincount(a, dVa[:, d], minlength=len(V))
+                    V[:, d] += np.bincount(b, dVb[:, d], minlength=len(V))
         if res < tol:
             break
-    c.p_n, c.p_t = p_n, p_t
-    return SolveInfo(it, res, c)
+    if order is not None:
+        back = np.empty_like(order)
+        back[order] = np.arange(len(order))
+        P = P[back]
+    c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
+    nb = g.count
+    g.v[:] = V[:nb, :2]
+    g.w[:] = V[:nb, 2]
+    return SolveInfo(it, res, c, converged=res < tol)
+
+
+def apply_impulses(g: Grains, c: Contacts) -> None:
+    """Add the velocity changes of the impulses ``c.p_n``, ``c.p_t`` (a warm start)."""
+    if c.count == 0:
+        return
+    V, inv, a, b, ra, rb = _body_arrays(g, c)
+    Ga, Gb = contact_operators(c.n, ra, rb)
+    P = np.column_stack([c.p_n, c.p_t])
+    dVa = np.einsum("kc,kcd->kd", P, inv[a][:, None, :] * Ga)
+    dVb = np.einsum("kc,kcd->kd", P, inv[b][:, None, :] * Gb)
+    nb = g.count
+    for d in range(3):
+        V[:, d] -= np.bincount(a, dVa[:, d], minlength=len(V))
+        V[:, d] += np.bincount(b, dVb[:, d], minlength=len(V))
+    g.v[:] = V[:nb, :2]
+    g.w[:] = V[:nb, 2]
+
+
+# -- time stepping -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ContactLaw:
+    """Coulomb friction between grains (mu) and with walls (mu_wall); the contact problem's
+    tolerance ``tol`` on a displacement (m): a sweep has converged when the largest change
+    of a contact's relative velocity times dt is below it."""
+
+    mu: float = 0.5
+    mu_wall: float = 0.5
+    tol: float = 1e-9
+    max_iter: int = 1000
+    method: str = "gauss-seidel"
+    relax: float = 1.0
+
+    def __post_init__(self):
+        if self.mu < 0 or self.mu_wall < 0:
+            raise ValueError("friction coefficients must be non-negative")
+        if not self.tol > 0 or self.max_iter < 1:
+            raise ValueError("tol must be positive and max_iter at least 1")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
 
 
 def step(
@@ -237,41 +490,157 @@ def step(
     dt: float,
     gravity,
     walls: WallSet | None = None,
-    mu: float = 0.5,
-    mu_wall: float = 0.5,
-    tol: float = 1e-9,
+    law: ContactLaw | None = None,
     force: np.ndarray | None = None,
-    relax: float = 1.0,
-    method: str = "gauss-seidel",
+    timer=None,
 ) -> SolveInfo:
-    """One Moreau-Jean step: free velocities with gravity (and ``force`` per grain), contact
-    impulses, then positions (eq 23)."""
-    gvec = np.asarray(gravity, dtype=float)
-    g.v += dt * gvec
+    """One Moreau-Jean step: free velocities with gravity (and ``force`` per grain, N per
+    unit depth), contact impulses, then positions (eq 23). Walls are moved to the end of the
+    step. ``timer`` (a ``StageTimer``) receives "dem-detect" and "dem-solve"."""
+    law = law or ContactLaw()
+    t0 = _now()
+    g.v += dt * np.asarray(gravity, dtype=float)
     if force is not None:
         g.v += dt * force / g.m[:, None]
-    vmax = float(np.linalg.norm(g.v, axis=1).max()) if len(g.m) else 0.0
-    margin = 2.0 * vmax * dt + 1e-3 * float(g.r.min())
+    margin = 2.0 * g.max_speed() * dt + 1e-3 * float(g.r.min())
     if walls is not None:
         margin += 2.0 * float(np.abs(walls.seg_velocity).max(initial=0.0)) * dt
-    c = detect(g, walls, margin, mu, mu_wall)
+    c = detect(g, walls, margin, law.mu, law.mu_wall)
     warm_start(c, g.last_contacts)
-    # the warm-start impulses act before the iteration corrects them
-    if c.count:
-        t_ = np.column_stack([-c.n[:, 1], c.n[:, 0]])
-        p = c.p_n[:, None] * c.n + c.p_t[:, None] * t_
-        on = c.j >= 0
-        nb = len(g.m)
-        ri = g.r[c.i]
-        rj = g.r[np.where(on, c.j, 0)]
-        for d in range(2):
-            g.v[:, d] -= np.bincount(c.i, p[:, d], minlength=nb) / g.m
-            g.v[:, d] += np.bincount(c.j[on], p[on, d], minlength=nb) / g.m
-        g.w -= np.bincount(c.i, ri * c.p_t, minlength=nb) / g.inertia
-        g.w -= np.bincount(c.j[on], rj[on] * c.p_t[on], minlength=nb) / g.inertia
-    info = solve_contacts(g, c, dt, tol, relax=relax, method=method)
+    apply_impulses(g, c)
+    t1 = _now()
+    info = solve_contacts(
+        g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method
+    )
     g.last_contacts = c
     g.y += dt * g.v
     if walls is not None:
         walls.move_to(walls.t + dt)
+    if timer is not None:
+        timer.add("dem-detect", t1 - t0)
+        timer.add("dem-solve", _now() - t1)
     return info
+
+
+def _now() -> float:
+    import time
+
+    return time.perf_counter()
+
+
+def substeps(dt: float, g: Grains, fraction: float = 0.1, force=None, gravity=None) -> int:
+    """Number of solid sub-steps in a step dt: enough that no grain moves more than
+    ``fraction`` of the smallest diameter per sub-step (section 4.7), judged on the present
+    speeds plus what gravity and ``force`` add over dt."""
+    if not g.count:
+        return 1
+    v = np.sqrt(np.einsum("nd,nd->n", g.v, g.v))
+    acc = np.zeros(g.count)
+    if gravity is not None:
+        acc += float(np.linalg.norm(gravity))
+    if force is not None:
+        acc += np.linalg.norm(force, axis=1) / g.m
+    vmax = float((v + acc * dt).max())
+    return max(1, math.ceil(vmax * dt / (fraction * 2 * float(g.r.min()))))
+
+
+@dataclass
+class AdvanceInfo:
+    substeps: int
+    iterations: int  # the largest of the sub-steps
+    residual: float
+    contacts: Contacts | None
+    converged: bool
+
+
+def advance(
+    g: Grains,
+    dt: float,
+    gravity,
+    walls: WallSet | None = None,
+    law: ContactLaw | None = None,
+    force: np.ndarray | None = None,
+    fraction: float = 0.1,
+    timer=None,
+) -> AdvanceInfo:
+    """Advance the grains by dt in as many sub-steps as ``substeps`` asks for, with a
+    constant external ``force`` over the step."""
+    n = substeps(dt, g, fraction, force, gravity)
+    its, res, ok, info = 0, 0.0, True, None
+    for _ in range(n):
+        info = step(g, dt / n, gravity, walls, law, force, timer)
+        its, res, ok = max(its, info.iterations), max(res, info.residual), ok and info.converged
+    return AdvanceInfo(n, its, res, info.contacts, ok)
+
+
+def settle(
+    g: Grains,
+    walls: WallSet,
+    gravity,
+    law: ContactLaw,
+    dt: float,
+    rest_speed: float,
+    max_time: float,
+    hold: float = 0.05,
+    damping: float = 0.0,
+) -> tuple[float, int]:
+    """Let the grains fall and pack under gravity, with the walls held where they are, until
+    no grain has moved faster than ``rest_speed`` for ``hold`` seconds; then set them at
+    rest. ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away before
+    each step, so that the grains compact gently instead of falling onto one another (the
+    contact problem then converges in a few sweeps). Returns the time and steps it took;
+    raises ``RuntimeError`` if they still move after ``max_time``."""
+    if not 0.0 <= damping < 1.0:
+        raise ValueError(f"damping must be in [0, 1), got {damping}")
+    from .walls import Wall
+
+    t0 = walls.t
+    still = WallSet(
+        [Wall(w.name, w.points + w.displacement(t0)) for w in walls.walls if w.present(t0)]
+    )
+    g.last_contacts = None
+    t, n, quiet = 0.0, 0, 0.0
+    while t < max_time:
+        g.v *= 1.0 - damping
+        g.w *= 1.0 - damping
+        step(g, dt, gravity, still, law)
+        t, n = t + dt, n + 1
+        quiet = quiet + dt if g.max_speed() < rest_speed else 0.0
+        if quiet >= hold:
+            g.v[:] = 0.0
+            g.w[:] = 0.0
+            return t, n
+    raise RuntimeError(
+        f"grains still move at {g.max_speed():.3g} m/s after settling for {max_time} s "
+        f"(rest speed {rest_speed} m/s)"
+    )
+
+
+# -- diagnostics -------------------------------------------------------------------------------
+def max_overlap(g: Grains, walls: WallSet | None = None) -> float:
+    """The largest interpenetration (m) between two discs or a disc and a wall (0 if none)."""
+    c = detect(g, walls, 0.0, 0.0, 0.0)
+    return float(max(0.0, -c.gap.min())) if c.count else 0.0
+
+
+def contact_network(g: Grains, gap: float) -> np.ndarray:
+    """Label of each grain's cluster: grains closer than ``gap`` are connected."""
+    if g.count < 2:
+        return np.zeros(g.count, dtype=np.int64)
+    rmax = float(g.r.max())
+    pairs = cKDTree(g.y).query_pairs(2 * rmax + gap, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.linalg.norm(g.y[j] - g.y[i], axis=1) - g.r[i] - g.r[j]
+    keep = d < gap
+    A = coo_matrix((np.ones(keep.sum()), (i[keep], j[keep])), shape=(g.count, g.count))
+    _, labels = connected_components(A, directed=False)
+    return labels
+
+
+def main_body(g: Grains, gap: float) -> np.ndarray:
+    """Mask of the grains in the largest cluster of the contact network (grains closer than
+    ``gap``): the pile without the grains that rolled or bounced away from it."""
+    labels = contact_network(g, gap)
+    if not len(labels):
+        return np.zeros(0, dtype=bool)
+    return labels == np.bincount(labels).argmax()

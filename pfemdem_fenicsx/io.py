@@ -294,3 +294,97 @@ def plot_front(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# -- grains -------------------------------------------------------------------------------------
+def write_vtp_discs(path: str | Path, y: np.ndarray, point_data: Mapping[str, np.ndarray]) -> None:
+    """Discs as VTK polydata: one vertex per disc centre with its point data (``radius``,
+    ``velocity``, ...). In ParaView, show them as discs with the Point Gaussian representation
+    scaled by ``radius`` (Scale Array, Gaussian Radius 1), or with a Glyph filter (sphere or
+    2D glyph scaled by radius)."""
+    n = len(y)
+    pts = np.zeros((n, 3))
+    pts[:, : y.shape[1]] = y
+    arrays = ""
+    for name, arr in point_data.items():
+        arr = np.asarray(arr)
+        if arr.ndim == 2 and arr.shape[1] == 2:  # vectors in 3 components for ParaView
+            arr = np.column_stack([arr, np.zeros(n)])
+        arrays += _data_array(name, arr)
+    xml = (
+        '<?xml version="1.0"?>\n<VTKFile type="PolyData" version="1.0" '
+        'byte_order="LittleEndian" header_type="UInt64">\n<PolyData>\n'
+        f'<Piece NumberOfPoints="{n}" NumberOfVerts="{n}" NumberOfLines="0" '
+        'NumberOfStrips="0" NumberOfPolys="0">\n'
+        f"<PointData>\n{arrays}</PointData>\n"
+        f"<Points>\n{_data_array('Points', pts)}</Points>\n"
+        f"<Verts>\n{_data_array('connectivity', np.arange(n))}"
+        f"{_data_array('offsets', np.arange(1, n + 1))}</Verts>\n"
+        "</Piece>\n</PolyData>\n</VTKFile>\n"
+    )
+    Path(path).write_text(xml)
+
+
+class SeriesWriter:
+    """A ParaView time series of files written by the caller (rank 0): ``next_name`` gives
+    the file name, ``add`` lists it in the .pvd, which is rewritten each time."""
+
+    def __init__(self, directory: str | Path, name: str, suffix: str):
+        self.dir, self.name, self.suffix = Path(directory), name, suffix
+        self.entries: list[tuple[float, str]] = []
+
+    def next_name(self) -> str:
+        return f"{self.name}_{len(self.entries):05d}.{self.suffix}"
+
+    def add(self, t: float, fname: str) -> None:
+        self.entries.append((t, fname))
+        items = "\n".join(
+            f'  <DataSet timestep="{tt:.9g}" part="0" file="{f}"/>' for tt, f in self.entries
+        )
+        (self.dir / f"{self.name}.pvd").write_text(
+            '<?xml version="1.0"?>\n<VTKFile type="Collection" version="0.1">\n'
+            f"<Collection>\n{items}\n</Collection>\n</VTKFile>\n"
+        )
+
+
+def plot_discs(
+    path: str | Path,
+    y: np.ndarray,
+    r: np.ndarray,
+    colour: np.ndarray,
+    segments: tuple[np.ndarray, np.ndarray] | None = None,
+    title: str = "",
+    label: str = "speed [m/s]",
+    extent: tuple[float, float, float, float] | None = None,
+) -> None:
+    """PNG of discs drawn to scale, coloured by ``colour``, with wall segments (a, b)."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.collections import EllipseCollection, LineCollection
+
+    if extent is None:
+        lo, hi = (y - r[:, None]).min(axis=0), (y + r[:, None]).max(axis=0)
+        pad = 0.05 * max(hi - lo)
+        extent = (lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad)
+    w, h = extent[1] - extent[0], extent[3] - extent[2]
+    fig, ax = plt.subplots(figsize=(8, max(2.5, min(8.0, 8 * h / max(w, 1e-12)) + 0.8)))
+    discs = EllipseCollection(
+        2 * r, 2 * r, np.zeros_like(r), units="xy", offsets=y, offset_transform=ax.transData,
+        cmap="viridis", linewidths=0,
+    )
+    discs.set_array(np.asarray(colour))
+    ax.add_collection(discs)
+    fig.colorbar(discs, ax=ax, label=label, shrink=0.8)
+    if segments is not None and len(segments[0]):
+        ax.add_collection(LineCollection(np.stack(segments, axis=1), colors="k", lw=1.5))
+    ax.set_xlim(extent[0], extent[1])
+    ax.set_ylim(extent[2], extent[3])
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -21,16 +21,20 @@ from mpi4py import MPI
 import numpy as np
 
 from . import alpha_shape, metrics
+from . import grains as grains_mod
 from .case import Case
 from .fluid import FluidProperties, FluidSolver, SolverError, SolverSettings
 from .io import (
     CSVWriter,
     PVDWriter,
+    SeriesWriter,
     gather_p1,
+    plot_discs,
     plot_front,
     plot_state,
     read_csv,
     read_reference,
+    write_vtp_discs,
 )
 from .mesh import (
     ParticleMap,
@@ -151,6 +155,8 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
     if case.is_pfem:
         return run_pfem(case, out, comm)
+    if case.is_dry:
+        return run_grains(case, out, comm)
     out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()
@@ -230,7 +236,9 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
 def walls_for(case: Case) -> WallSet:
     return WallSet(
         [
-            Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop)
+            Wall(
+                w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop, w.remove
+            )
             for w in case.walls
         ]
     )
@@ -557,3 +565,164 @@ def write_state(case, out, pvd, msh, solver, ft, t, step, comm) -> None:
         u.name = name
     if case.output.png and comm.rank == 0:
         plot_state(out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s")
+
+
+# -- grains alone -------------------------------------------------------------------------------
+def grains_for(case: Case) -> grains_mod.Grains:
+    gs = case.grains
+    return grains_mod.fill_polygon(
+        gs.region,
+        gs.radius,
+        gs.density,
+        gs.polydispersity,
+        count=gs.count or None,
+        mass=gs.mass or None,
+        seed=gs.seed,
+    )
+
+
+def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw:
+    gs = case.grains
+    return grains_mod.ContactLaw(
+        mu=gs.friction,
+        mu_wall=gs.wall_friction,
+        tol=gs.tolerance * gs.radius,
+        max_iter=gs.settle_max_iter if settling else gs.max_iter,
+        method=gs.method,
+    )
+
+
+def grain_metrics(case: Case, g: grains_mod.Grains, walls: WallSet) -> dict:
+    """Kinetic energy, overlap, and the deposit's front and height measured on the main body
+    of the contact network (grains that rolled away from the pile do not count)."""
+    body = grains_mod.main_body(g, 0.05 * case.grains.radius)
+    yb, rb = g.y[body], g.r[body]
+    front = float((yb[:, 0] + rb).max())
+    height = float((yb[:, 1] + rb).max() - (yb[:, 1] - rb).min())
+    row = {
+        "kinetic_energy": g.kinetic_energy(),
+        "max_speed": g.max_speed(),
+        "max_overlap": grains_mod.max_overlap(g, walls),
+        "front_grain_x": front,
+        "grain_height": height,
+        "main_body": int(body.sum()),
+    }
+    L0 = case.metrics.column_width
+    if L0 > 0:
+        row["runout"] = (front - case.metrics.front_origin - L0) / L0
+        row["height"] = height / L0
+    return row
+
+
+def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+    """A dry granular run: grains filled into their region, settled, then stepped with NSCD
+    (sub-stepped as the grains' speed requires) while the walls move. Every rank computes the
+    same (deterministic) grains; rank 0 writes metrics.csv, timings.csv, grains.pvd with one
+    VTP per output, and PNGs."""
+    out = prepare_output(case, out, comm)
+    timer = StageTimer()
+    wall0 = time.perf_counter()
+    gs = case.grains
+    gravity = np.asarray(case.physics.gravity, dtype=float)
+    walls = walls_for(case)
+    with timer("dem"):
+        g = grains_for(case)
+    _say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
+    if gs.settle:
+        with timer("settle"):
+            try:
+                ts, ns = grains_mod.settle(
+                    g,
+                    walls,
+                    gravity,
+                    contact_law_for(case, settling=True),
+                    gs.settle_dt,
+                    gs.settle_speed,
+                    gs.settle_max_time,
+                )
+            except RuntimeError as e:
+                raise SimulationError(f"settling: {e}") from e
+        _say(comm, f"  settled in {ts:.3g} s ({ns} steps, {timer.totals['settle']:.1f} s wall)")
+    law = contact_law_for(case)
+    metrics_csv = CSVWriter(out / "metrics.csv", comm)
+    series = SeriesWriter(out, "grains", "vtp") if case.output.vtk and comm.rank == 0 else None
+    dt, t_end = case.time.dt, case.time.end
+    n_steps = math.ceil(t_end / dt - 1e-9)
+    extent = None
+
+    def output(step: int, t: float, info) -> dict:
+        nonlocal extent
+        with timer("output"):
+            row = {"t": t, "dt": dt, "step": step, "n_grains": g.count}
+            row.update(
+                substeps=info.substeps if info else 0,
+                iterations=info.iterations if info else 0,
+                residual=info.residual if info else 0.0,
+                converged=int(info.converged) if info else 1,
+                contacts=info.contacts.count if info and info.contacts else 0,
+                active_contacts=info.contacts.active if info and info.contacts else 0,
+            )
+            row.update(grain_metrics(case, g, walls))
+            metrics_csv.write(row)
+            if comm.rank == 0:
+                speed = np.linalg.norm(g.v, axis=1)
+                if series is not None:
+                    name = series.next_name()
+                    write_vtp_discs(
+                        out / name,
+                        g.y,
+                        {"radius": g.r, "velocity": g.v, "angular_velocity": g.w, "speed": speed},
+                    )
+                    series.add(t, name)
+                if case.output.png:
+                    if extent is None:  # the whole box the walls span, fixed for all frames
+                        pts = np.concatenate([walls.a, walls.b, g.y])
+                        lo, hi = pts.min(axis=0), pts.max(axis=0)
+                        hi[1] = min(hi[1], lo[1] + 1.3 * float((g.y[:, 1] + g.r).max() - lo[1]))
+                        extent = (lo[0], hi[0], lo[1], hi[1])
+                    plot_discs(
+                        out / f"snapshot_{step:06d}.png",
+                        g.y,
+                        g.r,
+                        speed,
+                        (walls.a, walls.b),
+                        f"{case.case.name}, t = {t:.4g} s",
+                        extent=extent,
+                    )
+        return row
+
+    t, step, info, quiet = 0.0, 0, None, 0.0
+    progress = Progress(comm, case.output.progress_every, t_end)
+    try:
+        output(0, t, None)
+        while step < n_steps:
+            step_dt = min(dt, t_end - t)
+            with timer("dem"):
+                info = grains_mod.advance(
+                    g, step_dt, gravity, walls, law, fraction=gs.substep_fraction, timer=timer
+                )
+            t += step_dt
+            step += 1
+            if not np.isfinite(g.y).all():
+                raise SimulationError(f"step {step} (t = {t:.6g} s): non-finite grain state")
+            at_rest = False
+            if gs.rest_speed > 0 and step % 50 == 0:  # the pile, not grains rolling away
+                body = grains_mod.main_body(g, 0.05 * gs.radius)
+                slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body])).max()
+                quiet = quiet + 50 * step_dt if slow < gs.rest_speed else 0.0
+                at_rest = quiet >= 0.05
+            if step % case.output.every == 0 or step == n_steps or at_rest:
+                output(step, t, info)
+            progress(step, t, step_dt, info.iterations)
+            if at_rest:
+                _say(comm, f"  at rest at t = {t:.4g} s (the pile slower than {gs.rest_speed} m/s)")
+                break
+    finally:
+        metrics_csv.close()
+        if comm.rank == 0:
+            timer.write_csv(out / "timings.csv")
+    summary = finish(case, out, comm, timer, step, t, wall0)
+    if case.metrics.column_width > 0:
+        last = grain_metrics(case, g, walls)
+        _say(comm, f"  deposit: runout {last['runout']:.3f}, height {last['height']:.3f} (/ L0)")
+    return summary

@@ -38,7 +38,9 @@ class StageTimer:
         return [(s, self.calls[s], self.totals[s]) for s in self.totals]
 
     def table(self) -> str:
-        total = sum(self.totals.values()) or 1.0
+        """Calls, seconds, ms per call and share of the total; a sub-stage ("dem-solve") is
+        part of its stage ("dem") and is left out of the total."""
+        total = sum(v for k, v in self.totals.items() if "-" not in k) or 1.0
         lines = [f"{'stage':<10} {'calls':>7} {'total [s]':>10} {'per call [ms]':>14} {'share':>6}"]
         for stage, calls, secs in self.rows():
             per = 1e3 * secs / calls if calls else 0.0

@@ -22,13 +22,15 @@ from scipy.spatial import cKDTree
 @dataclass
 class Wall:
     """A polyline wall. ``velocity`` (m/s) translates it rigidly; ``moving`` selects the
-    MOVING_WALL colour. ``start``/``stop`` bound the time interval in which it moves."""
+    MOVING_WALL colour. ``start``/``stop`` bound the time interval in which it moves; after
+    ``remove`` it is gone (a gate pulled out at once)."""
 
     name: str
     points: np.ndarray  # (n, 2) polyline vertices at t = 0
     velocity: np.ndarray = field(default_factory=lambda: np.zeros(2))
     start: float = 0.0
     stop: float = np.inf
+    remove: float = np.inf
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -47,6 +49,9 @@ class Wall:
         tau = np.clip(t, self.start, self.stop) - self.start
         return self.velocity * max(tau, 0.0)
 
+    def present(self, t: float) -> bool:
+        return t <= self.remove
+
     def velocity_at(self, t: float) -> np.ndarray:
         return self.velocity if self.start <= t < self.stop else np.zeros_like(self.velocity)
 
@@ -56,13 +61,6 @@ class WallSet:
 
     def __init__(self, walls: Sequence[Wall]):
         self.walls = list(walls)
-        self._owner = (
-            np.concatenate(
-                [np.full(len(w.points) - 1, i) for i, w in enumerate(self.walls)]
-            ).astype(np.int64)
-            if self.walls
-            else np.empty(0, dtype=np.int64)
-        )
         self.t = None
         self.move_to(0.0)
 
@@ -71,13 +69,19 @@ class WallSet:
         if self.t == t:
             return
         self.t = t
-        if not self.walls:
+        here = [i for i, w in enumerate(self.walls) if w.present(t)]
+        self._owner = (
+            np.concatenate([np.full(len(self.walls[i].points) - 1, i) for i in here])
+            if here
+            else np.empty(0, dtype=np.int64)
+        ).astype(np.int64)
+        if not here:
             self.a = self.b = np.empty((0, 2))
             self.seg_velocity = np.empty((0, 2))
             self.moving = np.empty(0, dtype=bool)
             self._tree = None
             return
-        pts = [w.points + w.displacement(t) for w in self.walls]
+        pts = [self.walls[i].points + self.walls[i].displacement(t) for i in here]
         self.a = np.concatenate([p[:-1] for p in pts])
         self.b = np.concatenate([p[1:] for p in pts])
         self.seg_velocity = np.array([self.walls[i].velocity_at(t) for i in self._owner])

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.grains import Grains, step
+from pfemdem_fenicsx.grains import ContactLaw, Grains, step
 from pfemdem_fenicsx.walls import Wall, WallSet
 
 G = 9.81
@@ -17,7 +17,7 @@ def on_slope(theta_deg, mu, T=0.3, dt=1e-3):
     walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down])])
     g = Grains.discs(normal * R, R, 2500.0)
     for _ in range(round(T / dt)):
-        info = step(g, dt, [0.0, -G], walls, mu=mu, mu_wall=mu, tol=1e-10)
+        info = step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-10 * dt))
     return g, down, normal, T, info
 
 
@@ -53,7 +53,7 @@ def test_dropped_disc_stops_without_bouncing():
     dt = 1e-3
     heights = []
     for _ in range(300):
-        step(g, dt, [0.0, -G], walls, mu=0.5, mu_wall=0.5, tol=1e-12)
+        step(g, dt, [0.0, -G], walls, ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-12 * dt))
         heights.append(g.y[0, 1])
     h = np.array(heights)
     landed = np.argmax(h <= R + 1e-9)
@@ -70,10 +70,10 @@ def test_disc_on_a_moving_belt_is_carried_by_friction():
     g = Grains.discs([[0.0, R]], R, 2500.0)
     t_star = U / (3 * mu * G)
     for _ in range(round(0.5 * t_star / dt)):
-        step(g, dt, [0.0, -G], walls, mu=mu, mu_wall=mu, tol=1e-12)
+        step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-12 * dt))
     assert g.v[0, 0] == pytest.approx(mu * G * 0.5 * t_star, rel=1e-2)  # still slipping
     for _ in range(round(1.5 * t_star / dt)):
-        step(g, dt, [0.0, -G], walls, mu=mu, mu_wall=mu, tol=1e-12)
+        step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-12 * dt))
     assert g.v[0, 0] == pytest.approx(U / 3, rel=1e-2)
     assert g.w[0] * R == pytest.approx(2 * U / 3, rel=1e-2)
 
@@ -86,7 +86,7 @@ def test_column_at_rest_carries_its_weight():
     g = Grains.discs(y, R, 2500.0)
     dt = 1e-3
     for _ in range(1000):
-        info = step(g, dt, [0.0, -G], walls, mu=0.5, mu_wall=0.5, tol=1e-8)
+        info = step(g, dt, [0.0, -G], walls, ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-8 * dt))
     c = info.contacts
     floor = c.j < 0
     assert c.p_n[floor].sum() == pytest.approx(g.m.sum() * G * dt, rel=1e-2)
@@ -119,5 +119,108 @@ def test_both_contact_solvers_roll_the_disc(method):
     walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down])])
     g = Grains.discs(normal * R, R, 2500.0)
     for _ in range(100):
-        step(g, 1e-3, [0.0, -G], walls, mu=0.3, mu_wall=0.3, tol=1e-10, method=method)
+        step(g, 1e-3, [0.0, -G], walls, ContactLaw(mu=0.3, mu_wall=0.3, tol=1e-10 * 1e-3, method=method))
     assert g.v[0] @ down / 0.1 == pytest.approx(2 / 3 * G * np.sin(th), rel=1e-2)
+
+
+# -- packing, sub-steps, outputs ------------------------------------------------------------
+from pfemdem_fenicsx.grains import (  # noqa: E402
+    advance,
+    fill_polygon,
+    max_overlap,
+    settle,
+    substeps,
+)
+
+BOX = [[0.0, 0.0], [0.03, 0.0], [0.03, 0.2], [0.0, 0.2]]
+
+
+def box_walls(width=0.03):
+    return WallSet(
+        [
+            Wall("floor", [[width, 0.0], [0.0, 0.0]]),
+            Wall("left", [[0.0, 0.0], [0.0, 0.3]]),
+            Wall("right", [[width, 0.3], [width, 0.0]]),
+        ]
+    )
+
+
+def test_fill_polygon_count_mass_and_seed():
+    g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=150, seed=3)
+    assert g.count == 150
+    assert g.r.min() >= 1e-3 / 1.2 and g.r.max() <= 1.2e-3
+    assert max_overlap(g, box_walls()) < 1e-12  # placed without touching
+    assert (g.y[:, 0] - g.r >= -1e-12).all() and (g.y[:, 0] + g.r <= 0.03 + 1e-12).all()
+    again = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=150, seed=3)
+    assert np.array_equal(g.y, again.y) and np.array_equal(g.r, again.r)
+    by_mass = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, mass=0.5, seed=3)
+    assert abs(by_mass.m.sum() - 0.5) <= 0.5 * by_mass.m.max()
+    with pytest.raises(ValueError, match="holds"):
+        fill_polygon(BOX, 1e-3, 2500.0, count=100000)
+
+
+def test_substeps_limit_motion_to_a_fraction_of_the_smallest_diameter():
+    g = Grains.discs([[0.0, 0.0], [1.0, 0.0]], [1e-3, 2e-3], 2500.0)
+    g.v[1] = [3.0, 0.0]
+    dt = 1e-3
+    n = substeps(dt, g, fraction=0.1)
+    assert n == int(np.ceil(3.0 * dt / (0.1 * 2e-3)))  # 15: 0.2 mm per sub-step
+    info = advance(g, dt, [0.0, 0.0], None, ContactLaw(), fraction=0.1)
+    assert info.substeps == n
+    assert g.y[1, 0] == pytest.approx(1.0 + 3.0 * dt, rel=1e-12)
+
+
+@pytest.fixture(scope="module")
+def packed_column():
+    """About 80 polydisperse discs settled in a box, then held until the settling's overlaps
+    (up to its tolerance, 1e-3 r) are resolved at a tight one: a column packed and at rest."""
+    walls = box_walls()
+    g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=80, seed=2)
+    # frictionless walls: with friction the side walls would carry part of the weight
+    # (Janssen), and the floor's share would not be the column's weight
+    law = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-3 * 1e-3, max_iter=200)
+    settle(g, walls, [0.0, -G], law, 5e-4, 0.01, 5.0)
+    tight = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-10 * 1e-3)
+    settle(g, walls, [0.0, -G], tight, 1e-3, 1e-8, 1.0, hold=0.05)
+    return g, walls
+
+
+def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(packed_column):
+    """Section 3.2: at rest for 1 s, overlaps below 1e-3 r_min, no drift above 1e-4 r_min,
+    and the floor's normal impulses per step add up to the column's weight times dt."""
+    g0, walls = packed_column
+    g = Grains(y=g0.y.copy(), v=g0.v.copy(), w=g0.w.copy(), r=g0.r, m=g0.m)
+    g.last_contacts = g0.last_contacts  # the contact forces that hold it at rest
+    rmin = g.r.min()
+    dt = 1e-3
+    law = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-10 * rmin)
+    y0 = g.y.copy()
+    for _ in range(1000):
+        info = step(g, dt, [0.0, -G], walls, law)
+    assert max_overlap(g, walls) < 1e-3 * rmin
+    assert np.abs(g.y - y0).max() < 1e-4 * rmin
+    c = info.contacts
+    floor = (c.j < 0) & (np.abs(c.n[:, 1] + 1) < 1e-9)  # normal pointing down: the floor
+    assert c.p_n[floor].sum() == pytest.approx(g.m.sum() * G * dt, rel=1e-2)
+
+
+def test_removed_gate_releases_the_column(packed_column):
+    g0, _ = packed_column
+    g = Grains(y=g0.y.copy(), v=g0.v.copy(), w=g0.w.copy(), r=g0.r, m=g0.m)
+    g.last_contacts = g0.last_contacts  # the contact forces that hold it at rest
+    walls = WallSet(
+        [
+            Wall("floor", [[0.3, 0.0], [0.0, 0.0]]),
+            Wall("left", [[0.0, 0.0], [0.0, 0.3]]),
+            Wall("gate", [[0.03, 0.3], [0.03, 0.0]], remove=0.0),
+        ]
+    )
+    assert walls.n_segments == 3
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * 1e-3)
+    h0 = (g.y[:, 1] + g.r).max()
+    for _ in range(1000):
+        step(g, 2e-4, [0.0, -G], walls, law)
+    assert walls.n_segments == 2  # the gate is gone
+    assert (g.y[:, 0] + g.r).max() > 0.045  # grains spread past it
+    assert (g.y[:, 1] + g.r).max() < h0  # and the column lowered
+    assert (g.y[:, 1] - g.r).min() > -1e-3 * g.r.min()  # nothing through the floor
