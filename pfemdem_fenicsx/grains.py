@@ -20,6 +20,7 @@ are written once over the rows of V; a 3D version would have six columns and sph
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass, field
 
@@ -254,9 +255,7 @@ def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: 
         mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
         key = np.concatenate([key, -(pi * (walls.n_segments + 1) + si + 1)])
         seg = np.concatenate([seg, si])
-    return Contacts(
-        i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg
-    )
+    return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg)
 
 
 def warm_start(c: Contacts, previous: Contacts | None) -> None:
@@ -399,7 +398,7 @@ def solve_contacts(
         a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P = (
             x[order] for x in (a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P)
         )
-        slices = [slice(s, e) for s, e in zip(bounds[:-1], bounds[1:], strict=True)]
+        slices = [slice(s, e) for s, e in itertools.pairwise(bounds)]
     else:
         order = None
         slices = [slice(0, c.count)]
@@ -644,3 +643,23 @@ def main_body(g: Grains, gap: float) -> np.ndarray:
     if not len(labels):
         return np.zeros(0, dtype=bool)
     return labels == np.bincount(labels).argmax()
+
+
+def surface_slope(g: Grains, mask: np.ndarray, lo: float = 0.15, hi: float = 0.85) -> float:
+    """Angle (degrees) of the free surface of a pile: the top of the grains in ``mask`` is
+    taken per column of width 2 r_max along x, and a line is fitted through the columns whose
+    top lies between ``lo`` and ``hi`` of the pile's height (the flank, not the plateau or
+    the toe)."""
+    y, r = g.y[mask], g.r[mask]
+    w = 2 * float(r.max())
+    col = np.floor((y[:, 0] - y[:, 0].min()) / w).astype(np.int64)
+    top = np.full(col.max() + 1, -np.inf)
+    np.maximum.at(top, col, y[:, 1] + r)
+    x = (np.arange(len(top)) + 0.5) * w
+    base = float((y[:, 1] - r).min())
+    h = top - base
+    keep = np.isfinite(h) & (h >= lo * h.max()) & (h <= hi * h.max())
+    if keep.sum() < 3:
+        return float("nan")
+    slope = np.polyfit(x[keep], h[keep], 1)[0]
+    return float(np.degrees(np.arctan(abs(slope))))

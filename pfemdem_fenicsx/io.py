@@ -371,8 +371,14 @@ def plot_discs(
     w, h = extent[1] - extent[0], extent[3] - extent[2]
     fig, ax = plt.subplots(figsize=(8, max(2.5, min(8.0, 8 * h / max(w, 1e-12)) + 0.8)))
     discs = EllipseCollection(
-        2 * r, 2 * r, np.zeros_like(r), units="xy", offsets=y, offset_transform=ax.transData,
-        cmap="viridis", linewidths=0,
+        2 * r,
+        2 * r,
+        np.zeros_like(r),
+        units="xy",
+        offsets=y,
+        offset_transform=ax.transData,
+        cmap="viridis",
+        linewidths=0,
     )
     discs.set_array(np.asarray(colour))
     ax.add_collection(discs)

@@ -236,9 +236,7 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
 def walls_for(case: Case) -> WallSet:
     return WallSet(
         [
-            Wall(
-                w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop, w.remove
-            )
+            Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop, w.remove)
             for w in case.walls
         ]
     )
@@ -721,6 +719,7 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         metrics_csv.close()
         if comm.rank == 0:
             timer.write_csv(out / "timings.csv")
+            np.savez(out / "grains_final.npz", y=g.y, v=g.v, w=g.w, r=g.r, m=g.m, t=t)
     summary = finish(case, out, comm, timer, step, t, wall0)
     if case.metrics.column_width > 0:
         last = grain_metrics(case, g, walls)

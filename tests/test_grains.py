@@ -1,4 +1,7 @@
-"""NSCD discs (issue 4, in progress): analytic single-disc motions with Coulomb friction."""
+"""NSCD discs (issue 4): analytic single-disc motions with Coulomb friction, packing, sub-steps,
+the resting column, the gate release and the dry runner's outputs."""
+
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -119,7 +122,8 @@ def test_both_contact_solvers_roll_the_disc(method):
     walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down])])
     g = Grains.discs(normal * R, R, 2500.0)
     for _ in range(100):
-        step(g, 1e-3, [0.0, -G], walls, ContactLaw(mu=0.3, mu_wall=0.3, tol=1e-10 * 1e-3, method=method))
+        law = ContactLaw(mu=0.3, mu_wall=0.3, tol=1e-10 * 1e-3, method=method)
+        step(g, 1e-3, [0.0, -G], walls, law)
     assert g.v[0] @ down / 0.1 == pytest.approx(2 / 3 * G * np.sin(th), rel=1e-2)
 
 
@@ -224,3 +228,36 @@ def test_removed_gate_releases_the_column(packed_column):
     assert (g.y[:, 0] + g.r).max() > 0.045  # grains spread past it
     assert (g.y[:, 1] + g.r).max() < h0  # and the column lowered
     assert (g.y[:, 1] - g.r).min() > -1e-3 * g.r.min()  # nothing through the floor
+
+
+def test_dry_case_writes_its_outputs(tmp_path):
+    """The dry runner: settled column, metrics (runout, height, contacts, overlap), VTP
+    discs in a PVD series, PNGs and the final state; the column starts at rest."""
+    import xml.etree.ElementTree as ET
+
+    from mpi4py import MPI
+
+    from pfemdem_fenicsx.case import load_case
+    from pfemdem_fenicsx.io import read_csv
+    from pfemdem_fenicsx.stepper import run_case
+
+    src = Path(__file__).parents[1] / "cases" / "granular_collapse_dry.toml"
+    text = src.read_text().replace("0.16", "0.012").replace("count = 2000", "count = 60")
+    case_file = tmp_path / "small.toml"
+    case_file.write_text(text)
+    case = load_case(case_file, ["time.end=0.02", "output.every=100", "grains.radius=1e-3"])
+    run_case(case, tmp_path / "out", MPI.COMM_SELF)
+    m = read_csv(tmp_path / "out" / "metrics.csv")
+    assert len(m["t"]) == 3 and m["t"][-1] == pytest.approx(0.02)
+    assert m["kinetic_energy"][0] == 0.0 and m["kinetic_energy"][-1] > 0  # released
+    assert m["max_overlap"].max() < 1e-2 * 1e-3 / 1.2
+    L0 = 0.012
+    assert m["runout"][0] == pytest.approx(0.0, abs=1e-3 / L0 * 1.3)  # front at the gate
+    assert m["height"][0] > 1.5  # a tall column
+    root = ET.parse(tmp_path / "out" / "grains_00002.vtp").getroot()
+    assert root.find("PolyData/Piece").get("NumberOfPoints") == "60"
+    pvd = ET.parse(tmp_path / "out" / "grains.pvd").getroot()
+    assert len(pvd.findall("Collection/DataSet")) == 3
+    assert (tmp_path / "out" / "snapshot_000200.png").stat().st_size > 1000
+    final = np.load(tmp_path / "out" / "grains_final.npz")
+    assert final["y"].shape == (60, 2)
