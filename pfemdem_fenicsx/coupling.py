@@ -1,0 +1,174 @@
+"""Grains on the fluid mesh: exact disc-triangle overlaps and the projected grain fields.
+
+Leysens et al. (2025), sections 3.3 and 4.5 (eqs 16-18, Figures 3 and 8). Each grain is cut
+into its intersections with the mesh elements it touches; every piece has an exact area and
+centroid, and the grain's fields are integrated with one point per piece, at its centroid.
+For P1 shape functions this is exact: a linear function integrates over any region to the
+region's area times its value at the centroid. Hence the projected void fraction conserves
+the grain area to round-off, and a grain spread over several elements loads all of them.
+
+Disc-triangle intersection (after Strobl et al. 2016, the paper's [36]): the triangle is the
+signed sum of the three triangles (centre, P, Q) over its edges PQ. The disc's intersection
+with one of them is the part of PQ inside the circle (a triangle from the centre) flanked by
+two circular sectors, so area and first moment are closed-form: no case analysis, and all of
+it vectorised over disc-triangle pairs.
+
+This module composes geometry with the mesh; geometry and physics modules do not import it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _edge_piece(p: np.ndarray, q: np.ndarray, R: np.ndarray):
+    """Signed area and first moment (about the centre) of disc(0, R) cut by the triangle
+    (0, p, q), for arrays of p, q (k, 2) relative to the disc centre."""
+    d = q - p
+    a = np.einsum("kd,kd->k", d, d)
+    b = np.einsum("kd,kd->k", p, d)
+    c = np.einsum("kd,kd->k", p, p) - R**2
+    disc = b * b - a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        a_safe = np.where(a > 0, a, 1.0)
+        s1 = np.clip((-b - sq) / a_safe, 0.0, 1.0)
+        s2 = np.clip((-b + sq) / a_safe, 0.0, 1.0)
+    chord = (disc > 0) & (a > 0) & (s2 > s1)
+    s1 = np.where(chord, s1, 0.0)
+    s2 = np.where(chord, s2, 0.0)
+    u = p + s1[:, None] * d  # where the edge enters the disc (p itself if p is inside)
+    v = p + s2[:, None] * d  # where it leaves
+    # without a chord the whole piece is the sector from p to q: make u = v = p there
+    u = np.where(chord[:, None], u, p)
+    v = np.where(chord[:, None], v, p)
+    area = np.zeros(len(p))
+    moment = np.zeros((len(p), 2))
+    # triangle (0, u, v)
+    tri = 0.5 * _cross(u, v)
+    area += tri
+    moment += tri[:, None] * (u + v) / 3.0
+    # sectors p -> u and v -> q (angles signed, directions from the centre)
+    for s, e in ((p, u), (v, q)):
+        theta = np.arctan2(_cross(s, e), np.einsum("kd,kd->k", s, e))
+        a0 = np.arctan2(s[:, 1], s[:, 0])
+        a1 = a0 + theta
+        area += 0.5 * R**2 * theta
+        moment[:, 0] += R**3 / 3.0 * (np.sin(a1) - np.sin(a0))
+        moment[:, 1] += R**3 / 3.0 * (np.cos(a0) - np.cos(a1))
+    return area, moment
+
+
+def disc_triangle_overlap(
+    centre: np.ndarray, radius: np.ndarray, tri: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area and centroid of the intersection of discs (centre (k, 2), radius (k,)) with
+    triangles (k, 3, 2), pair by pair. Where the area is zero the centroid is the disc centre.
+    Either orientation of the triangle is accepted."""
+    centre = np.asarray(centre, dtype=float)
+    R = np.broadcast_to(np.asarray(radius, dtype=float), (len(centre),))
+    rel = np.asarray(tri, dtype=float) - centre[:, None, :]
+    area = np.zeros(len(centre))
+    moment = np.zeros((len(centre), 2))
+    for e in range(3):
+        a, m = _edge_piece(rel[:, e], rel[:, (e + 1) % 3], R)
+        area += a
+        moment += m
+    sign = np.sign(_cross(rel[:, 1] - rel[:, 0], rel[:, 2] - rel[:, 0]))
+    area *= sign
+    moment *= sign[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        centroid = centre + np.where(area[:, None] > 0, moment / area[:, None], 0.0)
+    return np.maximum(area, 0.0), centroid
+
+
+@dataclass
+class Overlaps:
+    """Every non-empty piece of a grain in a mesh element: grain, cell, area, centroid."""
+
+    grain: np.ndarray
+    cell: np.ndarray
+    area: np.ndarray
+    centroid: np.ndarray
+
+    def grain_area(self, n_grains: int) -> np.ndarray:
+        return np.bincount(self.grain, self.area, minlength=n_grains)
+
+
+def mesh_overlaps(
+    y: np.ndarray, r: np.ndarray, x: np.ndarray, cells: np.ndarray, tol: float = 0.0
+) -> Overlaps:
+    """The pieces of discs (y, r) in triangles (x[cells]): candidates from a k-d tree of the
+    cell centroids searched within r + the largest centroid-to-vertex distance, then the
+    exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped."""
+    tri = x[cells][:, :, :2]
+    cen = tri.mean(axis=1)
+    reach = float(np.linalg.norm(tri - cen[:, None, :], axis=2).max())
+    tree = cKDTree(cen)
+    hits = tree.query_ball_point(y, r + reach)
+    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    grain = np.repeat(np.arange(len(y)), counts)
+    cell = (
+        np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+        if counts.sum()
+        else np.empty(0, dtype=np.int64)
+    )
+    area, centroid = disc_triangle_overlap(y[grain], r[grain], tri[cell])
+    keep = area > tol * np.pi * r[grain] ** 2
+    return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep])
+
+
+def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):
+    """Barycentric coordinates (k, 3) of points ``pts`` in triangles ``cells[cell]``: the P1
+    shape functions of the three nodes there."""
+    t = x[cells[cell]][:, :, :2]
+    T = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]], axis=2)  # (k, 2, 2)
+    lam = np.linalg.solve(T, (pts - t[:, 0])[:, :, None])[:, :, 0]
+    return np.column_stack([1.0 - lam.sum(axis=1), lam])
+
+
+def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Row sums of the P1 mass matrix: a third of each triangle's area to each node."""
+    t = x[cells][:, :, :2]
+    area = 0.5 * np.abs(_cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    return np.bincount(cells.ravel(), np.repeat(area / 3.0, 3), minlength=len(x))
+
+
+def project_solid_fraction(
+    x: np.ndarray, cells: np.ndarray, ov: Overlaps, values: np.ndarray | None = None
+) -> np.ndarray:
+    """Nodal sums of sum_p int_{V_p} phi_i v_p, one centroid point per piece: the right-hand
+    sides of eqs (16)-(18). ``values`` per grain (n, ...) or None for v = 1 (eq 16)."""
+    lam = p1_weights(x, cells, ov.cell, ov.centroid)
+    w = lam * ov.area[:, None]  # (k, 3)
+    nodes = cells[ov.cell]
+    if values is None:
+        return np.bincount(nodes.ravel(), w.ravel(), minlength=len(x))
+    vals = np.asarray(values)[ov.grain]
+    if vals.ndim == 1:
+        return np.bincount(nodes.ravel(), (w * vals[:, None]).ravel(), minlength=len(x))
+    out = np.zeros((len(x), vals.shape[1]))
+    for d in range(vals.shape[1]):
+        out[:, d] = np.bincount(nodes.ravel(), (w * vals[:, d : d + 1]).ravel(), minlength=len(x))
+    return out
+
+
+def void_fraction(
+    x: np.ndarray, cells: np.ndarray, ov: Overlaps, eps_min: float = 1e-8
+) -> tuple[np.ndarray, int]:
+    """Nodal void fraction of eq (16) with the lumped mass matrix, bounded to [eps_min, 1]
+    as in the paper (a node inside a grain has eps = 0 exactly; one at the edge of a piece may
+    get 1 + 1e-16 from round-off), and the number
+    of nodes whose solid fraction exceeded 1 beyond round-off: only grains that overlap one
+    another can do that, and the caller should report it."""
+    solid = project_solid_fraction(x, cells, ov) / lumped_mass(x, cells)
+    eps = 1.0 - solid
+    overshoot = int(np.count_nonzero(eps < -1e-12))
+    return np.clip(eps, eps_min, 1.0), overshoot

@@ -1,0 +1,162 @@
+"""Issue 5, overlaps and projections: exact disc-triangle intersections against an
+independent adaptive quadrature, and the void fraction's conservation and bounds."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from pfemdem_fenicsx.coupling import (
+    disc_triangle_overlap,
+    lumped_mass,
+    mesh_overlaps,
+    project_solid_fraction,
+    void_fraction,
+)
+
+pytestmark = pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
+
+
+def reference(c, R, tri):
+    """Area and centroid by integrating, along x, the vertical chord of triangle and disc;
+    quad is told every kink (vertices, the disc's extremes, edge-circle crossings)."""
+    tri = np.asarray(tri, dtype=float)
+    xs = [*tri[:, 0], c[0] - R, c[0] + R]
+    for e in range(3):
+        p, q = tri[e], tri[(e + 1) % 3]
+        d = q - p
+        a, b, cc = d @ d, (p - c) @ d, (p - c) @ (p - c) - R * R
+        disc = b * b - a * cc
+        if disc > 0:
+            for s in ((-b - np.sqrt(disc)) / a, (-b + np.sqrt(disc)) / a):
+                if 0 <= s <= 1:
+                    xs.append(p[0] + s * d[0])
+    lo, hi = max(tri[:, 0].min(), c[0] - R), min(tri[:, 0].max(), c[0] + R)
+    if hi <= lo:
+        return 0.0, np.array(c, dtype=float)
+
+    def span(x):
+        ys = []
+        for e in range(3):
+            p, q = tri[e], tri[(e + 1) % 3]
+            if (p[0] - x) * (q[0] - x) <= 0 and p[0] != q[0]:
+                ys.append(p[1] + (x - p[0]) * (q[1] - p[1]) / (q[0] - p[0]))
+        if len(ys) < 2:
+            return 0.0, 0.0
+        h = np.sqrt(max(R * R - (x - c[0]) ** 2, 0.0))
+        y0, y1 = max(min(ys), c[1] - h), min(max(ys), c[1] + h)
+        return (y0, y1) if y1 > y0 else (0.0, 0.0)
+
+    pts = sorted(v for v in xs if lo < v < hi)
+    kw = {"points": pts, "limit": 500, "epsabs": 1e-16, "epsrel": 1e-13}
+    A = quad(lambda x: np.subtract(*span(x)[::-1]), lo, hi, **kw)[0]
+    if A <= 0:
+        return 0.0, np.array(c, dtype=float)
+    Mx = quad(lambda x: x * np.subtract(*span(x)[::-1]), lo, hi, **kw)[0]
+    My = quad(lambda x: 0.5 * (span(x)[1] ** 2 - span(x)[0] ** 2), lo, hi, **kw)[0]
+    return A, np.array([Mx / A, My / A])
+
+
+def special_cases():
+    T = np.array([[0.0, 0.0], [1.0, 0.0], [0.3, 0.9]])
+    return [
+        ([0.4, 0.3], 0.1, T),  # disc inside the triangle
+        ([0.4, 0.3], 5.0, T),  # triangle inside the disc
+        ([0.0, 0.0], 0.2, T),  # centred on a vertex
+        ([0.5, 0.0], 0.2, T),  # centred on an edge
+        ([0.5, -0.2], 0.2, T),  # tangent to an edge from outside
+        ([3.0, 3.0], 0.5, T),  # no contact
+        ([1.2, 0.0], 0.2, T),  # tangent at a vertex
+        ([0.5, 0.4], 0.6, T[::-1]),  # clockwise triangle, partial overlap
+    ]
+
+
+@pytest.mark.parametrize("case", range(8))
+def test_special_configurations_match_quadrature(case):
+    c, R, T = special_cases()[case]
+    A, cen = disc_triangle_overlap(np.array([c]), np.array([R]), T[None])
+    Aref, cref = reference(np.array(c), R, T)
+    assert A[0] == pytest.approx(Aref, rel=1e-10, abs=1e-14)
+    if Aref > 0:
+        assert np.allclose(cen[0], cref, rtol=0, atol=1e-10 * np.sqrt(Aref))
+
+
+def test_random_configurations_match_quadrature():
+    """2000 random pairs, from no contact to a triangle inside the disc. Areas agree to 1e-10
+    relative (pieces under 1e-6 of the disc, to 1e-10 of that); centroids to 1e-10 of the
+    radius for pieces of at least 1e-6 of the disc (a sliver's centroid is a ratio of two
+    round-off-sized numbers, and carries no weight)."""
+    rng = np.random.default_rng(7)
+    n = 2000
+    tri = rng.uniform(-1, 1, (n, 3, 2))
+    c = rng.uniform(-1.2, 1.2, (n, 2))
+    R = rng.uniform(0.05, 1.5, n)
+    A, cen = disc_triangle_overlap(c, R, tri)
+    worst_a = worst_c = 0.0
+    kinds = set()
+    for k in range(n):
+        Aref, cref = reference(c[k], R[k], tri[k])
+        disc = np.pi * R[k] ** 2
+        worst_a = max(worst_a, abs(A[k] - Aref) / max(Aref, 1e-6 * disc))
+        if Aref >= 1e-6 * disc:
+            worst_c = max(worst_c, np.linalg.norm(cen[k] - cref) / R[k])
+        kinds.add("none" if Aref == 0 else "whole" if Aref > disc * (1 - 1e-12) else "part")
+    assert worst_a < 1e-10
+    assert worst_c < 1e-10
+    assert {"none", "part"} <= kinds  # the special cases cover the rest
+
+
+def structured_mesh(n, L=1.0):
+    s = np.linspace(0, L, n + 1)
+    X, Y = np.meshgrid(s, s)
+    x = np.column_stack([X.ravel(), Y.ravel()])
+    i, j = np.meshgrid(np.arange(n), np.arange(n))
+    v0 = (j * (n + 1) + i).ravel()
+    cells = np.concatenate(
+        [np.column_stack([v0, v0 + 1, v0 + n + 2]), np.column_stack([v0, v0 + n + 2, v0 + n + 1])]
+    )
+    return x, cells
+
+
+def test_pieces_of_a_disc_add_up_to_its_area():
+    x, cells = structured_mesh(40)
+    rng = np.random.default_rng(3)
+    y = rng.uniform(0.2, 0.8, (50, 2))
+    r = rng.uniform(0.01, 0.15, 50)  # from much smaller to much larger than h = 0.025
+    ov = mesh_overlaps(y, r, x, cells)
+    assert np.allclose(ov.grain_area(50), np.pi * r**2, rtol=1e-12, atol=0)
+    # the centroid of the pieces is the disc centre
+    M = np.zeros((50, 2))
+    for d in range(2):
+        M[:, d] = np.bincount(ov.grain, ov.area * ov.centroid[:, d], minlength=50)
+    assert np.allclose(M / (np.pi * r**2)[:, None], y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("h_over_d", [0.25, 1.0, 4.0])
+def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
+    """Eq (16), lumped: int (1 - eps) = total grain area to round-off; eps in [eps_min, 1]."""
+    d = 0.02
+    n = max(2, round(1.0 / (h_over_d * d)))
+    x, cells = structured_mesh(n)
+    # a loose random packing of non-overlapping discs in the middle of the box
+    rng = np.random.default_rng(1)
+    pts = rng.uniform(0.2, 0.8, (4000, 2))
+    keep = []
+    for k, p in enumerate(pts):  # test set-up only: dart throwing
+        if all(np.linalg.norm(p - pts[q]) > d * 1.001 for q in keep):
+            keep.append(k)
+        if len(keep) == 300:
+            break
+    y = pts[keep]
+    r = np.full(len(y), d / 2)
+    ov = mesh_overlaps(y, r, x, cells)
+    eps, overshoot = void_fraction(x, cells, ov, eps_min=1e-8)
+    M = lumped_mass(x, cells)
+    total = np.pi * (r**2).sum()
+    solid = project_solid_fraction(x, cells, ov)
+    assert solid.sum() == pytest.approx(total, rel=1e-12)
+    # the bound eps >= eps_min takes eps_min of the mass of fully covered nodes (h < d)
+    covered = M[eps <= 1e-8].sum()
+    assert ((1 - eps) * M).sum() == pytest.approx(total, rel=1e-12, abs=1e-8 * covered * 1.01)
+    assert overshoot == 0 and eps.min() >= 1e-8 and eps.max() <= 1.0
+    if h_over_d < 1:
+        assert covered > 0  # the fine mesh does have nodes inside grains
