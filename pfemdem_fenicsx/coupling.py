@@ -172,3 +172,57 @@ def void_fraction(
     eps = 1.0 - solid
     overshoot = int(np.count_nonzero(eps < -1e-12))
     return np.clip(eps, eps_min, 1.0), overshoot
+
+
+# -- fluid-grain force (eqs 14-15, 20-21) ---------------------------------------------------------
+def drag_gamma(eps: np.ndarray, rel_speed: np.ndarray, d: np.ndarray, rho: float, eta: float):
+    """gamma of eq (15): Dallavalle's drag with Di Felice's voidage function, as the paper
+    writes it, eps^-2.8 (0.77 sqrt(eps Re_p) + 5.88)^2 with Re_p = rho d |u - v| / eta."""
+    re = rho * np.asarray(d) * np.asarray(rel_speed) / eta
+    eps = np.asarray(eps)
+    return eps**-2.8 * (0.77 * np.sqrt(eps * re) + 5.88) ** 2
+
+
+def drag_factor(gamma: np.ndarray, volume: np.ndarray, d: np.ndarray, eta: float):
+    """beta = V gamma eta / d^2 (kg/s per unit depth in 2D): the drag force on a grain is
+    beta (u - v) (eq 15 integrated over the grain)."""
+    return np.asarray(volume) * np.asarray(gamma) * eta / np.asarray(d) ** 2
+
+
+def predict_grain_velocity(m, v_n, dt, gravity, f_contact, volume, grad_p, beta, u):
+    """v* of eq (21), with the paper's gamma read as the grain's drag factor beta (eq 20):
+    v* = (m/dt + beta)^-1 [m/dt v_n + m g + F_c + V (-grad p) + beta u]."""
+    m = np.asarray(m)[:, None]
+    b = np.asarray(beta)[:, None]
+    rhs = m / dt * v_n + m * np.asarray(gravity) + f_contact
+    rhs = rhs - np.asarray(volume)[:, None] * grad_p + b * u
+    return rhs / (m / dt + b)
+
+
+def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
+    """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
+    centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""
+    lam = p1_weights(x, cells, ov.cell, ov.centroid)
+    vals = np.einsum("pa,pak->pk", lam, np.asarray(nodal)[cells[ov.cell]])
+    area = ov.grain_area(n_grains)
+    out = np.zeros((n_grains, vals.shape[1]))
+    for k in range(vals.shape[1]):
+        out[:, k] = np.bincount(ov.grain, ov.area * vals[:, k], minlength=n_grains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(area[:, None] > 0, out / area[:, None], 0.0)
+
+
+def reaction_on_fluid(ov: Overlaps, x, cells, force: np.ndarray, n_nodes: int) -> np.ndarray:
+    """Nodal loads (n_nodes, k) of the reaction -F_p of each grain's fluid force, spread over
+    the grain's pieces by area and onto nodes by the P1 shape functions at the centroids (the
+    right-hand side of eq 18). The nodal loads add up to -sum_p F_p: Newton's third law holds
+    element by element, to round-off."""
+    area = ov.grain_area(len(force))
+    share = ov.area / area[ov.grain]
+    lam = p1_weights(x, cells, ov.cell, ov.centroid)
+    nodes = cells[ov.cell].ravel()
+    out = np.zeros((n_nodes, force.shape[1]))
+    for k in range(force.shape[1]):
+        w = -(share * force[ov.grain, k])[:, None] * lam
+        out[:, k] = np.bincount(nodes, w.ravel(), minlength=n_nodes)
+    return out

@@ -160,3 +160,43 @@ def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
     assert overshoot == 0 and eps.min() >= 1e-8 and eps.max() <= 1.0
     if h_over_d < 1:
         assert covered > 0  # the fine mesh does have nodes inside grains
+
+
+def test_drag_law_and_semi_implicit_prediction():
+    """Eq (15) at Re -> 0 is 5.88^2 eps^-2.8; eq (21) solves eq (20) exactly, and for a huge
+    drag factor the predicted grain velocity is the fluid's (no explicit blow-up)."""
+    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma, predict_grain_velocity
+
+    assert drag_gamma(0.5, 0.0, 1e-3, 1000.0, 1e-3) == pytest.approx(5.88**2 * 0.5**-2.8)
+    g = drag_gamma(np.array([1.0]), np.array([0.1]), np.array([1e-3]), 1000.0, 1e-3)
+    assert g[0] == pytest.approx((0.77 * np.sqrt(100.0) + 5.88) ** 2)
+    m, V, dt = np.array([2e-3]), np.array([1e-6]), 1e-3
+    v_n, u = np.array([[0.1, -0.2]]), np.array([[0.3, 0.05]])
+    grad_p, Fc, grav = np.array([[5.0, -9810.0]]), np.array([[1e-4, 2e-4]]), [0.0, -9.81]
+    beta = drag_factor(g, V, np.array([1e-3]), 1e-3)
+    vs = predict_grain_velocity(m, v_n, dt, grav, Fc, V, grad_p, beta, u)
+    lhs = m[:, None] * (vs - v_n) / dt
+    rhs = m[:, None] * np.array(grav) + Fc + V[:, None] * (-grad_p) + beta[:, None] * (u - vs)
+    assert np.allclose(lhs, rhs, rtol=1e-12, atol=1e-15)
+    stiff = predict_grain_velocity(m, v_n, dt, grav, Fc, V, grad_p, np.array([1e12]), u)
+    assert np.allclose(stiff, u, atol=1e-6)
+
+
+def test_momentum_exchange_obeys_newtons_third_law():
+    """The nodal loads the fluid receives add up to minus the forces on the grains, to
+    round-off, on a mesh finer and coarser than the grains."""
+    from pfemdem_fenicsx.coupling import grain_averages, reaction_on_fluid
+
+    rng = np.random.default_rng(2)
+    for n in (8, 80):
+        x, cells = structured_mesh(n)
+        y = rng.uniform(0.2, 0.8, (40, 2))
+        r = rng.uniform(0.01, 0.05, 40)
+        ov = mesh_overlaps(y, r, x, cells)
+        F = rng.normal(size=(40, 2))
+        loads = reaction_on_fluid(ov, x, cells, F, len(x))
+        assert np.allclose(loads.sum(axis=0), -F.sum(axis=0), rtol=1e-12, atol=1e-13)
+        # a linear field is averaged over each grain exactly: its value at the centre
+        lin = np.column_stack([1 + 2 * x[:, 0] - x[:, 1], 3 * x[:, 1]])
+        avg = grain_averages(ov, x, cells, lin, 40)
+        assert np.allclose(avg, np.column_stack([1 + 2 * y[:, 0] - y[:, 1], 3 * y[:, 1]]))
