@@ -261,3 +261,30 @@ def test_dry_case_writes_its_outputs(tmp_path):
     assert (tmp_path / "out" / "snapshot_000200.png").stat().st_size > 1000
     final = np.load(tmp_path / "out" / "grains_final.npz")
     assert final["y"].shape == (60, 2)
+
+
+def test_grains_case_problems_are_all_reported():
+    from pfemdem_fenicsx.case import CaseError, case_from_dict
+
+    bad = {
+        "case": {"name": "bad"},
+        "time": {"end": 1.0},
+        "grains": {
+            "region": [[0, 0], [0, 1], [1, 1], [1, 0]],  # clockwise
+            "radius": 1e-3,
+            "density": 2500.0,
+            "count": 10,
+            "mass": 1.0,
+            "method": "sor",
+        },
+    }
+    with pytest.raises(CaseError) as e:
+        case_from_dict(bad)
+    text = str(e.value)
+    assert "grains.method" in text
+    bad["grains"]["method"] = "jacobi"
+    with pytest.raises(CaseError) as e:
+        case_from_dict(bad)
+    text = str(e.value)
+    for part in ("counter-clockwise", "exactly one of grains.count", "[[walls]]", "time.dt"):
+        assert part in text
