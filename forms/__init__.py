@@ -14,6 +14,8 @@ from .boundaries import (
 )
 from .vans import (
     continuity_form,
+    grain_exchange_form,
+    grain_exchange_residual,
     momentum_form,
     momentum_strong_residual,
     pspg_parameter,
@@ -25,6 +27,8 @@ from .vans import (
 __all__ = [
     "continuity_form",
     "free_surface_form",
+    "grain_exchange_form",
+    "grain_exchange_residual",
     "momentum_form",
     "momentum_strong_residual",
     "nitsche_wall_form",

@@ -68,22 +68,52 @@ def momentum_form(u, p, u_t, *, u_n, eps, f, rho, eta, dt, g, dx):
     )
 
 
-def continuity_form(u, p, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None):
+def grain_exchange_residual(u, p, eps, K, v_hat):
+    """Strong form of the grains' reaction on the fluid, implicit in u and p: the drag
+    K (u - v_hat) and minus the pressure-gradient force the grains feel, -(1 - eps) grad p
+    (eqs 14-15 and 18, with the semi-implicit grain velocity of eqs 20-21 folded into K and
+    v_hat; see ``grain_exchange_form``)."""
+    return K * (u - v_hat) - (1.0 - eps) * ufl.grad(p)
+
+
+def grain_exchange_form(u, p, u_t, *, eps, K, v_hat, dx, dx_lumped):
+    """The grains' reaction on the fluid in the momentum residual, -int (1 - eps) f . u_t of
+    eq (8) with the force of eq (18) written implicitly:
+
+        int_lumped K (u - v_hat) . u_t  -  int (1 - eps) grad p . u_t
+
+    K (a drag coefficient per unit area) and v_hat (the grains' velocity without fluid
+    forces) are nodal fields built by the coupling so that, with the vertex (lumped)
+    quadrature ``dx_lumped``, the momentum the fluid loses is exactly the drag the grains
+    gain, and that K stays bounded by the grains' m / dt however strong the drag is (the
+    semi-implicit scheme of section 4.6).
+    """
+    return (
+        ufl.inner(K * (u - v_hat), u_t) * dx_lumped - ufl.inner((1.0 - eps) * ufl.grad(p), u_t) * dx
+    )
+
+
+def continuity_form(u, p, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None, extra_residual=None):
     """Continuity residual with PSPG, eq (7): div(eps u + (1 - eps) v) + (xi / rho) R . grad p_t.
 
-    ``h`` is the element size in eq (9); ``ufl.CellDiameter`` by default.
+    ``h`` is the element size in eq (9); ``ufl.CellDiameter`` by default. ``extra_residual``
+    is added to R (the grains' reaction, when it is implicit), so that PSPG stays consistent.
     """
     if h is None:
         h = ufl.CellDiameter(ufl.domain.extract_unique_domain(u))
     xi = pspg_parameter(rho, eta, dt, h)
     residual = momentum_strong_residual(u, p, u_n, eps, f, rho, dt, g)
+    if extra_residual is not None:
+        residual = residual + extra_residual
     return (
         ufl.div(eps * u + (1.0 - eps) * v) * p_t * dx
         + xi / rho * ufl.inner(residual, ufl.grad(p_t)) * dx
     )
 
 
-def vans_form(u, p, u_t, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None):
+def vans_form(
+    u, p, u_t, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None, exchange=None, dx_lumped=None
+):
     """The whole volume residual F_momentum + F_continuity (eqs 7-8) for one implicit-Euler step.
 
     Args:
@@ -95,8 +125,16 @@ def vans_form(u, p, u_t, p_t, *, u_n, eps, v, f, rho, eta, dt, g, dx, h=None):
         rho, eta: density and dynamic viscosity; dt: time step; g: gravity (a vector).
         dx: the volume measure (its metadata sets the quadrature).
         h: element size for the PSPG parameter (default ``ufl.CellDiameter``).
+        exchange: None, or (K, v_hat) for the implicit grain reaction of
+            ``grain_exchange_form`` (then ``dx_lumped`` is the vertex-quadrature measure).
     """
     kw = dict(u_n=u_n, eps=eps, f=f, rho=rho, dt=dt, g=g, dx=dx)
-    return momentum_form(u, p, u_t, eta=eta, **kw) + continuity_form(
-        u, p, p_t, v=v, eta=eta, h=h, **kw
-    )
+    extra = None
+    F = momentum_form(u, p, u_t, eta=eta, **kw)
+    if exchange is not None:
+        K, v_hat = exchange
+        F = F + grain_exchange_form(
+            u, p, u_t, eps=eps, K=K, v_hat=v_hat, dx=dx, dx_lumped=dx_lumped
+        )
+        extra = grain_exchange_residual(u, p, eps, K, v_hat)
+    return F + continuity_form(u, p, p_t, v=v, eta=eta, h=h, extra_residual=extra, **kw)

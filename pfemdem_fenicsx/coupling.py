@@ -226,3 +226,24 @@ def reaction_on_fluid(ov: Overlaps, x, cells, force: np.ndarray, n_nodes: int) -
         w = -(share * force[ov.grain, k])[:, None] * lam
         out[:, k] = np.bincount(nodes, w.ravel(), minlength=n_nodes)
     return out
+
+
+def exchange_fields(
+    ov: Overlaps, x, cells, beta: np.ndarray, v_hat: np.ndarray, mass: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nodal K (per unit area) and v_hat for ``forms.grain_exchange_form``: each grain's drag
+    factor beta_p (kg/s) is spread over its pieces by area and onto nodes by P1 weights,
+    K_i = sum_p beta_p s_pi / M_ii, and v_hat_i is the beta s-weighted mean of the grains'
+    v_hat_p. With vertex quadrature the fluid then loses sum_i M_ii K_i (u_i - v_hat_i) =
+    sum_p beta_p (u_avg,p - v_hat_p): exactly the drag the grains receive."""
+    area = ov.grain_area(len(beta))
+    lam = p1_weights(x, cells, ov.cell, ov.centroid)
+    w = (beta[ov.grain] * ov.area / area[ov.grain])[:, None] * lam  # (pieces, 3)
+    nodes = cells[ov.cell].ravel()
+    bw = np.bincount(nodes, w.ravel(), minlength=len(x))
+    vh = np.zeros((len(x), v_hat.shape[1]))
+    for k in range(v_hat.shape[1]):
+        vh[:, k] = np.bincount(nodes, (w * v_hat[ov.grain, k][:, None]).ravel(), minlength=len(x))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vh = np.where(bw[:, None] > 0, vh / bw[:, None], 0.0)
+    return bw / mass, vh

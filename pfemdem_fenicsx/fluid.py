@@ -61,6 +61,7 @@ class SolverSettings:
     implicit_tension: bool = True
     fallback_to_direct: bool = True  # retry a failed GMRES solve with MUMPS
     quadrature_degree: int = 3
+    grain_exchange: bool = False  # implicit grain reaction: fields K and v_hat (coupling)
     petsc_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
@@ -76,11 +77,15 @@ OPEN_TAGS = (int(Boundary.OPEN),)
 ALL_TAGS = SLIP_TAGS + NO_SLIP_TAGS + FREE_TAGS + OPEN_TAGS
 
 
-def fluid_residual(u, p, u_t, p_t, c: Mapping[str, Any], *, dx, ds, beta, implicit_tension):
+def fluid_residual(
+    u, p, u_t, p_t, c: Mapping[str, Any], *, dx, ds, beta, implicit_tension, dx_lumped=None
+):
     """The whole residual of one implicit-Euler step: volume (eqs 7-8) and boundary terms.
 
     ``c`` maps names to UFL objects: u_n, eps, v, f, w (wall velocity), rho, eta, dt, g, p0,
-    gamma. ``ds`` is a measure whose subdomain ids are the ``Boundary`` tags.
+    gamma, and with the implicit grain reaction K and v_hat (then ``dx_lumped`` is the
+    vertex-quadrature measure). ``ds`` is a measure whose subdomain ids are the ``Boundary``
+    tags.
     """
     vol = forms.vans_form(
         u,
@@ -96,6 +101,8 @@ def fluid_residual(u, p, u_t, p_t, c: Mapping[str, Any], *, dx, ds, beta, implic
         dt=c["dt"],
         g=c["g"],
         dx=dx,
+        exchange=(c["K"], c["v_hat"]) if "K" in c else None,
+        dx_lumped=dx_lumped,
     )
     wall = dict(w=c["w"], eps=c["eps"], eta=c["eta"], rho=c["rho"], dt=c["dt"], beta=beta)
     return (
@@ -317,6 +324,12 @@ class FluidSolver:
         u, p = ufl.TrialFunctions(W)
         u_t, p_t = ufl.TestFunctions(W)
         self._coeff_spaces = {"u_n": "V", "eps": "Q", "v": "V", "f": "V", "w": "V"}
+        extra = {}
+        if self.settings.grain_exchange:
+            self._coeff_spaces.update(K="Q", v_hat="V")
+            extra["dx_lumped"] = ufl.Measure(
+                "dx", domain=domain, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1}
+            )
         self._ufl_coeffs = {
             name: ufl.Coefficient(V if sp == "V" else Q) for name, sp in self._coeff_spaces.items()
         }
@@ -343,6 +356,7 @@ class FluidSolver:
             ds=ds,
             beta=self.settings.nitsche_beta,
             implicit_tension=self.settings.implicit_tension,
+            **extra,
         )
         a, L = split_blocks(F)
         if any(blk is None for row in a for blk in row) or any(blk is None for blk in L):

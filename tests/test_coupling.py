@@ -200,3 +200,70 @@ def test_momentum_exchange_obeys_newtons_third_law():
         lin = np.column_stack([1 + 2 * x[:, 0] - x[:, 1], 3 * x[:, 1]])
         avg = grain_averages(ov, x, cells, lin, 40)
         assert np.allclose(avg, np.column_stack([1 + 2 * y[:, 0] - y[:, 1], 3 * y[:, 1]]))
+
+
+def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
+    """Issue 5, item 5: water driven by a body force G along a free-slip channel through a
+    square lattice of fixed grains (d = 2 mm, spacing 3 mm). In the bed the averaged momentum
+    balance is eps dp/dx = eps rho G - (1 - eps) gamma(eps, Re) eta U / (eps d^2) with U the
+    superficial velocity; the pressure drop measured between two sections inside the bed
+    matches it within 3%, with gamma from eq (15) at the measured void fraction."""
+    from mpi4py import MPI
+
+    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma, exchange_fields, grain_averages
+    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
+    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.tags import Boundary as B
+
+    rho, eta, G, d, s = 1000.0, 1e-3, 0.01, 2e-3, 3e-3
+    Lx, Hy, h = 0.12, 0.024, 6e-3
+    gx, gy = np.meshgrid(0.04 + s / 2 + s * np.arange(13), s / 2 + s * np.arange(8))
+    y = np.column_stack([gx.ravel(), gy.ravel()])
+    r = np.full(len(y), d / 2)
+    V_p = np.pi * r**2
+    msh, ft = rectangle_mesh(
+        MPI.COMM_SELF, [0, 0], [Lx, Hy], [round(Lx / h), round(Hy / h)],
+        [B.WALL, B.OPEN, B.WALL, B.OPEN], diagonal="right",
+    )  # fmt: skip
+    solver = FluidSolver(
+        MPI.COMM_SELF,
+        FluidProperties(rho, eta, (G, 0.0)),
+        SolverSettings(kind="mumps", grain_exchange=True),
+    )
+    solver.set_mesh(msh, ft)
+    Q = solver.Q
+    x = Q.tabulate_dof_coordinates()[:, :2]
+    cells = Q.dofmap.list
+    assert np.array_equal(solver.V.dofmap.list, cells)  # one node numbering for both
+    ov = mesh_overlaps(y, r, x, cells)
+    M = lumped_mass(x, cells)
+    eps, _ = void_fraction(x, cells, ov)
+    solver.fields["eps"].x.array[:] = eps
+    for _ in range(160):  # implicit Euler to the steady state, drag coefficient lagged
+        u = solver.u.x.array.reshape(-1, 2)
+        ub = grain_averages(ov, x, cells, u, len(y))
+        eb = grain_averages(ov, x, cells, eps[:, None], len(y))[:, 0]
+        gam = drag_gamma(eb, np.linalg.norm(ub, axis=1), 2 * r, rho, eta)
+        K, vh = exchange_fields(ov, x, cells, drag_factor(gam, V_p, 2 * r, eta), 0 * ub, M)
+        solver.fields["K"].x.array[:] = K
+        solver.fields["v_hat"].x.array[:] = vh.ravel()
+        solver.assemble(0.005)
+        solver.solve_linear()
+        solver.fields["u_n"].x.array[:] = solver.u.x.array
+    p = solver.p.x.array
+    u = solver.u.x.array.reshape(-1, 2)
+    a, b = 0.048, 0.072  # mesh sections inside the bed, 8 mm from its ends
+    at_a, at_b = np.isclose(x[:, 0], a), np.isclose(x[:, 0], b)
+    inside = (x[:, 0] > a - 1e-9) & (x[:, 0] < b + 1e-9)
+    e = 1 - np.pi * (d / 2) ** 2 / s**2  # the lattice's void fraction
+    assert np.allclose(eps[inside], e, rtol=1e-10)  # and the projection's, node by node
+    ui = u[inside, 0].mean()  # interstitial velocity in the bed
+    U = e * ui
+    gam = drag_gamma(e, ui, d, rho, eta)
+    dpdx = rho * G - (1 - e) * gam * eta * U / (e**2 * d**2)
+    measured = p[at_a].mean() - p[at_b].mean()
+    predicted = -dpdx * (b - a)
+    assert measured > 0 and ui > 0
+    dev = measured / predicted - 1
+    print(f"fixed bed: measured {measured:.5g} Pa, predicted {predicted:.5g} Pa, {dev:+.2%}")
+    assert measured == pytest.approx(predicted, rel=0.03)
