@@ -68,19 +68,23 @@ def momentum_form(u, p, u_t, *, u_n, eps, f, rho, eta, dt, g, dx):
     )
 
 
-def grain_exchange_residual(u, p, eps, K, v_hat):
+def grain_exchange_residual(u, p, eps, K, v_hat, phi=None):
     """Strong form of the grains' reaction on the fluid, implicit in u and p: the drag
-    K (u - v_hat) and minus the pressure-gradient force the grains feel, -(1 - eps) grad p
-    (eqs 14-15 and 18, with the semi-implicit grain velocity of eqs 20-21 folded into K and
-    v_hat; see ``grain_exchange_form``)."""
-    return K * (u - v_hat) - (1.0 - eps) * ufl.grad(p)
+    K (u - v_hat) and minus the pressure-gradient force the grains feel, -phi grad p with
+    phi = 1 - eps by default (eqs 14-15 and 18, with the semi-implicit grain velocity of
+    eqs 20-21 folded into K, v_hat and phi; see ``grain_exchange_form``)."""
+    phi = 1.0 - eps if phi is None else phi
+    return K * (u - v_hat) - phi * ufl.grad(p)
 
 
-def grain_exchange_form(u, p, u_t, *, eps, K, v_hat, dx, dx_lumped):
+def grain_exchange_form(u, p, u_t, *, eps, K, v_hat, dx, dx_lumped, phi=None):
     """The grains' reaction on the fluid in the momentum residual, -int (1 - eps) f . u_t of
     eq (8) with the force of eq (18) written implicitly:
 
-        int_lumped K (u - v_hat) . u_t  -  int (1 - eps) grad p . u_t
+        int_lumped K (u - v_hat) . u_t  -  int phi grad p . u_t
+
+    phi is the solid fraction 1 - eps for fixed grains; for moving ones the semi-implicit
+    prediction scales each grain's share by m/dt / (m/dt + beta).
 
     K (a drag coefficient per unit area) and v_hat (the grains' velocity without fluid
     forces) are nodal fields built by the coupling so that, with the vertex (lumped)
@@ -125,16 +129,17 @@ def vans_form(
         rho, eta: density and dynamic viscosity; dt: time step; g: gravity (a vector).
         dx: the volume measure (its metadata sets the quadrature).
         h: element size for the PSPG parameter (default ``ufl.CellDiameter``).
-        exchange: None, or (K, v_hat) for the implicit grain reaction of
+        exchange: None, or (K, v_hat) or (K, v_hat, phi) for the implicit grain reaction of
             ``grain_exchange_form`` (then ``dx_lumped`` is the vertex-quadrature measure).
     """
     kw = dict(u_n=u_n, eps=eps, f=f, rho=rho, dt=dt, g=g, dx=dx)
     extra = None
     F = momentum_form(u, p, u_t, eta=eta, **kw)
     if exchange is not None:
-        K, v_hat = exchange
+        K, v_hat, *rest = exchange
+        phi = rest[0] if rest else None
         F = F + grain_exchange_form(
-            u, p, u_t, eps=eps, K=K, v_hat=v_hat, dx=dx, dx_lumped=dx_lumped
+            u, p, u_t, eps=eps, K=K, v_hat=v_hat, dx=dx, dx_lumped=dx_lumped, phi=phi
         )
-        extra = grain_exchange_residual(u, p, eps, K, v_hat)
+        extra = grain_exchange_residual(u, p, eps, K, v_hat, phi)
     return F + continuity_form(u, p, p_t, v=v, eta=eta, h=h, extra_residual=extra, **kw)

@@ -247,3 +247,35 @@ def exchange_fields(
     with np.errstate(invalid="ignore", divide="ignore"):
         vh = np.where(bw[:, None] > 0, vh / bw[:, None], 0.0)
     return bw / mass, vh
+
+
+def lens_area(d: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Area of the intersection of two discs of radii r1, r2 whose centres are d apart."""
+    d, r1, r2 = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (d, r1, r2)))
+    out = np.zeros(d.shape)
+    inside = d <= np.abs(r1 - r2)
+    out[inside] = np.pi * np.minimum(r1, r2)[inside] ** 2
+    part = (d < r1 + r2) & ~inside
+    dd, a, b = d[part], r1[part], r2[part]
+    c1 = np.clip((dd**2 + a**2 - b**2) / (2 * dd * a), -1, 1)
+    c2 = np.clip((dd**2 + b**2 - a**2) / (2 * dd * b), -1, 1)
+    k = (-dd + a + b) * (dd + a - b) * (dd - a + b) * (dd + a + b)
+    out[part] = a**2 * np.arccos(c1) + b**2 * np.arccos(c2) - 0.5 * np.sqrt(np.maximum(k, 0))
+    return out
+
+
+def grain_void_fraction(y: np.ndarray, r: np.ndarray, scale: float = 4.0) -> np.ndarray:
+    """The void fraction each grain's drag law sees (eq 15), measured on the grains, not on
+    the mesh: 1 - (grain area inside the disc of radius scale * r_p around grain p) / (that
+    disc's area). The paper does not say which eps enters eq (15); the mesh's projected eps
+    falls to eps_min inside a grain once h < d, which would make the drag depend on the mesh.
+    This one does not (a lone grain sees 1 - 1/scale^2)."""
+    R = scale * r
+    tree = cKDTree(y)
+    hits = tree.query_ball_point(y, R + r.max())
+    counts = np.fromiter((len(h) for h in hits), dtype=np.int64, count=len(hits))
+    p = np.repeat(np.arange(len(y)), counts)
+    q = np.concatenate([np.asarray(h, dtype=np.int64) for h in hits])
+    a = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
+    solid = np.bincount(p, a, minlength=len(y))
+    return 1.0 - solid / (np.pi * R**2)

@@ -101,7 +101,7 @@ def fluid_residual(
         dt=c["dt"],
         g=c["g"],
         dx=dx,
-        exchange=(c["K"], c["v_hat"]) if "K" in c else None,
+        exchange=(c["K"], c["v_hat"], c["phi"]) if "K" in c else None,
         dx_lumped=dx_lumped,
     )
     wall = dict(w=c["w"], eps=c["eps"], eta=c["eta"], rho=c["rho"], dt=c["dt"], beta=beta)
@@ -326,7 +326,7 @@ class FluidSolver:
         self._coeff_spaces = {"u_n": "V", "eps": "Q", "v": "V", "f": "V", "w": "V"}
         extra = {}
         if self.settings.grain_exchange:
-            self._coeff_spaces.update(K="Q", v_hat="V")
+            self._coeff_spaces.update(K="Q", v_hat="V", phi="Q")
             extra["dx_lumped"] = ufl.Measure(
                 "dx", domain=domain, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1}
             )

@@ -239,6 +239,7 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
     M = lumped_mass(x, cells)
     eps, _ = void_fraction(x, cells, ov)
     solver.fields["eps"].x.array[:] = eps
+    solver.fields["phi"].x.array[:] = 1 - eps  # fixed grains take the whole grad p share
     for _ in range(160):  # implicit Euler to the steady state, drag coefficient lagged
         u = solver.u.x.array.reshape(-1, 2)
         ub = grain_averages(ov, x, cells, u, len(y))
