@@ -204,11 +204,14 @@ class Contacts:
     wall_segment: np.ndarray  # segment index for wall contacts, -1 otherwise
     p_n: np.ndarray = field(default=None)
     p_t: np.ndarray = field(default=None)
+    colour: np.ndarray = field(default=None)  # Gauss-Seidel colour (-1: not coloured yet)
 
     def __post_init__(self):
         if self.p_n is None:
             self.p_n = np.zeros(len(self.i))
             self.p_t = np.zeros(len(self.i))
+        if self.colour is None:
+            self.colour = np.full(len(self.i), -1, dtype=np.int64)
 
     @property
     def count(self) -> int:
@@ -268,9 +271,12 @@ def warm_start(c: Contacts, previous: Contacts | None) -> None:
     same = keys[pos] == c.key
     c.p_n[same] = previous.p_n[order][pos[same]]
     c.p_t[same] = previous.p_t[order][pos[same]]
+    c.colour[same] = previous.colour[order][pos[same]]
 
 
-def colour_contacts(i: np.ndarray, j: np.ndarray, seed: int = 0) -> list[np.ndarray]:
+def colour_contacts(
+    i: np.ndarray, j: np.ndarray, seed: int = 0, keep: np.ndarray | None = None
+) -> list[np.ndarray]:
     """Split contacts into colours in which no two share a body (j < 0, a wall, is shared by
     none), vectorised greedy colouring of Jones-Plassmann's kind.
 
@@ -280,14 +286,25 @@ def colour_contacts(i: np.ndarray, j: np.ndarray, seed: int = 0) -> list[np.ndar
     are a seeded random permutation: in contact order a chain of touching discs would take
     one round per disc. The number of colours stays close to the sequential greedy one (at
     most twice the largest number of contacts on a body, minus one).
+
+    ``keep``: a colour per contact to keep (-1: colour it), e.g. the colours the same pairs
+    had at the previous step, which stay valid: only the new contacts are coloured then.
     """
     if np.any(i == j):
         raise ValueError("a contact joins a body to itself")
     n = len(i)
     nb = int(max(i.max(initial=-1), j.max(initial=-1))) + 1
     left = np.random.default_rng(seed).permutation(n)  # contacts left, in priority order
-    colour = np.empty(n, dtype=np.int64)
+    colour = np.full(n, -1, dtype=np.int64)
     used = np.zeros(nb + 1, dtype=np.uint64)  # colours used on each body; slot nb: walls
+    if keep is not None and np.any(keep >= 0):
+        kept = np.flatnonzero(keep >= 0)
+        colour[kept] = keep[kept]
+        bit = np.left_shift(np.uint64(1), keep[kept].astype(np.uint64))
+        np.bitwise_or.at(used, i[kept], bit)
+        on = j[kept] >= 0
+        np.bitwise_or.at(used, j[kept][on], bit[on])
+        left = left[colour[left] < 0]
     while len(left):
         il, jl = i[left], j[left]
         on = jl >= 0
@@ -312,7 +329,8 @@ def colour_contacts(i: np.ndarray, j: np.ndarray, seed: int = 0) -> list[np.ndar
         left = left[~take]
     order = np.argsort(colour, kind="stable")
     bounds = np.searchsorted(colour[order], np.arange(colour.max(initial=-1) + 2))
-    return [order[bounds[c] : bounds[c + 1]] for c in range(len(bounds) - 1)]
+    groups = [order[bounds[c] : bounds[c + 1]] for c in range(len(bounds) - 1)]
+    return [k for k in groups if len(k)]  # kept colours may have left gaps
 
 
 # -- the contact problem -----------------------------------------------------------------------
@@ -391,8 +409,10 @@ def solve_contacts(
     mu = c.mu
     P = np.column_stack([c.p_n, c.p_t])
     if method == "gauss-seidel":
-        groups = colour_contacts(a, np.where(c.j < 0, -1, b))
+        groups = colour_contacts(a, np.where(c.j < 0, -1, b), keep=c.colour)
         order = np.concatenate(groups)
+        for col, k in enumerate(groups):
+            c.colour[k] = col
         bounds = np.cumsum([0] + [len(k) for k in groups])
         # contiguous colours: every per-colour array below is a slice, not a copy
         a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P = (

@@ -110,6 +110,21 @@ def test_contact_colours_share_no_body():
     for k in groups:
         bodies = np.concatenate([i[k], j[k][j[k] >= 0]])
         assert len(np.unique(bodies)) == len(bodies)
+    # colours kept from a previous step stay, and only the other contacts are coloured
+    colour = np.empty(2000, dtype=np.int64)
+    for c, k in enumerate(groups):
+        colour[k] = c
+    keep = np.where(rng.random(2000) < 0.7, colour, -1)
+    again = colour_contacts(i, j, keep=keep)
+    new = np.empty(2000, dtype=np.int64)
+    for c, k in enumerate(again):
+        bodies = np.concatenate([i[k], j[k][j[k] >= 0]])
+        assert len(np.unique(bodies)) == len(bodies)
+        new[k] = c
+    kept = keep >= 0  # same partition of the kept contacts (colours may be renumbered)
+    assert len(np.unique(np.column_stack([keep[kept], new[kept]]), axis=0)) == len(
+        np.unique(keep[kept])
+    )
     # a triangle of three discs in mutual contact needs three colours
     tri = colour_contacts(np.array([0, 1, 2]), np.array([1, 2, 0]))
     assert sorted(len(k) for k in tri) == [1, 1, 1]
