@@ -213,11 +213,11 @@ class GrainsSection:
     )
     settle: bool = spec(True, doc="pack the grains under gravity before t = 0")
     settle_dt: float = spec(5e-4, positive, "time step of the settling phase", "s")
-    settle_speed: float = spec(0.05, positive, "settled when no grain is faster", "m/s")
+    settle_speed: float = spec(0.01, positive, "settled when the rms grain speed is lower", "m/s")
     settle_max_time: float = spec(5.0, positive, "give up settling after this long", "s")
     settle_max_iter: int = spec(200, positive, "contact sweeps per settling step")
     rest_speed: float = spec(
-        0.0, nonnegative, "end the run once no grain is faster (0: run to time.end)", "m/s"
+        0.0, nonnegative, "end the run once the pile's rms speed is lower (0: never)", "m/s"
     )
 
     def problems(self) -> list[str]:

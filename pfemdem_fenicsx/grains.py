@@ -71,6 +71,13 @@ class Grains:
             + 0.5 * (self.inertia * self.w**2).sum()
         )
 
+    def rms_speed(self) -> float:
+        """Root-mean-square speed, weighted by mass."""
+        if not self.count:
+            return 0.0
+        v2 = np.einsum("nd,nd->n", self.v, self.v)
+        return float(np.sqrt((self.m * v2).sum() / self.m.sum()))
+
     def max_speed(self) -> float:
         return float(np.sqrt(np.einsum("nd,nd->n", self.v, self.v).max())) if self.count else 0.0
 
@@ -604,11 +611,13 @@ def settle(
     damping: float = 0.0,
 ) -> tuple[float, int]:
     """Let the grains fall and pack under gravity, with the walls held where they are, until
-    no grain has moved faster than ``rest_speed`` for ``hold`` seconds; then set them at
-    rest. ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away before
-    each step, so that the grains compact gently instead of falling onto one another (the
-    contact problem then converges in a few sweeps). Returns the time and steps it took;
-    raises ``RuntimeError`` if they still move after ``max_time``."""
+    their root-mean-square speed has stayed below ``rest_speed`` for ``hold`` seconds; then
+    set them at rest. (Not the largest speed: with a loose contact tolerance single grains
+    jitter at about tol / dt, and a column of thousands always has one above any threshold.)
+    ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away before each
+    step, so that the grains compact gently instead of falling onto one another. Returns the
+    time and steps it took; raises ``RuntimeError`` if they still move after ``max_time``.
+    """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
     from .walls import Wall
@@ -624,13 +633,13 @@ def settle(
         g.w *= 1.0 - damping
         step(g, dt, gravity, still, law)
         t, n = t + dt, n + 1
-        quiet = quiet + dt if g.max_speed() < rest_speed else 0.0
+        quiet = quiet + dt if g.rms_speed() < rest_speed else 0.0
         if quiet >= hold:
             g.v[:] = 0.0
             g.w[:] = 0.0
             return t, n
     raise RuntimeError(
-        f"grains still move at {g.max_speed():.3g} m/s after settling for {max_time} s "
+        f"grains still move at {g.rms_speed():.3g} m/s (rms) after settling for {max_time} s "
         f"(rest speed {rest_speed} m/s)"
     )
 

@@ -706,14 +706,14 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             at_rest = False
             if gs.rest_speed > 0 and step % 50 == 0:  # the pile, not grains rolling away
                 body = grains_mod.main_body(g, 0.05 * gs.radius)
-                slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body])).max()
+                slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body]).mean())  # rms
                 quiet = quiet + 50 * step_dt if slow < gs.rest_speed else 0.0
                 at_rest = quiet >= 0.05
             if step % case.output.every == 0 or step == n_steps or at_rest:
                 output(step, t, info)
             progress(step, t, step_dt, info.iterations)
             if at_rest:
-                _say(comm, f"  at rest at t = {t:.4g} s (the pile slower than {gs.rest_speed} m/s)")
+                _say(comm, f"  at rest at t = {t:.4g} s (pile rms speed < {gs.rest_speed} m/s)")
                 break
     finally:
         metrics_csv.close()

@@ -198,7 +198,7 @@ def packed_column():
     # frictionless walls: with friction the side walls would carry part of the weight
     # (Janssen), and the floor's share would not be the column's weight
     law = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-3 * 1e-3, max_iter=200)
-    settle(g, walls, [0.0, -G], law, 5e-4, 0.01, 5.0)
+    settle(g, walls, [0.0, -G], law, 5e-4, 0.005, 5.0)
     tight = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-10 * 1e-3)
     settle(g, walls, [0.0, -G], tight, 1e-3, 1e-8, 1.0, hold=0.05)
     return g, walls
