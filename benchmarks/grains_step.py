@@ -9,12 +9,14 @@ its detection and solver parts), sweeps per step, active contacts, microseconds 
 contact and sweep, the ratio to the peer, the exponent b of cost ~ N^b, and writes
 benchmarks/results/grains_step.csv.
 
-The columns are not settled dynamically (settling 30k grains takes far longer than the
-measurement): they start from the geometric deposit of ``fill_polygon``, which leaves them
-loose, so the steps measured include their compaction as well as the collapse. The first
---skip steps (cold start) are left out.
+With --settle N the columns of up to N grains are settled first (as the case does; the
+settled column is cached in benchmarks/results/column_<n>.npz for the next run); larger ones
+start from the geometric deposit of ``fill_polygon``, which leaves them loose, so that their
+steps measure grains falling into the packing as much as the collapse, with far fewer active
+contacts. The ``settled`` column says which. The first --skip steps are left out.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
+        [--settle 8000]
 """
 
 from __future__ import annotations
@@ -27,13 +29,27 @@ from pathlib import Path
 
 import numpy as np
 
-from pfemdem_fenicsx.grains import ContactLaw, fill_polygon, step
+from pfemdem_fenicsx.grains import ContactLaw, Grains, fill_polygon, settle, step
 from pfemdem_fenicsx.timing import StageTimer
 from pfemdem_fenicsx.walls import Wall, WallSet
 
 ROOT = Path(__file__).resolve().parents[1]
 PEER_MS = {2000: 4.2, 8000: 24.0, 30000: 67.0}
 R, K, RHO, MU = 2.5e-3, 1.2, 2500.0, 0.9
+
+
+def settled(g: Grains, walls: WallSet, n: int) -> Grains:
+    cache = ROOT / "benchmarks" / "results" / f"column_{n}.npz"
+    if cache.exists():
+        d = np.load(cache)
+        return Grains(y=d["y"], v=0 * d["v"], w=0 * d["w"], r=d["r"], m=d["m"])
+    t0 = time.perf_counter()
+    law = ContactLaw(mu=MU, mu_wall=MU, tol=1e-3 * R, max_iter=200)
+    ts, ns = settle(g, walls, [0.0, -9.81], law, 5e-4, 0.01, 10.0)
+    print(f"  settled {n} grains in {ts:.2f} s ({ns} steps, {time.perf_counter() - t0:.0f} s)")
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(cache, y=g.y, v=g.v, w=g.w, r=g.r, m=g.m)
+    return g
 
 
 def column(n: int, a: float = 2.0):
@@ -59,12 +75,15 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--tol", type=float, default=1e-3, help="tolerance, in units of r")
     ap.add_argument("--method", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
+    ap.add_argument("--settle", type=int, default=8000, help="settle columns up to this size")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "grains_step.csv"))
     args = ap.parse_args()
     law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method)
     rows = []
     for n in args.grains:
         g, walls = column(n)
+        if n <= args.settle:  # the gate, present at t = 0, holds the column while it settles
+            g = settled(g, walls, n)
         for _ in range(args.skip):
             step(g, args.dt, [0.0, -9.81], walls, law)
         timer = StageTimer()
@@ -78,6 +97,7 @@ def main() -> None:
         ms = 1e3 * (time.perf_counter() - t0) / args.steps
         row = {
             "grains": n,
+            "settled": int(n <= args.settle),
             "method": args.method,
             "ms_per_step": ms,
             "detect_ms": 1e3 * timer.totals["dem-detect"] / args.steps,
@@ -99,7 +119,7 @@ def main() -> None:
             f"{row['solve_ms']:.2f}), {row['sweeps']:.1f} sweeps (max {row['max_sweeps']}), "
             f"{row['active']:.0f} active / {row['candidates']:.0f} candidate contacts, "
             f"{row['us_per_active_contact']:.2f} us per active contact, "
-            f"x{row['ratio_to_peer']:.2f} the peer",
+            f"x{row['ratio_to_peer']:.2f} the peer" + ("" if row["settled"] else " (loose column)"),
             flush=True,
         )
     if len(rows) > 1:
