@@ -212,6 +212,7 @@ class Contacts:
     p_n: np.ndarray = field(default=None)
     p_t: np.ndarray = field(default=None)
     colour: np.ndarray = field(default=None)  # Gauss-Seidel colour (-1: not coloured yet)
+    dt: float = 0.0  # the step the impulses belong to
 
     def __post_init__(self):
         if self.p_n is None:
@@ -263,7 +264,8 @@ def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: 
         gap = np.concatenate([gap, gw])
         wv = np.concatenate([wv, walls.seg_velocity[si]])
         mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
-        key = np.concatenate([key, -(pi * (walls.n_segments + 1) + si + 1)])
+        sid = walls.segment_id[si]  # stable across steps, even when a wall is removed
+        key = np.concatenate([key, -(pi * (walls.n_all_segments + 1) + sid + 1)])
         seg = np.concatenate([seg, si])
     return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg)
 
@@ -276,8 +278,10 @@ def warm_start(c: Contacts, previous: Contacts | None) -> None:
     keys = previous.key[order]
     pos = np.clip(np.searchsorted(keys, c.key), 0, len(keys) - 1)
     same = keys[pos] == c.key
-    c.p_n[same] = previous.p_n[order][pos[same]]
-    c.p_t[same] = previous.p_t[order][pos[same]]
+    # impulses are forces times the step: scale them if the step changed (settling to run)
+    scale = c.dt / previous.dt if c.dt and previous.dt else 1.0
+    c.p_n[same] = scale * previous.p_n[order][pos[same]]
+    c.p_t[same] = scale * previous.p_t[order][pos[same]]
     c.colour[same] = previous.colour[order][pos[same]]
 
 
@@ -532,6 +536,7 @@ def step(
     if walls is not None:
         margin += 2.0 * float(np.abs(walls.seg_velocity).max(initial=0.0)) * dt
     c = detect(g, walls, margin, law.mu, law.mu_wall)
+    c.dt = dt
     warm_start(c, g.last_contacts)
     apply_impulses(g, c)
     t1 = _now()

@@ -108,7 +108,7 @@ class Progress:
         self.comm, self.every, self.t_end = comm, every, t_end
         self.start = self.last = time.perf_counter()
 
-    def __call__(self, step: int, t: float, dt: float, its: int) -> None:
+    def __call__(self, step: int, t: float, dt: float, its: int | str) -> None:
         now = time.perf_counter()
         if not self.every or now - self.last < self.every or step == 0:
             return
@@ -711,7 +711,7 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 at_rest = quiet >= 0.05
             if step % case.output.every == 0 or step == n_steps or at_rest:
                 output(step, t, info)
-            progress(step, t, step_dt, info.iterations)
+            progress(step, t, step_dt, f"{info.iterations} ({info.substeps} sub-steps)")
             if at_rest:
                 _say(comm, f"  at rest at t = {t:.4g} s (pile rms speed < {gs.rest_speed} m/s)")
                 break

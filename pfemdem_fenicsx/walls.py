@@ -75,6 +75,14 @@ class WallSet:
             if here
             else np.empty(0, dtype=np.int64)
         ).astype(np.int64)
+        # a segment's number among all walls, present or not: stable when a wall is removed
+        first = np.cumsum([0] + [len(w.points) - 1 for w in self.walls])
+        self.n_all_segments = int(first[-1])
+        self.segment_id = (
+            np.concatenate([first[i] + np.arange(len(self.walls[i].points) - 1) for i in here])
+            if here
+            else np.empty(0, dtype=np.int64)
+        ).astype(np.int64)
         if not here:
             self.a = self.b = np.empty((0, 2))
             self.seg_velocity = np.empty((0, 2))

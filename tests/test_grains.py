@@ -303,3 +303,28 @@ def test_grains_case_problems_are_all_reported():
     text = str(e.value)
     for part in ("counter-clockwise", "exactly one of grains.count", "[[walls]]", "time.dt"):
         assert part in text
+
+
+def test_warm_start_survives_a_wall_removal_and_a_step_change():
+    """A resting stack keeps its contact impulses when a wall listed before the floor is
+    removed (wall contacts are keyed by a segment number that does not shift) and when the
+    step changes (impulses are rescaled by the new step): one sweep per step then holds it
+    at rest, as it does before either event."""
+    y = np.column_stack([np.zeros(5), R + 2 * R * np.arange(5)])
+    walls = WallSet(
+        [
+            Wall("gate", [[0.5, 1.0], [0.5, 0.0]], remove=0.15),  # far away, then gone
+            Wall("floor", [[1.0, 0.0], [-1.0, 0.0]]),
+        ]
+    )
+    g = Grains.discs(y, R, 2500.0)
+    for _ in range(100):  # to rest, converged
+        step(g, 1e-3, [0.0, -G], walls, ContactLaw(tol=1e-12 * 1e-3))
+    one = ContactLaw(tol=1e-12 * 1e-3, max_iter=1)  # from here on: the warm start alone
+    for _ in range(100):
+        step(g, 1e-3, [0.0, -G], walls, one)  # the gate goes at t = 0.15 s
+    assert walls.n_segments == 1
+    assert g.max_speed() < 1e-2 * G * 1e-3  # 1% of what one step of gravity adds
+    for _ in range(10):
+        step(g, 1e-4, [0.0, -G], walls, one)  # a finer step
+    assert g.max_speed() < 0.5 * G * 1e-4  # unscaled impulses would kick it at ~9 g dt
