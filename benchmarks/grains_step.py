@@ -45,7 +45,7 @@ def settled(g: Grains, walls: WallSet, n: int) -> Grains:
         return Grains(y=d["y"], v=0 * d["v"], w=0 * d["w"], r=d["r"], m=d["m"])
     t0 = time.perf_counter()
     law = ContactLaw(mu=MU, mu_wall=MU, tol=1e-3 * R, max_iter=200)
-    ts, ns = settle(g, walls, [0.0, -9.81], law, 5e-4, 0.01, 10.0)
+    ts, ns = settle(g, walls, [0.0, -9.81], law, 5e-4, 0.02, 10.0)  # rms, as the case
     print(f"  settled {n} grains in {ts:.2f} s ({ns} steps, {time.perf_counter() - t0:.0f} s)")
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez(cache, y=g.y, v=g.v, w=g.w, r=g.r, m=g.m)
