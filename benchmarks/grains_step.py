@@ -16,7 +16,7 @@ steps measure grains falling into the packing as much as the collapse, with far 
 contacts. The ``settled`` column says which. The first --skip steps are left out.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
-        [--settle 8000]
+        [--settle 2000]   (settling 8000 grains takes over 25 min)
 """
 
 from __future__ import annotations
@@ -75,7 +75,7 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--tol", type=float, default=1e-3, help="tolerance, in units of r")
     ap.add_argument("--method", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
-    ap.add_argument("--settle", type=int, default=8000, help="settle columns up to this size")
+    ap.add_argument("--settle", type=int, default=2000, help="settle columns up to this size")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "grains_step.csv"))
     args = ap.parse_args()
     law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method)
