@@ -138,6 +138,15 @@ class TimeSection:
     dt: float = spec(0.0, nonnegative, "time step (fixed-mesh runs; PFEM runs use [pfem])", "s")
 
 
+def _polygon_problems(key: str, poly) -> list[str]:
+    """The problems of a region polygon given as ``key``, or none."""
+    if len(poly) < 3 or any(len(v) != 2 for v in poly):
+        return [f"{key}: a polygon of at least 3 points with 2 coordinates each"]
+    if _polygon_area(poly) <= 0:
+        return [f"{key}: polygon must be counter-clockwise with positive area"]
+    return []
+
+
 @dataclass(frozen=True)
 class PFEMSection:
     region: list[list[float]] = spec(
@@ -168,11 +177,7 @@ class PFEMSection:
     )
 
     def problems(self) -> list[str]:
-        out = []
-        if len(self.region) < 3 or any(len(v) != 2 for v in self.region):
-            out.append("pfem.region: a polygon of at least 3 points with 2 coordinates each")
-        elif _polygon_area(self.region) <= 0:
-            out.append("pfem.region: polygon must be counter-clockwise with positive area")
+        out = _polygon_problems("pfem.region", self.region)
         for i, r in enumerate(self.more_regions):
             if len(r) < 3 or any(len(v) != 2 for v in r) or _polygon_area(r) <= 0:
                 out.append(f"pfem.more_regions[{i}]: a counter-clockwise polygon of >= 3 points")
@@ -221,11 +226,7 @@ class GrainsSection:
     )
 
     def problems(self) -> list[str]:
-        out = []
-        if len(self.region) < 3 or any(len(v) != 2 for v in self.region):
-            out.append("grains.region: a polygon of at least 3 points with 2 coordinates each")
-        elif _polygon_area(self.region) <= 0:
-            out.append("grains.region: polygon must be counter-clockwise with positive area")
+        out = _polygon_problems("grains.region", self.region)
         if (self.count > 0) == (self.mass > 0):
             out.append("grains: give exactly one of grains.count and grains.mass")
         return out

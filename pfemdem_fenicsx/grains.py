@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,7 +30,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .walls import WallSet, closest_on_segments
+from .walls import Wall, WallSet, closest_on_segments
 
 METHODS = ("gauss-seidel", "jacobi")
 
@@ -397,8 +398,8 @@ def solve_contacts(
 ) -> SolveInfo:
     """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
 
-    The impulses of ``c`` are the starting point (a warm start) and are assumed already
-    applied to the velocities. ``"gauss-seidel"``: contacts are coloured so that no two of a
+    The impulses of ``c`` are the starting point (a warm start): their velocity changes are
+    added first. ``"gauss-seidel"``: contacts are coloured so that no two of a
     colour share a body, and the colours are swept in turn, each with whole-array operations.
     ``"jacobi"``: all contacts at once, each body receiving its contacts' corrections divided
     by their number (times ``relax``). Per contact the normal and tangential parts decouple
@@ -419,6 +420,7 @@ def solve_contacts(
     target = -c.gap / dt
     mu = c.mu
     P = np.column_stack([c.p_n, c.p_t])
+    _scatter(V, a, b, np.einsum("kc,kcd->kd", P, Ra), np.einsum("kc,kcd->kd", P, Rb))
     if method == "gauss-seidel":
         groups = colour_contacts(a, np.where(c.j < 0, -1, b), keep=c.colour)
         order = np.concatenate(groups)
@@ -457,11 +459,7 @@ def solve_contacts(
             else:
                 dP *= share  # each contact takes a share of its correction
                 P += dP
-                dVa = np.einsum("kc,kcd->kd", dP, Ra)
-                dVb = np.einsum("kc,kcd->kd", dP, Rb)
-                for d in range(3):
-                    V[:, d] -= np.bincount(a, dVa[:, d], minlength=len(V))
-                    V[:, d] += np.bincount(b, dVb[:, d], minlength=len(V))
+                _scatter(V, a, b, np.einsum("kc,kcd->kd", dP, Ra), np.einsum("kc,kcd->kd", dP, Rb))
         if res < tol:
             break
     if order is not None:
@@ -475,21 +473,11 @@ def solve_contacts(
     return SolveInfo(it, res, c, converged=res < tol)
 
 
-def apply_impulses(g: Grains, c: Contacts) -> None:
-    """Add the velocity changes of the impulses ``c.p_n``, ``c.p_t`` (a warm start)."""
-    if c.count == 0:
-        return
-    V, inv, a, b, ra, rb = _body_arrays(g, c)
-    Ga, Gb = contact_operators(c.n, ra, rb)
-    P = np.column_stack([c.p_n, c.p_t])
-    dVa = np.einsum("kc,kcd->kd", P, inv[a][:, None, :] * Ga)
-    dVb = np.einsum("kc,kcd->kd", P, inv[b][:, None, :] * Gb)
-    nb = g.count
-    for d in range(3):
+def _scatter(V: np.ndarray, a: np.ndarray, b: np.ndarray, dVa, dVb) -> None:
+    """V[a] -= dVa and V[b] += dVb, summing over contacts that share a body."""
+    for d in range(V.shape[1]):
         V[:, d] -= np.bincount(a, dVa[:, d], minlength=len(V))
         V[:, d] += np.bincount(b, dVb[:, d], minlength=len(V))
-    g.v[:] = V[:nb, :2]
-    g.w[:] = V[:nb, 2]
 
 
 # -- time stepping -----------------------------------------------------------------------------
@@ -528,7 +516,7 @@ def step(
     unit depth), contact impulses, then positions (eq 23). Walls are moved to the end of the
     step. ``timer`` (a ``StageTimer``) receives "dem-detect" and "dem-solve"."""
     law = law or ContactLaw()
-    t0 = _now()
+    t0 = time.perf_counter()
     g.v += dt * np.asarray(gravity, dtype=float)
     if force is not None:
         g.v += dt * force / g.m[:, None]
@@ -538,8 +526,7 @@ def step(
     c = detect(g, walls, margin, law.mu, law.mu_wall)
     c.dt = dt
     warm_start(c, g.last_contacts)
-    apply_impulses(g, c)
-    t1 = _now()
+    t1 = time.perf_counter()
     info = solve_contacts(
         g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method
     )
@@ -549,14 +536,8 @@ def step(
         walls.move_to(walls.t + dt)
     if timer is not None:
         timer.add("dem-detect", t1 - t0)
-        timer.add("dem-solve", _now() - t1)
+        timer.add("dem-solve", time.perf_counter() - t1)
     return info
-
-
-def _now() -> float:
-    import time
-
-    return time.perf_counter()
 
 
 def substeps(dt: float, g: Grains, fraction: float = 0.1, force=None, gravity=None) -> int:
@@ -625,8 +606,6 @@ def settle(
     """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
-    from .walls import Wall
-
     t0 = walls.t
     still = WallSet(
         [Wall(w.name, w.points + w.displacement(t0)) for w in walls.walls if w.present(t0)]

@@ -228,6 +228,19 @@ class PVDWriter:
 
 
 # -- PNG ----------------------------------------------------------------------------------------
+def _save_xy_plot(fig, ax, path: str | Path, title: str) -> None:
+    """Equal axes in metres, the title, saved as PNG and closed."""
+    import matplotlib.pyplot as plt
+
+    ax.set_aspect("equal")
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_state(path: str | Path, g: Mapping[str, Any], title: str = "") -> None:
     """PNG of pressure (colour) and velocity (arrows) from ``gather_p1`` output on rank 0."""
     import matplotlib as mpl
@@ -251,13 +264,7 @@ def plot_state(path: str | Path, g: Mapping[str, Any], title: str = "") -> None:
         title = f"{title}   max |u| = {speed.max():.3g} m/s"
         if speed.max() > 0:  # arrows are scaled to the largest speed: read it in the title
             ax.quiver(pts[::step, 0], pts[::step, 1], u[::step, 0], u[::step, 1], color="w")
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_xy_plot(fig, ax, path, title)
 
 
 def read_reference(path: str | Path) -> np.ndarray:
@@ -387,10 +394,4 @@ def plot_discs(
         ax.add_collection(LineCollection(np.stack(segments, axis=1), colors="k", lw=1.5))
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
-    ax.set_aspect("equal")
-    ax.set_xlabel("x [m]")
-    ax.set_ylabel("y [m]")
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save_xy_plot(fig, ax, path, title)
