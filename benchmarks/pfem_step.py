@@ -48,7 +48,9 @@ def main() -> None:
     for n in args.particles:
         h = float(np.sqrt(2 * COLUMN_AREA / (np.sqrt(3) * n)))  # triangular lattice density
         res = {}
-        for steps in (1, 1 + args.steps):  # the difference removes the one-off first step
+        # a warm-up run (imports, JIT cache, first-touch memory) is discarded; the difference
+        # of the other two removes the one-off set-up and first step
+        for steps in (1, 1, 1 + args.steps):
             dt = 0.5 * h / 1.0  # fixed step of the order of the CFL step at 1 m/s
             over = [f"pfem.h_min={h}", f"pfem.h_max={h}", f"pfem.dt_max={dt}",
                     f"pfem.dt_min={dt}", f"time.end={steps * dt}", f"solver.kind={args.solver}",

@@ -7,8 +7,8 @@ the forms with ``dolfinx.fem.create_form`` (no JIT), the block matrix and the Kr
 
 The unknowns are P1 velocity and P1 pressure in two separate spaces; the matrix is a PETSc
 "mpi" block matrix whose local rows are [velocity owned, pressure owned], so that both a direct
-solver (MUMPS) and GMRES with an additive fieldsplit preconditioner (ILU on the velocity, GAMG on
-the PSPG pressure block, which already approximates the Schur complement) work on it.
+solver (MUMPS) and GMRES with a Schur fieldsplit preconditioner (ILU on the velocity, GAMG on
+the "selfp" Schur-complement approximation) work on it.
 """
 
 from __future__ import annotations
@@ -196,6 +196,11 @@ class BlockLinearSolver:
                 "fieldsplit_u_sub_pc_type": "ilu",
                 "fieldsplit_p_ksp_type": "preonly",
                 "fieldsplit_p_pc_type": "gamg",
+                # GAMG's smoothers on the finest level apply selfp, not the exact Schur
+                # complement (whose every product is an ILU solve with A_uu): 1.4 -> 1.0 s at
+                # 1e5 nodes, same iterations. No aggressive coarsening (no squared graph).
+                "fieldsplit_p_pc_use_amat": False,
+                "fieldsplit_p_pc_gamg_aggressive_coarsening": 0,
             }
         base.update(s.petsc_options)
         return base

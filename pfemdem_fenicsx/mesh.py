@@ -20,6 +20,54 @@ import ufl
 _SIMPLEX = {1: "interval", 2: "triangle", 3: "tetrahedron"}
 
 
+def spatial_order(x: np.ndarray, bits: int = 16) -> np.ndarray:
+    """Permutation that sorts points (N, d) along a Morton (Z-order) curve, any dimension.
+
+    Points close in space end up close in the order, which keeps the matrix rows of
+    neighbouring nodes together (cache locality in assembly and in the solvers)."""
+    n, d = x.shape
+    if n == 0:
+        return np.empty(0, dtype=np.int64)
+    lo, hi = x.min(axis=0), x.max(axis=0)
+    q = ((x - lo) / np.where(hi > lo, hi - lo, 1.0) * (2**bits - 1)).astype(np.uint64)
+    code = np.zeros(n, dtype=np.uint64)
+    for b in range(bits):  # interleave bit b of every coordinate
+        for k in range(d):
+            code |= ((q[:, k] >> np.uint64(b)) & np.uint64(1)) << np.uint64(d * b + k)
+    return np.argsort(code, kind="stable")
+
+
+def _serial_mesh(comm: MPI.Comm, x: np.ndarray, c: np.ndarray, domain: ufl.Mesh):
+    """The dolfinx mesh of (x, c) on one rank, built directly from its topology and geometry.
+
+    ``dolfinx.mesh.create_mesh`` also builds the dual graph and reorders the cells for
+    locality (0.5 s at 1e5 nodes here); on one rank there is nothing to distribute, and a
+    Morton order of the nodes gives the same locality for a few ms. The input indices of
+    nodes and cells are kept as dolfinx keeps them (``input_global_indices``,
+    ``original_cell_index``)."""
+    from dolfinx import cpp
+
+    order = spatial_order(x)
+    rank = np.empty(len(x), dtype=np.int64)
+    rank[order] = np.arange(len(x))
+    cells = rank[c]
+    corder = np.argsort(cells.min(axis=1), kind="stable") if len(cells) else np.empty(0, int)
+    cells = np.ascontiguousarray(cells[corder], dtype=np.int32)
+    vmap = cpp.common.IndexMap(comm, len(x))
+    topology = cpp.mesh.Topology(
+        cell_type=dolfinx.mesh.to_type(domain.ufl_cell().cellname),
+        vertex_map=vmap,
+        cell_map=cpp.common.IndexMap(comm, len(cells)),
+        cells=cpp.graph.AdjacencyList_int32(cells),
+        original_index=corder.astype(np.int64),
+    )
+    element = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
+    geometry = cpp.mesh.Geometry_float64(
+        vmap, cells, element._cpp_object, np.ascontiguousarray(x[order]), order.astype(np.int64)
+    )
+    return dolfinx.mesh.Mesh(cpp.mesh.Mesh_float64(comm, topology, geometry), domain)
+
+
 def create_mesh(
     comm: MPI.Comm, points: npt.ArrayLike, cells: npt.ArrayLike, root: int = 0
 ) -> dolfinx.mesh.Mesh:
@@ -27,6 +75,8 @@ def create_mesh(
 
     Other ranks' arrays are ignored (they may pass None). The particle-to-node map of the
     result is ``msh.geometry.input_global_indices``; cells keep ``original_cell_index``.
+    On one rank the mesh is built directly (``_serial_mesh``); on several, dolfinx
+    partitions and distributes it.
     """
     if comm.rank == root:
         x = np.ascontiguousarray(points, dtype=np.float64)
@@ -35,6 +85,8 @@ def create_mesh(
             raise ValueError(f"points and cells must be 2D arrays, got {x.shape} and {c.shape}")
         if c.size and (c.min() < 0 or c.max() >= len(x)):
             raise ValueError("cells refer to points that do not exist")
+        if not 1 <= c.shape[1] - 1 <= x.shape[1] <= 3:
+            raise ValueError(f"cells of {c.shape[1]} vertices in {x.shape[1]}D are not simplices")
         shape = (x.shape[1], c.shape[1])
     else:
         shape = None
@@ -44,6 +96,8 @@ def create_mesh(
         c = np.empty((0, nv), dtype=np.int64)
     tdim = nv - 1
     domain = ufl.Mesh(basix.ufl.element("Lagrange", _SIMPLEX[tdim], 1, shape=(gdim,)))
+    if comm.size == 1:
+        return _serial_mesh(comm, x, c, domain)
     return dolfinx.mesh.create_mesh(comm, c, domain, x)
 
 
@@ -229,7 +283,12 @@ def create_mesh_with_facet_tags(
     else:
         ent = np.empty((0, tdim), dtype=np.int64)
         val = np.empty(0, dtype=np.int32)
-    local_ent, local_val = dolfinx.io.distribute_entity_data(msh, tdim - 1, ent, val)
+    if comm.size == 1:  # input point i is node rank[i]: nothing to send
+        rank = np.empty(msh.geometry.x.shape[0], dtype=np.int64)
+        rank[msh.geometry.input_global_indices] = np.arange(len(rank))
+        local_ent, local_val = rank[ent].astype(np.int32), val
+    else:
+        local_ent, local_val = dolfinx.io.distribute_entity_data(msh, tdim - 1, ent, val)
     msh.topology.create_connectivity(tdim - 1, tdim)
     tags = dolfinx.mesh.meshtags_from_entities(
         msh, tdim - 1, dolfinx.graph.adjacencylist(local_ent), local_val.astype(np.int32)
