@@ -181,6 +181,9 @@ class PFEMSection:
         True, doc="accept alpha-shape elements lying in the last steps' air (gaps, cavities)"
     )
     air_memory: int = spec(2, nonnegative, "with fill_air off: steps fluid is remembered")
+    triangulator: str = spec(
+        "gmsh", one_of("gmsh", "qhull"), "Delaunay triangulation of the cloud (2D: gmsh faster)"
+    )
     adapt_now: bool = spec(
         False, doc="adapt before the solve and triangulate twice (exact area split)"
     )

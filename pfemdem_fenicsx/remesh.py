@@ -34,10 +34,16 @@ class RemeshSettings:
     alpha_surface: float = 10.0  # eq (19) for elements with all nodes on the free surface
     fill_air: bool = True  # accept elements that lie in the last steps' air (see triangulate)
     air_memory: int = 2  # with fill_air off: steps for which fluid may be fluid again
+    triangulator: str = "gmsh"  # alpha_shape.delaunay method (qhull in 3D)
 
     def __post_init__(self):
         if not (0 < self.h_min <= self.h_max):
             raise ValueError(f"need 0 < h_min <= h_max, got {self.h_min}, {self.h_max}")
+        if self.triangulator not in alpha_shape.DELAUNAY_METHODS:
+            raise ValueError(
+                f"triangulator must be one of {alpha_shape.DELAUNAY_METHODS},"
+                f" not {self.triangulator!r}"
+            )
         if self.alpha < 1:
             raise ValueError(f"alpha must be >= 1 (eq 19), got {self.alpha}")
         if not self.insert_ratio < self.alpha:
@@ -189,7 +195,7 @@ def triangulate(
     stay apart until their particles meet, instead of being bridged by elements of air,
     while a notch the alpha shape cut out of fluid a step ago may close again.
     """
-    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x, s.triangulator))
     keep = alpha_shape.alpha_filter(x, cells, h, s.alpha)
     if previous is not None and not s.fill_air:
         points, old_cells = previous  # the first len(x) points are the particles of x

@@ -74,3 +74,30 @@ def test_delaunay_covers_the_hull():
     r2 = (ax - ux) ** 2 + (ay - uy) ** 2
     dist2 = (x[None, :, 0] - ux[:, None]) ** 2 + (x[None, :, 1] - uy[:, None]) ** 2
     assert (dist2 >= r2[:, None] * (1 - 1e-9)).all()
+
+
+def test_gmsh_delaunay_matches_qhull_within_any_alpha_shape():
+    """The gmsh triangulation (with far corners) gives the same alpha shape as Qhull, covers
+    a square cloud with collinear points on all four sides exactly, and leaves exact
+    duplicates out as Qhull does."""
+    rng = np.random.default_rng(7)
+    t = rng.random((4, 60))
+    sides = np.concatenate([np.c_[t[0], 0 * t[0]], np.c_[t[1], 1 + 0 * t[1]],
+                            np.c_[0 * t[2], t[2]], np.c_[1 + 0 * t[3], t[3]]])  # fmt: skip
+    x = np.vstack([rng.random((2500, 2)), sides, [[0, 0], [1, 0], [0, 1], [1, 1]]])
+    x = np.vstack([x, x[:7]])  # seven exact duplicates
+    h = np.full(len(x), 0.02)
+    same = np.arange(len(x))
+    same[-7:] = np.arange(7)  # the methods may keep different copies of a duplicate
+    shapes = {}
+    for method in ("qhull", "gmsh"):
+        cells = alpha_shape.orient(x, alpha_shape.delaunay(x, method))
+        assert len(np.unique(cells)) == len(x) - 7
+        assert alpha_shape.signed_areas(x, cells).sum() == pytest.approx(1.0, rel=1e-12)
+        for alpha in (1.2, 5.0, 50.0):
+            kept = cells[alpha_shape.alpha_filter(x, cells, h, alpha)]
+            shapes[method, alpha] = {tuple(c) for c in np.sort(same[kept], axis=1)}
+    for alpha in (1.2, 5.0, 50.0):
+        assert shapes["gmsh", alpha] == shapes["qhull", alpha]
+    with pytest.raises(ValueError, match="Delaunay method"):
+        alpha_shape.delaunay(x, "triangle")
