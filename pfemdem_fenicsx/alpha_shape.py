@@ -8,13 +8,17 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import Delaunay
 
-DELAUNAY_METHODS = ("gmsh", "qhull")
+DELAUNAY_METHODS = ("auto", "gmsh", "qhull")
+#: "auto" uses gmsh from this many points on (2D): below it Qhull is faster here
+#: (5k points: 12.6 against 16.2 ms; 20k: 64 against 70 ms; 1e5: 480 against 376 ms).
+GMSH_FROM = 30_000
 
 
 def delaunay(x: np.ndarray, method: str = "qhull") -> np.ndarray:
     """Simplices (M, d+1) of the Delaunay triangulation of points x (N, d), as int64.
 
     ``method="qhull"`` (scipy, any dimension) covers the whole convex hull.
+    ``method="auto"`` is gmsh for 2D clouds of ``GMSH_FROM`` points or more, else Qhull.
     ``method="gmsh"`` (2D) is ``gmsh.algorithm.triangulate``, 1.4x faster at 1e5 points.
     It returns the Delaunay triangles whose circumcircles stay within the cloud's bounding
     box enlarged by three times its size, which is all of them up to slivers on the hull
@@ -25,6 +29,8 @@ def delaunay(x: np.ndarray, method: str = "qhull") -> np.ndarray:
         raise ValueError(f"Delaunay method must be one of {DELAUNAY_METHODS}, not {method!r}")
     if len(x) < x.shape[1] + 1:
         return np.empty((0, x.shape[1] + 1), dtype=np.int64)
+    if method == "auto":
+        method = "gmsh" if len(x) >= GMSH_FROM else "qhull"
     if method == "gmsh" and x.shape[1] == 2:
         return _delaunay_gmsh(x)
     # Qbb Qc Qz Q12: scipy's defaults (every point kept). Q3 Q5 skip Qhull's merging of

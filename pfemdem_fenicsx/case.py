@@ -182,7 +182,9 @@ class PFEMSection:
     )
     air_memory: int = spec(2, nonnegative, "with fill_air off: steps fluid is remembered")
     triangulator: str = spec(
-        "gmsh", one_of("gmsh", "qhull"), "Delaunay triangulation of the cloud (2D: gmsh faster)"
+        "auto",
+        one_of("auto", "gmsh", "qhull"),
+        "Delaunay triangulation of the cloud (auto: gmsh from 30k points in 2D, else Qhull)",
     )
     adapt_now: bool = spec(
         False, doc="adapt before the solve and triangulate twice (exact area split)"
