@@ -55,14 +55,20 @@ def _edge_piece(p: np.ndarray, q: np.ndarray, R: np.ndarray):
     tri = 0.5 * _cross(u, v)
     area += tri
     moment += tri[:, None] * (u + v) / 3.0
-    # sectors p -> u and v -> q (angles signed, directions from the centre)
+    # sectors p -> u and v -> q (angles signed, directions from the centre). The first
+    # moment of the sector from angle a0 to a1 is R^3 / 3 (sin a1 - sin a0, cos a0 - cos a1),
+    # and (cos, sin) of a0 and a1 are the unit directions of s and e: no trigonometry but the
+    # one angle the area needs (a zero vector, a vertex on the centre, has no direction and
+    # spans no sector)
     for s, e in ((p, u), (v, q)):
         theta = np.arctan2(_cross(s, e), np.einsum("kd,kd->k", s, e))
-        a0 = np.arctan2(s[:, 1], s[:, 0])
-        a1 = a0 + theta
+        ls = np.sqrt(np.einsum("kd,kd->k", s, s))
+        le = np.sqrt(np.einsum("kd,kd->k", e, e))
+        ds = s / np.where(ls > 0, ls, 1.0)[:, None]
+        de = e / np.where(le > 0, le, 1.0)[:, None]
         area += 0.5 * R**2 * theta
-        moment[:, 0] += R**3 / 3.0 * (np.sin(a1) - np.sin(a0))
-        moment[:, 1] += R**3 / 3.0 * (np.cos(a0) - np.cos(a1))
+        moment[:, 0] += R**3 / 3.0 * (de[:, 1] - ds[:, 1])
+        moment[:, 1] += R**3 / 3.0 * (ds[:, 0] - de[:, 0])
     return area, moment
 
 
