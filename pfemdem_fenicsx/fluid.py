@@ -3,7 +3,8 @@
 ``FluidSolver`` writes the weak form of ``pfemdem_fenicsx.forms`` on an abstract ``ufl.Mesh``,
 compiles its four blocks once with ``dolfinx.fem.compile_form`` and, for each mesh handed to
 ``set_mesh`` (a PFEM run hands it a new one every step), creates the spaces, the Functions and
-the forms with ``dolfinx.fem.create_form`` (no JIT), the block matrix and the Krylov solver.
+the forms from the compiled ones (no JIT, no UFL traversal: ``FluidSolver._create_form``), the
+block matrix and the Krylov solver.
 
 The unknowns are P1 velocity and P1 pressure in two separate spaces; the matrix is a PETSc
 "mpi" block matrix whose local rows are [velocity owned, pressure owned], so that both a direct
