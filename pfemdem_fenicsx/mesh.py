@@ -96,8 +96,9 @@ def create_mesh(
         c = np.empty((0, nv), dtype=np.int64)
     tdim = nv - 1
     domain = ufl.Mesh(basix.ufl.element("Lagrange", _SIMPLEX[tdim], 1, shape=(gdim,)))
-    if comm.size == 1:
+    if comm.size == 1 and np.bincount(c.ravel(), minlength=len(x)).all():
         return _serial_mesh(comm, x, c, domain)
+    # several ranks, or points in no cell (which dolfinx leaves out of the mesh)
     return dolfinx.mesh.create_mesh(comm, c, domain, x)
 
 

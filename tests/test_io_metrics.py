@@ -88,3 +88,41 @@ def test_stage_timer(tmp_path):
     t = read_csv(tmp_path / "t.csv")
     assert list(t["stage"][:9]) == list(STAGES)
     assert "share" in timer.table()
+
+
+def test_serial_mesh_keeps_the_input_numbering():
+    """On one rank ``mesh.create_mesh`` builds the dolfinx mesh itself, in a Morton order: the
+    nodes are the input points (x[input_global_indices]), each cell is an input cell
+    (original_cell_index) with the same vertices, the area and a P1 integral are those of
+    dolfinx's own create_mesh; with a point in no cell it leaves the point out, as dolfinx
+    does."""
+    import basix.ufl
+    import ufl
+
+    from pfemdem_fenicsx import alpha_shape
+    from pfemdem_fenicsx.mesh import create_mesh
+
+    comm = MPI.COMM_SELF
+    rng = np.random.default_rng(3)
+    x = rng.random((400, 2))
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    msh = create_mesh(comm, x, cells)
+    inp = msh.geometry.input_global_indices
+    assert np.array_equal(msh.geometry.x[:, :2], x[inp])
+    local = msh.geometry.dofmaps[0]
+    orig = msh.topology.original_cell_index
+    assert np.array_equal(np.sort(inp[local], axis=1), np.sort(cells[orig], axis=1))
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", 1, shape=(2,)))
+    ref = dolfinx.mesh.create_mesh(comm, cells, domain, x)
+    for m in (msh, ref):
+        m.topology.create_connectivity(1, 2)
+    integral = [
+        dolfinx.fem.assemble_scalar(
+            dolfinx.fem.form((1 + ufl.SpatialCoordinate(m)[0] ** 2) * ufl.dx(domain=m))
+        )
+        for m in (msh, ref)
+    ]
+    assert integral[0] == pytest.approx(integral[1], rel=1e-13)
+    assert metrics.fluid_area(msh) == pytest.approx(metrics.fluid_area(ref), rel=1e-13)
+    lonely = create_mesh(comm, np.vstack([x, [[5.0, 5.0]]]), cells)
+    assert lonely.geometry.x.shape[0] == len(x)
