@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 from scipy.spatial import cKDTree
 
 
@@ -28,48 +29,46 @@ def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
 
 
-def _edge_piece(p: np.ndarray, q: np.ndarray, R: np.ndarray):
-    """Signed area and first moment (about the centre) of disc(0, R) cut by the triangle
-    (0, p, q), for arrays of p, q (k, 2) relative to the disc centre."""
-    d = q - p
-    a = np.einsum("kd,kd->k", d, d)
-    b = np.einsum("kd,kd->k", p, d)
-    c = np.einsum("kd,kd->k", p, p) - R**2
-    disc = b * b - a * c
+def _edge_pieces(px, py, qx, qy, R):
+    """Signed area and first moment (about the centre) of disc(0, R) cut by the triangles
+    (0, p, q), for 1D arrays of the components of p and q relative to the disc centre.
+
+    The edge PQ enters the disc at u and leaves it at v (u = v = p when it misses it); the
+    piece is the triangle (0, u, v) between the sectors p -> u and v -> q. The first moment
+    of the sector from angle a0 to a1 is R^3 / 3 (sin a1 - sin a0, cos a0 - cos a1), and
+    (cos, sin) of a0 and a1 are the unit directions of its end points: no trigonometry but
+    the angle the area needs. A zero vector (a vertex on the centre) spans no sector.
+    Everything is on contiguous component arrays: at a few thousand pairs the cost is the
+    number of numpy passes, and this is about 60% of the (k, 2) form."""
+    dx, dy = qx - px, qy - py
+    a = dx * dx + dy * dy
+    b = px * dx + py * dy
+    R2 = R * R
+    disc = b * b - a * (px * px + py * py - R2)
     with np.errstate(divide="ignore", invalid="ignore"):
         sq = np.sqrt(np.maximum(disc, 0.0))
-        a_safe = np.where(a > 0, a, 1.0)
-        s1 = np.clip((-b - sq) / a_safe, 0.0, 1.0)
-        s2 = np.clip((-b + sq) / a_safe, 0.0, 1.0)
+        inv_a = 1.0 / np.where(a > 0, a, 1.0)
+        s1 = np.clip((-b - sq) * inv_a, 0.0, 1.0)
+        s2 = np.clip((-b + sq) * inv_a, 0.0, 1.0)
     chord = (disc > 0) & (a > 0) & (s2 > s1)
-    s1 = np.where(chord, s1, 0.0)
-    s2 = np.where(chord, s2, 0.0)
-    u = p + s1[:, None] * d  # where the edge enters the disc (p itself if p is inside)
-    v = p + s2[:, None] * d  # where it leaves
-    # without a chord the whole piece is the sector from p to q: make u = v = p there
-    u = np.where(chord[:, None], u, p)
-    v = np.where(chord[:, None], v, p)
-    area = np.zeros(len(p))
-    moment = np.zeros((len(p), 2))
-    # triangle (0, u, v)
-    tri = 0.5 * _cross(u, v)
-    area += tri
-    moment += tri[:, None] * (u + v) / 3.0
-    # sectors p -> u and v -> q (angles signed, directions from the centre). The first
-    # moment of the sector from angle a0 to a1 is R^3 / 3 (sin a1 - sin a0, cos a0 - cos a1),
-    # and (cos, sin) of a0 and a1 are the unit directions of s and e: no trigonometry but the
-    # one angle the area needs (a zero vector, a vertex on the centre, has no direction and
-    # spans no sector)
-    for s, e in ((p, u), (v, q)):
-        theta = np.arctan2(_cross(s, e), np.einsum("kd,kd->k", s, e))
-        ls = np.sqrt(np.einsum("kd,kd->k", s, s))
-        le = np.sqrt(np.einsum("kd,kd->k", e, e))
-        ds = s / np.where(ls > 0, ls, 1.0)[:, None]
-        de = e / np.where(le > 0, le, 1.0)[:, None]
-        area += 0.5 * R**2 * theta
-        moment[:, 0] += R**3 / 3.0 * (de[:, 1] - ds[:, 1])
-        moment[:, 1] += R**3 / 3.0 * (ds[:, 0] - de[:, 0])
-    return area, moment
+    s1 = s1 * chord
+    s2 = s2 * chord
+    ux, uy = px + s1 * dx, py + s1 * dy
+    vx, vy = px + s2 * dx, py + s2 * dy
+    tri = 0.5 * (ux * vy - uy * vx)
+    theta = np.arctan2(px * uy - py * ux, px * ux + py * uy)
+    theta += np.arctan2(vx * qy - vy * qx, vx * qx + vy * qy)
+    area = tri + 0.5 * R2 * theta
+
+    def inv_len(x, y):
+        n = np.sqrt(x * x + y * y)
+        return 1.0 / np.where(n > 0, n, 1.0)
+
+    ip, iq, iu, iv = inv_len(px, py), inv_len(qx, qy), inv_len(ux, uy), inv_len(vx, vy)
+    k = R2 * R / 3.0
+    mx = tri * (ux + vx) / 3.0 + k * (uy * iu - py * ip + qy * iq - vy * iv)
+    my = tri * (uy + vy) / 3.0 + k * (px * ip - ux * iu + vx * iv - qx * iq)
+    return area, mx, my
 
 
 def disc_triangle_overlap(
@@ -79,19 +78,22 @@ def disc_triangle_overlap(
     triangles (k, 3, 2), pair by pair. Where the area is zero the centroid is the disc centre.
     Either orientation of the triangle is accepted."""
     centre = np.asarray(centre, dtype=float)
-    R = np.broadcast_to(np.asarray(radius, dtype=float), (len(centre),))
-    rel = np.asarray(tri, dtype=float) - centre[:, None, :]
-    area = np.zeros(len(centre))
-    moment = np.zeros((len(centre), 2))
-    for e in range(3):
-        a, m = _edge_piece(rel[:, e], rel[:, (e + 1) % 3], R)
-        area += a
-        moment += m
-    sign = np.sign(_cross(rel[:, 1] - rel[:, 0], rel[:, 2] - rel[:, 0]))
+    k = len(centre)
+    R = np.broadcast_to(np.asarray(radius, dtype=float), (k,))
+    rel = np.asarray(tri, dtype=float)[:, :, :2] - centre[:, None, :]
+    X = np.ascontiguousarray(rel[:, :, 0].T)  # (3, k): the vertices' coordinates
+    Y = np.ascontiguousarray(rel[:, :, 1].T)
+    nxt = [1, 2, 0]
+    # the three edges (P, Q) = (vertex e, vertex e + 1) of every pair in one pass
+    a, mx, my = _edge_pieces(X.ravel(), Y.ravel(), X[nxt].ravel(), Y[nxt].ravel(), np.tile(R, 3))
+    area = a.reshape(3, k).sum(axis=0)
+    mx = mx.reshape(3, k).sum(axis=0)
+    my = my.reshape(3, k).sum(axis=0)
+    sign = np.sign((X[1] - X[0]) * (Y[2] - Y[0]) - (Y[1] - Y[0]) * (X[2] - X[0]))
     area *= sign
-    moment *= sign[:, None]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        centroid = centre + np.where(area[:, None] > 0, moment / area[:, None], 0.0)
+    pos = area > 0
+    inv = np.where(pos, sign / np.where(pos, area, 1.0), 0.0)
+    centroid = centre + np.column_stack([mx * inv, my * inv])
     return np.maximum(area, 0.0), centroid
 
 
@@ -103,10 +105,19 @@ class Overlaps:
     cell: np.ndarray
     area: np.ndarray
     centroid: np.ndarray
+    n_grains: int | None = None  # grains searched (default: the largest index + 1)
     _lam: np.ndarray | None = None
+    _P: sparse.csr_matrix | None = None
 
-    def grain_area(self, n_grains: int) -> np.ndarray:
-        return np.bincount(self.grain, self.area, minlength=n_grains)
+    def grain_area(self, n_grains: int | None = None) -> np.ndarray:
+        return np.bincount(self.grain, self.area, minlength=n_grains or self.count)
+
+    @property
+    def count(self) -> int:
+        """Number of grains (columns of ``matrix``)."""
+        if self.n_grains is not None:
+            return self.n_grains
+        return int(self.grain.max()) + 1 if len(self.grain) else 0
 
     def weights(self, x: np.ndarray, cells: np.ndarray) -> np.ndarray:
         """P1 shape functions (pieces, 3) at the pieces' centroids, computed once: the
@@ -114,6 +125,21 @@ class Overlaps:
         if self._lam is None:
             self._lam = p1_weights(x, cells, self.cell, self.centroid)
         return self._lam
+
+    def matrix(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
+        """The projection matrix P (nodes, grains), P_ig = int_{grain g} phi_i with one
+        point per piece at its centroid (exact for P1), computed once per mesh. Every
+        projection of eqs (16)-(18) is P times per-grain values, and every grain average
+        of a P1 field f is (P^T f)_g / (grain area)_g: one sparse product each instead of a
+        pass per piece and component."""
+        n_grains = max(n_grains or 0, self.count)
+        if self._P is None or self._P.shape != (len(x), n_grains):
+            w = self.weights(x, cells) * self.area[:, None]
+            self._P = sparse.csr_matrix(
+                (w.ravel(), (cells[self.cell].ravel(), np.repeat(self.grain, w.shape[1]))),
+                shape=(len(x), n_grains),
+            )
+        return self._P
 
 
 def mesh_overlaps(
@@ -123,12 +149,13 @@ def mesh_overlaps(
     cell centroids searched within r + the largest centroid-to-vertex distance, then the
     exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped."""
     tri = x[cells][:, :, :2]
-    cen = tri.mean(axis=1)
-    own = np.linalg.norm(tri - cen[:, None, :], axis=2).max(axis=1)  # each cell's reach
-    reach = float(own.max())
+    cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+    off = tri - cen[:, None, :]
+    own = np.sqrt(np.einsum("cvd,cvd->cv", off, off).max(axis=1))  # each cell's reach
+    reach = float(own.max()) if len(own) else 0.0
     if len(y) == 0 or len(cells) == 0:
         e = np.empty(0, dtype=np.int64)
-        return Overlaps(e, e, np.empty(0), np.empty((0, 2)))
+        return Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y))
     pairs = cKDTree(y).sparse_distance_matrix(
         cKDTree(cen), float(r.max()) + reach, output_type="ndarray"
     )
@@ -137,16 +164,21 @@ def mesh_overlaps(
     grain, cell = grain[near], cell[near]
     area, centroid = disc_triangle_overlap(y[grain], r[grain], tri[cell])
     keep = area > tol * np.pi * r[grain] ** 2
-    return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep])
+    return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
 
 
 def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):
     """Barycentric coordinates (k, 3) of points ``pts`` in triangles ``cells[cell]``: the P1
-    shape functions of the three nodes there."""
-    t = x[cells[cell]][:, :, :2]
-    T = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]], axis=2)  # (k, 2, 2)
-    lam = np.linalg.solve(T, (pts - t[:, 0])[:, :, None])[:, :, 0]
-    return np.column_stack([1.0 - lam.sum(axis=1), lam])
+    shape functions of the three nodes there (Cramer's rule, component by component)."""
+    c = cells[cell]
+    x0, x1, x2 = x[c[:, 0], :2], x[c[:, 1], :2], x[c[:, 2], :2]
+    ax, ay = x1[:, 0] - x0[:, 0], x1[:, 1] - x0[:, 1]
+    bx, by = x2[:, 0] - x0[:, 0], x2[:, 1] - x0[:, 1]
+    wx, wy = pts[:, 0] - x0[:, 0], pts[:, 1] - x0[:, 1]
+    inv = 1.0 / (ax * by - ay * bx)
+    l1 = (wx * by - wy * bx) * inv
+    l2 = (ax * wy - ay * wx) * inv
+    return np.column_stack([1.0 - l1 - l2, l1, l2])
 
 
 def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
@@ -161,18 +193,10 @@ def project_solid_fraction(
 ) -> np.ndarray:
     """Nodal sums of sum_p int_{V_p} phi_i v_p, one centroid point per piece: the right-hand
     sides of eqs (16)-(18). ``values`` per grain (n, ...) or None for v = 1 (eq 16)."""
-    lam = ov.weights(x, cells)
-    w = lam * ov.area[:, None]  # (k, 3)
-    nodes = cells[ov.cell]
     if values is None:
-        return np.bincount(nodes.ravel(), w.ravel(), minlength=len(x))
-    vals = np.asarray(values)[ov.grain]
-    if vals.ndim == 1:
-        return np.bincount(nodes.ravel(), (w * vals[:, None]).ravel(), minlength=len(x))
-    out = np.zeros((len(x), vals.shape[1]))
-    for d in range(vals.shape[1]):
-        out[:, d] = np.bincount(nodes.ravel(), (w * vals[:, d : d + 1]).ravel(), minlength=len(x))
-    return out
+        return np.asarray(ov.matrix(x, cells).sum(axis=1)).ravel()
+    values = np.asarray(values, dtype=float)
+    return ov.matrix(x, cells, len(values)) @ values
 
 
 def void_fraction(
@@ -217,14 +241,17 @@ def predict_grain_velocity(m, v_n, dt, gravity, f_contact, volume, grad_p, beta,
 def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
     """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
     centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""
-    lam = ov.weights(x, cells)
-    vals = np.einsum("pa,pak->pk", lam, np.asarray(nodal)[cells[ov.cell]])
+    out = ov.matrix(x, cells, n_grains).T @ np.asarray(nodal, dtype=float)
     area = ov.grain_area(n_grains)
-    out = np.zeros((n_grains, vals.shape[1]))
-    for k in range(vals.shape[1]):
-        out[:, k] = np.bincount(ov.grain, ov.area * vals[:, k], minlength=n_grains)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(area[:, None] > 0, out / area[:, None], 0.0)
+
+
+def _per_area(ov: Overlaps, values: np.ndarray) -> np.ndarray:
+    """Per-grain values divided by the grain's area on the mesh (zero for grains off it)."""
+    area = ov.grain_area(len(values))
+    scale = np.divide(1.0, area, out=np.zeros_like(area), where=area > 0)
+    return values * scale.reshape((-1,) + (1,) * (values.ndim - 1))
 
 
 def reaction_on_fluid(ov: Overlaps, x, cells, force: np.ndarray, n_nodes: int) -> np.ndarray:
@@ -232,15 +259,9 @@ def reaction_on_fluid(ov: Overlaps, x, cells, force: np.ndarray, n_nodes: int) -
     the grain's pieces by area and onto nodes by the P1 shape functions at the centroids (the
     right-hand side of eq 18). The nodal loads add up to -sum_p F_p: Newton's third law holds
     element by element, to round-off."""
-    area = ov.grain_area(len(force))
-    share = ov.area / area[ov.grain]
-    lam = ov.weights(x, cells)
-    nodes = cells[ov.cell].ravel()
-    out = np.zeros((n_nodes, force.shape[1]))
-    for k in range(force.shape[1]):
-        w = -(share * force[ov.grain, k])[:, None] * lam
-        out[:, k] = np.bincount(nodes, w.ravel(), minlength=n_nodes)
-    return out
+    if n_nodes != len(x):
+        raise ValueError(f"n_nodes = {n_nodes} but the mesh has {len(x)} nodes")
+    return -(ov.matrix(x, cells, len(force)) @ _per_area(ov, np.asarray(force, dtype=float)))
 
 
 def exchange_fields(
@@ -251,14 +272,10 @@ def exchange_fields(
     K_i = sum_p beta_p s_pi / M_ii, and v_hat_i is the beta s-weighted mean of the grains'
     v_hat_p. With vertex quadrature the fluid then loses sum_i M_ii K_i (u_i - v_hat_i) =
     sum_p beta_p (u_avg,p - v_hat_p): exactly the drag the grains receive."""
-    area = ov.grain_area(len(beta))
-    lam = ov.weights(x, cells)
-    w = (beta[ov.grain] * ov.area / area[ov.grain])[:, None] * lam  # (pieces, 3)
-    nodes = cells[ov.cell].ravel()
-    bw = np.bincount(nodes, w.ravel(), minlength=len(x))
-    vh = np.zeros((len(x), v_hat.shape[1]))
-    for k in range(v_hat.shape[1]):
-        vh[:, k] = np.bincount(nodes, (w * v_hat[ov.grain, k][:, None]).ravel(), minlength=len(x))
+    b = _per_area(ov, np.asarray(beta, dtype=float))
+    P = ov.matrix(x, cells, len(b))
+    out = P @ np.column_stack([b, b[:, None] * v_hat])
+    bw, vh = out[:, 0], out[:, 1:]
     with np.errstate(invalid="ignore", divide="ignore"):
         vh = np.where(bw[:, None] > 0, vh / bw[:, None], 0.0)
     return bw / mass, vh
@@ -299,16 +316,16 @@ def grain_void_fraction(y: np.ndarray, r: np.ndarray, scale: float = 4.0) -> np.
 def nodal_gradient(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.ndarray):
     """Lumped L2 projection of the gradient of a P1 field: G_i / M_ii with
     G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells."""
-    t = x[cells][:, :, :2]
-    T = np.stack([t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]], axis=1)  # rows: edge vectors
-    dp = np.stack([p[cells[:, 1]] - p[cells[:, 0]], p[cells[:, 2]] - p[cells[:, 0]]], axis=1)
-    grad = np.linalg.solve(T, dp[:, :, None])[:, :, 0]  # (cells, 2)
-    area = 0.5 * np.abs(_cross(T[:, 0], T[:, 1]))
-    out = np.zeros((len(x), grad.shape[1]))
-    for k in range(grad.shape[1]):
-        out[:, k] = np.bincount(
-            cells.ravel(), np.repeat(area * grad[:, k] / 3.0, 3), minlength=len(x)
-        )
+    x0, x1, x2 = x[cells[:, 0], :2], x[cells[:, 1], :2], x[cells[:, 2], :2]
+    ax, ay = x1[:, 0] - x0[:, 0], x1[:, 1] - x0[:, 1]
+    bx, by = x2[:, 0] - x0[:, 0], x2[:, 1] - x0[:, 1]
+    d1, d2 = p[cells[:, 1]] - p[cells[:, 0]], p[cells[:, 2]] - p[cells[:, 0]]
+    # area * grad p / 3 per cell: area = |det| / 2 and grad p = (d1 b_y - d2 a_y,
+    # a_x d2 - b_x d1) / det
+    s = np.sign(ax * by - ay * bx) / 6.0
+    per_cell = (s * (d1 * by - d2 * ay), s * (ax * d2 - bx * d1))
+    nodes = cells.ravel()
+    out = np.column_stack([np.bincount(nodes, np.repeat(g, 3), minlength=len(x)) for g in per_cell])
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(mass[:, None] > 0, out / mass[:, None], 0.0)
 
