@@ -181,6 +181,11 @@ class PFEMSection:
         True, doc="accept alpha-shape elements lying in the last steps' air (gaps, cavities)"
     )
     air_memory: int = spec(2, nonnegative, "with fill_air off: steps fluid is remembered")
+    volume_correction: bool = spec(
+        False,
+        doc="give back the area the remeshing lost (fluid volume with grains) by moving the "
+        "free surface along its normal, at most 0.05 h_min per step",
+    )
     triangulator: str = spec(
         "auto",
         one_of("auto", "gmsh", "qhull"),

@@ -225,6 +225,38 @@ def triangulate(
     return Triangulation(cells, edges, colours, used, np.flatnonzero(mask))
 
 
+def restore_area(
+    x: np.ndarray, edges: np.ndarray, colours: np.ndarray, deficit: float, max_offset: float
+) -> np.ndarray:
+    """Displacements (N, 2) of the free-surface nodes that add ``deficit`` (m^2, signed) to
+    the area of the fluid bounded by ``edges`` (fluid on their left), to first order: one
+    offset d along the outward normal of the whole free surface, |d| <= ``max_offset``.
+
+    A node moves by d times the length-weighted mean of its free-surface edges' unit
+    normals; nodes on a wall edge (where the free surface meets a wall) stay. Moving the
+    ends of edge e by delta_a, delta_b adds (delta_a + delta_b) / 2 . N_e, with N_e the
+    outward normal times the length, so d = deficit / sum_e (m_a + m_b) / 2 . N_e."""
+    n = len(x)
+    out = np.zeros((n, x.shape[1]))
+    fs = colours == Boundary.FREE_SURFACE
+    e = edges[fs]
+    if len(e) == 0 or deficit == 0.0:
+        return out
+    dx = x[e[:, 1]] - x[e[:, 0]]
+    N = np.column_stack([dx[:, 1], -dx[:, 0]])  # outward (right of a -> b) times length
+    length = np.hypot(dx[:, 0], dx[:, 1])
+    ends = e.ravel()
+    den = np.bincount(ends, np.repeat(length, 2), minlength=n)
+    m = np.column_stack([np.bincount(ends, np.repeat(N[:, k], 2), minlength=n) for k in (0, 1)])
+    m = np.divide(m, den[:, None], out=np.zeros_like(m), where=den[:, None] > 0)
+    m[np.unique(edges[~fs])] = 0.0  # contact points with walls stay on them
+    rate = float(np.einsum("kd,kd->k", 0.5 * (m[e[:, 0]] + m[e[:, 1]]), N).sum())
+    if rate <= 0.0:
+        return out
+    d = float(np.clip(deficit / rate, -max_offset, max_offset))
+    return d * m
+
+
 def adapt(
     x: np.ndarray,
     fields: dict[str, np.ndarray],

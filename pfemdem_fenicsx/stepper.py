@@ -50,6 +50,7 @@ from .remesh import (
     Triangulation,
     adapt,
     colour_edges,
+    restore_area,
     size_field,
     triangulate,
 )
@@ -295,17 +296,34 @@ class StepMesh:
 class AreaBudget:
     """Where the fluid area goes, summed over the run (m^2, signed; negative = lost):
     the flow itself (discrete divergence, advection), particles put back on walls, the alpha
-    shape (triangles it cuts or adds when a new cloud is triangulated) and the adaptation."""
+    shape (triangles it cuts or adds when a new cloud is triangulated), the adaptation and
+    the volume correction (``pfem.volume_correction``), which gives back what the others lost."""
 
     advection: float = 0.0
     walls: float = 0.0
     alpha: float = 0.0
     adaptation: float = 0.0
+    correction: float = 0.0
     last_area: float | None = None  # area of the old cells at the advected positions
 
     def add(self, **kw: float) -> None:
         for k, v in kw.items():
             setattr(self, k, getattr(self, k) + float(v))
+
+
+@dataclass
+class VolumeTarget:
+    """The mesh area ``pfem.volume_correction`` keeps (rank 0): the first step's, plus, with
+    grains, the change of the grains' immersed area, so that the fluid volume (mesh area
+    less immersed grain area) is what is kept."""
+
+    fluid: float | None = None  # the first step's mesh area less its immersed grain area
+
+    def area(self, parts: FluidParticles, tri: Triangulation, grains) -> float:
+        immersed = float(grains.ex.volume.sum()) if grains is not None else 0.0
+        if self.fluid is None:
+            self.fluid = float(alpha_shape.signed_areas(parts.x, tri.cells).sum()) - immersed
+        return self.fluid + immersed
 
 
 def remesh_particles(
@@ -380,6 +398,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     t_end = case.time.end
     area0 = None
     budget = AreaBudget()
+    volume_target = VolumeTarget()
     memory = None if s.fill_air else FluidMemory(s.air_memory)
     pending = None
     progress = Progress(comm, case.output.progress_every, t_end)
@@ -422,7 +441,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     parts_of_loss = comm.bcast(
                         {
                             f"area_{k}": getattr(budget, k) / area0
-                            for k in ("advection", "walls", "alpha", "adaptation")
+                            for k in ("advection", "walls", "alpha", "adaptation", "correction")
                         }
                         if root
                         else None,
@@ -466,7 +485,11 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 grains.advance(parts, tri, u_new, p_new, dt, walls)
             with timer("advection"):
                 if root:
-                    parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection, budget)
+                    target = None
+                    if pf.volume_correction:
+                        target = volume_target.area(parts, tri, grains)
+                    parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection,
+                                    budget, target, 0.05 * pf.h_min)  # fmt: skip
             if root and not pf.adapt_now:
                 with timer("remesh"):
                     parts, *counts = adapt_particles(parts, tri, s, walls)
@@ -519,15 +542,26 @@ def advance(
     t: float,
     scheme: str,
     budget: AreaBudget,
+    target_area: float | None = None,
+    max_offset: float = 0.0,
 ) -> FluidParticles:
     """Advect the particles (eq 22), free ones ballistically, and put back on the walls those
-    that went through one (Figure 9), with their velocity made tangent to it."""
+    that went through one (Figure 9), with their velocity made tangent to it.
+    ``target_area``: then the free surface is moved along its normal (at most
+    ``max_offset``) so that the mesh's area after advection is that (``remesh.restore_area``)."""
     free = tri.free
     u_new[free] = parts.u[free] + dt * g
     p_new[free] = 0.0
     x_new = advect(parts.x, parts.u, u_new, dt, scheme)
     x_new[free] = advect(parts.x[free], parts.u[free], u_new[free], dt, "trapezoidal")  # exact
+    area_before = alpha_shape.signed_areas(parts.x, tri.cells).sum()
     area_moved = alpha_shape.signed_areas(x_new, tri.cells).sum()
+    budget.add(advection=area_moved - area_before)
+    if target_area is not None:
+        x_new += restore_area(x_new, tri.edges, tri.colours, target_area - area_moved, max_offset)
+        area_corrected = alpha_shape.signed_areas(x_new, tri.cells).sum()
+        budget.add(correction=area_corrected - area_moved)
+        area_moved = area_corrected
     walls.move_to(t + dt)
     x_new, hit, seg = project_crossings(walls, parts.x, x_new)
     if len(hit):
@@ -535,8 +569,7 @@ def advance(
         rel = u_new[hit] - walls.seg_velocity[seg]
         u_new[hit] -= np.minimum(np.einsum("kd,kd->k", rel, n), 0.0)[:, None] * n
     area_projected = alpha_shape.signed_areas(x_new, tri.cells).sum()
-    area_before = alpha_shape.signed_areas(parts.x, tri.cells).sum()
-    budget.add(advection=area_moved - area_before, walls=area_projected - area_moved)
+    budget.add(walls=area_projected - area_moved)
     budget.last_area = area_projected
     return FluidParticles(x=x_new, u=u_new, p=p_new, h=parts.h, ids=parts.ids)
 

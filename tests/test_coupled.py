@@ -130,10 +130,11 @@ def test_dam_break_with_grains_until_the_far_wall(tmp_path):
     """Issue 5, item 7 (shortened): the dam break with 279 grains to t = 0.25 s. The fluid
     front leads the grain front along the floor at every output once the gate is open
     (T > 1), both advance, the water reaches the far wall (Z = 4) and the grains have left
-    the column. The case drops elements in what was air (``pfem.fill_air = false``), so the
-    fluid volume (mesh area minus immersed grain area) never grows; until the water hits
-    the far wall it loses less than the 2.5% the paper reports (2.0% measured serially,
-    1.9% on 2 ranks; the issue asks for 1%). The fluid-grain exchange obeys Newton's third
+    the column. The case drops elements in what was air (``pfem.fill_air = false``) and
+    gives back what the remeshing removes (``pfem.volume_correction``), so the fluid volume
+    (mesh area minus immersed grain area, whose changes the correction follows) stays
+    within the issue's 1% (measured: 0.08%; without the correction it loses 2.2% by the
+    far wall), on one rank and on two. The fluid-grain exchange obeys Newton's third
     law to 1e-10 relative at every step; no grain leaves the tank and overlaps stay below
     1% of the radius."""
     case = load_case(
@@ -147,9 +148,8 @@ def test_dam_break_with_grains_until_the_far_wall(tmp_path):
     open_ = m["T"] > 1.0
     assert (m["Z"][open_] >= m["Z_grain"][open_]).all()
     assert m["Z"].max() > 3.9 and m["Z_grain"][-1] > 2.0
-    before = m["Z"] < 3.9
-    assert m["fluid_volume_change"].max() < 1e-3
-    assert m["fluid_volume_change"][before].min() > -0.025
+    assert np.abs(m["fluid_volume_change"]).max() < 0.01
+    assert m["area_correction"][-1] > 0  # it does give back area: the remeshing loses some
     assert m["third_law_error"].max() < 1e-10
     assert m["max_overlap"].max() < 0.01 * case.grains.radius
     if MPI.COMM_WORLD.rank == 0:
@@ -164,10 +164,12 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
     """Issue 5, item 7: the dam break with 279 grains to t = 1 s, through the impact on the far
     wall and the splash, with ``pfem.fill_air = false`` (with the plain alpha shape the fluid
     area grows without bound from about 0.5 s). The fluid front leads the grain front until
-    the water reaches the far wall, the fluid volume never grows (no fluid is made from air),
-    Newton's third law holds at every step and no grain leaves the tank. What it loses
-    instead (-2.0% before the far wall, -7.2% at most to 1 s, measured) is bounded here at
-    10% and reported in docs/coupling.md: the issue's 1% is not met."""
+    the water reaches the far wall, Newton's third law holds at every step and no grain
+    leaves the tank. The fluid volume stays within the issue's 1% (measured: 0.08%) because
+    ``pfem.volume_correction`` gives back, each step, what the alpha shape's cuts and the
+    wall projection removed: without it the run loses 7.4% by 1 s. What it gives back is
+    that loss, so it stays below 10% of the area (measured: 6.1%); the area budget of
+    metrics.csv closes with it."""
     case = load_case(
         ROOT / "cases" / "dam_break_grains.toml",
         ["output.png=false", "output.vtk=false"],  # the case: fill_air = false, to 1 s
@@ -179,8 +181,10 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
     assert m["t"][-1] == pytest.approx(1.0)
     before = (m["T"] > 1.0) & (m["Z"] < 3.9)
     assert before.sum() > 5 and (m["Z"][before] >= m["Z_grain"][before]).all()
-    assert m["fluid_volume_change"].max() < 1e-3
-    assert m["fluid_volume_change"].min() > -0.10
+    assert np.abs(m["fluid_volume_change"]).max() < 0.01
+    assert 0 < m["area_correction"][-1] < 0.10
+    budget = sum(m[f"area_{k}"] for k in ("advection", "walls", "alpha", "adaptation"))
+    assert np.allclose(budget + m["area_correction"], m["area_change"], rtol=0, atol=1e-9)
     assert m["third_law_error"].max() < 1e-10
     g = np.load(out / "grains_final.npz")
     lo, hi = g["y"] - g["r"][:, None], g["y"] + g["r"][:, None]

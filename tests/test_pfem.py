@@ -59,6 +59,7 @@ def test_dam_break_short(tmp_path):
     assert (np.diff(m["front_x"]) > 0).all() and m["Z"][-1] > 1.3
     # the area budget closes: total change = flow + walls + alpha shape + adaptation
     parts = m["area_advection"] + m["area_walls"] + m["area_alpha"] + m["area_adaptation"]
+    parts = parts + m["area_correction"]
     assert np.allclose(parts, m["area_change"], rtol=0, atol=1e-9)
     assert abs(m["area_change"][-1]) < 0.05  # and is a few percent at most at T ~ 1.1
     # mesh nodes never leave the tank (0 <= x <= 5a, y >= 0)

@@ -9,6 +9,7 @@ from pfemdem_fenicsx.remesh import (
     RemeshSettings,
     adapt,
     inside_mesh,
+    restore_area,
     size_field,
     triangulate,
 )
@@ -230,3 +231,30 @@ def test_fluid_memory_follows_the_particles():
     mem.remember(np.array([[0, 1, 2]]), ids2, x2)  # the first two steps are forgotten
     pts, c = mem.region(x2, ids2)
     assert len(c) == 1
+
+
+def test_restore_area_offsets_the_free_surface_by_the_deficit():
+    """A tank of water (walls on three sides, free surface on top) with a wavy surface: the
+    displacement adds the asked area to first order (error ~ offset^2 x curvature), moves
+    only free-surface nodes along their normals, keeps the contact points on the walls, and
+    is bounded by max_offset."""
+    xs = np.linspace(0.0, 1.0, 41)
+    ys = np.linspace(0.0, 0.5, 21)
+    X, Y = np.meshgrid(xs, ys)
+    Y = Y * (1.0 + 0.1 * np.sin(2 * np.pi * X))  # a wavy top
+    x = np.column_stack([X.ravel(), Y.ravel()])
+    s = RemeshSettings(h_min=0.03, h_max=0.03)
+    tri = triangulate(x, np.full(len(x), 0.03), TANK, s)
+    area = alpha_shape.signed_areas(x, tri.cells).sum()
+    top = tri.free_surface_nodes
+    for deficit in (1e-4, -1e-4, 1e-3):
+        dx = restore_area(x, tri.edges, tri.colours, deficit, max_offset=1.0)
+        gained = alpha_shape.signed_areas(x + dx, tri.cells).sum() - area
+        assert gained == pytest.approx(deficit, rel=2e-3)
+        moved = np.flatnonzero(np.abs(dx).sum(axis=1) > 0)
+        assert set(moved) <= set(top)
+        assert not np.any(np.isin([20 * 41, 20 * 41 + 40], moved))  # where the top meets a wall
+        assert np.all(dx[moved, 1] * np.sign(deficit) > 0)  # outward (up) for a gain
+    dx = restore_area(x, tri.edges, tri.colours, 1.0, max_offset=1e-3)  # far too much
+    assert np.linalg.norm(dx, axis=1).max() <= 1e-3 * (1 + 1e-12)
+    assert np.all(restore_area(x, tri.edges, tri.colours, 0.0, 1.0) == 0)
