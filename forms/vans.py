@@ -214,7 +214,13 @@ def vans_form(
         explicit_drag: the drag of the exchange at u_n instead of u (the lagged force that
             section 4.6 replaces; kept to show where it fails).
         ds_outflow: boundary (free surface) through which grains may flow with the fluid,
-            with the implicit grain flux.
+            with the implicit grain flux. With the grains' pressure share phi, the traction
+            that the term -p div u_t leaves on it (the free-surface condition, p n) is put on
+            the fluid's share only, -(1 - phi) p n: the fluid feels (1 - phi) grad p inside,
+            and a free-surface node covered by a grain, with no inertia left (eps ~ 0), would
+            otherwise take the whole pressure traction against the drag alone. It vanishes
+            where p = 0 on the surface; without it the dam break with grains at h_min = r / 1.8
+            blew up (docs/coupling.md).
     """
     kw = dict(u_n=u_n, eps=eps, f=f, rho=rho, dt=dt, g=g, dx=dx)
     extra = K = grain_flux = None
@@ -229,6 +235,10 @@ def vans_form(
             u_drag, p, u_t, eps=eps, K=K, v_hat=v_hat, dx=dx, dx_lumped=dx_lumped, phi=phi
         )
         extra = grain_exchange_residual(u_drag, p, eps, K, v_hat, phi)
+        if ds_outflow is not None and phi is not None:
+            # the free-surface traction acts on the fluid's share: -(1 - phi) p n, not -p n
+            n = ufl.FacetNormal(ufl.domain.extract_unique_domain(u))
+            F = F + phi * p * ufl.inner(u_t, n) * ds_outflow
     return F + continuity_form(
         u,
         p,

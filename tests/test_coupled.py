@@ -193,21 +193,21 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
 
 
 @pytest.mark.slow
-def test_fine_mesh_grains_dam_break_stays_bounded_with_a_void_fraction_floor(tmp_path):
-    """At twice the default resolution (h_min = 0.75 mm = r / 1.8) the grains dam break with
-    the issue's eps_min = 1e-8 blows up near t = 0.1 s: fluid nodes covered by a grain that is
-    mostly in air lose their inertia (docs/coupling.md, Open). The documented workaround,
-    ``grains.eps_min = 0.2``, must keep the run sound to t = 0.15 s: the kinetic energy stays
+def test_fine_mesh_grains_dam_break_stays_bounded(tmp_path):
+    """At twice the default resolution (h_min = 0.75 mm = r / 1.8), with the issue's
+    eps_min = 1e-8, the grains dam break stays sound to t = 0.15 s: the kinetic energy stays
     below the energy the column had to give (its potential energy at the start; the grains'
     own is 2% of it, hence the 1.1), and the time step never collapses towards dt_min
-    (measured: at least 1.2e-4 s, against 1e-6 s in the blow-up)."""
+    (measured: at least 5.8e-5 s). Until the free-surface traction acted on the fluid's
+    share (1 - phi) only (``forms.vans_form``), free-surface nodes covered by a grain that
+    was mostly in air had no inertia and a weak drag, and the traction of the free-surface
+    pressure drove them to km/s near t = 0.1 s (dt at dt_min = 1e-6 s)."""
     case = load_case(
         ROOT / "cases" / "dam_break_grains.toml",
         [
             "pfem.h_min=0.00075",
             "pfem.h_max=0.002025",
             "time.end=0.15",
-            "grains.eps_min=0.2",
             "output.png=false",
             "output.vtk=false",
             "output.every=1",
