@@ -268,3 +268,62 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
     dev = measured / predicted - 1
     print(f"fixed bed: measured {measured:.5g} Pa, predicted {predicted:.5g} Pa, {dev:+.2%}")
     assert measured == pytest.approx(predicted, rel=0.03)
+
+
+def test_free_surface_traction_acts_on_the_fluid_share_only():
+    """With the grain exchange, the free-surface traction of -int p div u_t acts on the fluid's
+    share: -(1 - phi) p n. A uniform pressure c (no gradient, no flow) on a free surface loads
+    its nodes with -c int phi_i n ds where no grain covers them (phi = 0) and with nothing
+    where a grain covers them all (phi = 1); a node covered by a grain in air has no inertia
+    left to resist that load (docs/coupling.md, the fine-mesh blow-up)."""
+    from mpi4py import MPI
+
+    import dolfinx
+    import ufl
+
+    from pfemdem_fenicsx import forms
+    from pfemdem_fenicsx.mesh import polygon_mesh
+    from pfemdem_fenicsx.tags import Boundary as B
+
+    comm = MPI.COMM_SELF
+    msh, ft = polygon_mesh(
+        comm, [[0, 0], [1, 0], [1, 0.5], [0, 0.5]], [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], 0.1
+    )
+    V = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    Q = dolfinx.fem.functionspace(msh, ("Lagrange", 1))
+    u, u_n, v, f, v_hat, q = (dolfinx.fem.Function(V) for _ in range(6))
+    p, eps, K, phi, kappa = (dolfinx.fem.Function(Q) for _ in range(5))
+    c = 1234.0
+    p.x.array[:] = c
+    eps.x.array[:] = 1.0
+    ut, pt = ufl.TestFunctions(ufl.MixedFunctionSpace(V, Q))
+    dx = ufl.Measure("dx", domain=msh)
+    ds = ufl.Measure("ds", domain=msh, subdomain_data=ft)
+    lumped = ufl.Measure("dx", domain=msh, metadata={"quadrature_rule": "vertex"})
+    const = {
+        k: dolfinx.fem.Constant(msh, val) for k, val in (("rho", 1e3), ("eta", 1e-3), ("dt", 1e-3))
+    }
+    F = forms.vans_form(
+        u, p, ut, pt, u_n=u_n, eps=eps, v=v, f=f, g=ufl.as_vector([0.0, 0.0]), dx=dx,
+        exchange=(K, v_hat, phi, q, kappa), dx_lumped=lumped,
+        ds_outflow=ds(int(B.FREE_SURFACE)), **const,
+    )  # fmt: skip
+    F_u = ufl.extract_blocks(F)[0]
+    top = dolfinx.mesh.locate_entities_boundary(msh, 0, lambda x: np.isclose(x[1], 0.5))
+    inner = top[msh.geometry.x[top, 0] > 1e-9]
+    inner = inner[msh.geometry.x[inner, 0] < 1 - 1e-9]  # free-surface nodes off the walls
+    dofs = dolfinx.fem.locate_dofs_topological(V, 0, inner)
+    loads = {}
+    for share in (0.0, 1.0):
+        phi.x.array[:] = share
+        r = dolfinx.fem.assemble_vector(dolfinx.fem.form(F_u)).array.reshape(-1, 2)
+        loads[share] = r[dofs]
+    # uncovered: the traction -c n of the free surface (n = +y), summing to -c times its
+    # length less the halves of the two end edges, which belong to the wall corners' nodes
+    xs = np.sort(msh.geometry.x[top, 0])
+    length = 1.0 - 0.5 * ((xs[1] - xs[0]) + (xs[-1] - xs[-2]))
+    assert np.abs(loads[0.0][:, 0]).max() < 1e-9 * c
+    assert loads[0.0][:, 1].max() < 0
+    assert -loads[0.0][:, 1].sum() == pytest.approx(c * length, rel=1e-10)
+    # covered: nothing
+    assert np.abs(loads[1.0]).max() < 1e-9 * c
