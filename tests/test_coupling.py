@@ -309,10 +309,10 @@ def test_free_surface_traction_acts_on_the_fluid_share_only():
         ds_outflow=ds(int(B.FREE_SURFACE)), **const,
     )  # fmt: skip
     F_u = ufl.extract_blocks(F)[0]
-    top = dolfinx.mesh.locate_entities_boundary(msh, 0, lambda x: np.isclose(x[1], 0.5))
-    inner = top[msh.geometry.x[top, 0] > 1e-9]
-    inner = inner[msh.geometry.x[inner, 0] < 1 - 1e-9]  # free-surface nodes off the walls
-    dofs = dolfinx.fem.locate_dofs_topological(V, 0, inner)
+    xq = Q.tabulate_dof_coordinates()
+    on_top = np.flatnonzero(np.isclose(xq[:, 1], 0.5))
+    dofs = on_top[(xq[on_top, 0] > 1e-9) & (xq[on_top, 0] < 1 - 1e-9)]  # off the walls
+    assert np.array_equal(V.dofmap.list, Q.dofmap.list) and len(dofs) >= 5
     loads = {}
     for share in (0.0, 1.0):
         phi.x.array[:] = share
@@ -320,7 +320,7 @@ def test_free_surface_traction_acts_on_the_fluid_share_only():
         loads[share] = r[dofs]
     # uncovered: the traction -c n of the free surface (n = +y), summing to -c times its
     # length less the halves of the two end edges, which belong to the wall corners' nodes
-    xs = np.sort(msh.geometry.x[top, 0])
+    xs = np.sort(xq[on_top, 0])
     length = 1.0 - 0.5 * ((xs[1] - xs[0]) + (xs[-1] - xs[-2]))
     assert np.abs(loads[0.0][:, 0]).max() < 1e-9 * c
     assert loads[0.0][:, 1].max() < 0
