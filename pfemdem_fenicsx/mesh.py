@@ -174,23 +174,27 @@ def polygon_points_cells(
     started = gmsh.isInitialized()
     if not started:
         gmsh.initialize(interruptible=False)
+    graded = refine_edges is not None and h_max is not None and h_max > h
     try:
         gmsh.option.setNumber("General.Terminal", 0)
+        # options outlive the model while gmsh stays initialised (alpha_shape keeps it so):
+        # set every one this mesh depends on, or a graded call leaves the next uniform one
+        # with its point sizes ignored (a 4-triangle square)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0 if graded else 1)
+        gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0 if graded else 1)
         gmsh.model.add("polygon")
         pts = [gmsh.model.geo.addPoint(x, y, 0.0, h) for x, y in verts]
         lines = [gmsh.model.geo.addLine(pts[i], pts[(i + 1) % len(pts)]) for i in range(len(pts))]
         loop = gmsh.model.geo.addCurveLoop(lines)
         gmsh.model.geo.addPlaneSurface([loop])
         gmsh.model.geo.synchronize()
-        if refine_edges is not None and h_max is not None and h_max > h:
+        if graded:
             fd = gmsh.model.mesh.field.add("Distance")
             gmsh.model.mesh.field.setNumbers(fd, "CurvesList", [lines[i] for i in refine_edges])
             gmsh.model.mesh.field.setNumber(fd, "Sampling", 200)
             fm = gmsh.model.mesh.field.add("MathEval")
             gmsh.model.mesh.field.setString(fm, "F", f"Min({h_max}, {h} + {growth} * F{fd})")
             gmsh.model.mesh.field.setAsBackgroundMesh(fm)
-            gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-            gmsh.option.setNumber("Mesh.MeshSizeFromPoints", 0)
         gmsh.option.setNumber("Mesh.Algorithm", 6)
         gmsh.model.mesh.generate(2)
         tags, coords, _ = gmsh.model.mesh.getNodes()

@@ -126,3 +126,27 @@ def test_serial_mesh_keeps_the_input_numbering():
     assert metrics.fluid_area(msh) == pytest.approx(metrics.fluid_area(ref), rel=1e-13)
     lonely = create_mesh(comm, np.vstack([x, [[5.0, 5.0]]]), cells)
     assert lonely.geometry.x.shape[0] == len(x)
+
+
+def test_polygon_mesh_size_does_not_depend_on_an_earlier_graded_mesh():
+    """gmsh options outlive a model while gmsh stays initialised (the gmsh triangulator keeps
+    it so): a uniform polygon mesh made after a graded one must still honour its size h.
+    Before the fix it came out as 4 triangles, the graded call having switched off the point
+    sizes."""
+    import gmsh
+
+    from pfemdem_fenicsx.mesh import polygon_points_cells
+
+    square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
+    started = gmsh.isInitialized()
+    if not started:
+        gmsh.initialize(interruptible=False)
+    try:
+        before, _ = polygon_points_cells(square, 0.1)
+        polygon_points_cells(square, 0.02, refine_edges=[2], h_max=0.2)  # graded
+        after, cells = polygon_points_cells(square, 0.1)
+    finally:
+        if not started:
+            gmsh.finalize()
+    # about 2 / (sqrt(3) / 2 h^2) ~ 130 nodes for h = 0.1 on the unit square, as before
+    assert len(after) == len(before) and len(cells) > 150
