@@ -305,6 +305,7 @@ class AreaBudget:
     adaptation: float = 0.0
     correction: float = 0.0
     last_area: float | None = None  # area of the old cells at the advected positions
+    mesh_area: float | None = None  # area of this step's mesh, before its advection
 
     def add(self, **kw: float) -> None:
         for k, v in kw.items():
@@ -319,10 +320,11 @@ class VolumeTarget:
 
     fluid: float | None = None  # the first step's mesh area less its immersed grain area
 
-    def area(self, parts: FluidParticles, tri: Triangulation, grains) -> float:
+    def area(self, mesh_area: float, grains) -> float:
+        """The target for a step whose mesh has ``mesh_area``."""
         immersed = float(grains.ex.volume.sum()) if grains is not None else 0.0
         if self.fluid is None:
-            self.fluid = float(alpha_shape.signed_areas(parts.x, tri.cells).sum()) - immersed
+            self.fluid = mesh_area - immersed
         return self.fluid + immersed
 
 
@@ -355,7 +357,10 @@ def remesh_particles(
         parts, inserted, removed = adapt_particles(parts, tri, s, walls)
         if inserted or removed:
             tri = triangulate(parts.x, parts.h, walls, s, recent)
-            budget.add(adaptation=alpha_shape.signed_areas(parts.x, tri.cells).sum() - area)
+            adapted = alpha_shape.signed_areas(parts.x, tri.cells).sum()
+            budget.add(adaptation=adapted - area)
+            area = adapted
+    budget.mesh_area = float(area)
     if memory is not None:
         memory.remember(tri.cells, parts.ids, parts.x)
     return parts, StepMesh(tri, inserted, removed)
@@ -487,7 +492,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 if root:
                     target = None
                     if pf.volume_correction:
-                        target = volume_target.area(parts, tri, grains)
+                        target = volume_target.area(budget.mesh_area, grains)
                     parts = advance(parts, tri, u_new, p_new, dt, g, walls, t, pf.advection,
                                     budget, target, 0.05 * pf.h_min)  # fmt: skip
             if root and not pf.adapt_now:
@@ -554,7 +559,9 @@ def advance(
     p_new[free] = 0.0
     x_new = advect(parts.x, parts.u, u_new, dt, scheme)
     x_new[free] = advect(parts.x[free], parts.u[free], u_new[free], dt, "trapezoidal")  # exact
-    area_before = alpha_shape.signed_areas(parts.x, tri.cells).sum()
+    area_before, budget.mesh_area = budget.mesh_area, None  # remesh_particles' for tri
+    if area_before is None:
+        area_before = alpha_shape.signed_areas(parts.x, tri.cells).sum()
     area_moved = alpha_shape.signed_areas(x_new, tri.cells).sum()
     budget.add(advection=area_moved - area_before)
     if target_area is not None:
