@@ -1,15 +1,17 @@
 """The VANS fluid solver: forms compiled once per run, re-instantiated on every new mesh.
 
 ``FluidSolver`` writes the weak form of ``pfemdem_fenicsx.forms`` on an abstract ``ufl.Mesh``,
-compiles its four blocks once with ``dolfinx.fem.compile_form`` and, for each mesh handed to
-``set_mesh`` (a PFEM run hands it a new one every step), creates the spaces, the Functions and
-the forms from the compiled ones (no JIT, no UFL traversal: ``FluidSolver._create_form``), the
-block matrix and the Krylov solver.
+compiles its bilinear and linear parts once with ``dolfinx.fem.compile_form`` and, for each
+mesh handed to ``set_mesh`` (a PFEM run hands it a new one every step), creates the spaces,
+the Functions and the forms from the compiled ones (no JIT, no UFL traversal:
+``FluidSolver._create_form``), the matrix and the Krylov solver.
 
-The unknowns are P1 velocity and P1 pressure in two separate spaces; the matrix is a PETSc
-"mpi" block matrix whose local rows are [velocity owned, pressure owned], so that both a direct
-solver (MUMPS) and GMRES with a Schur fieldsplit preconditioner (ILU on the velocity, GAMG on
-the "selfp" Schur-complement approximation) work on it.
+The forms see P1 velocity u and P1 pressure p as UFL expressions; underneath they are the
+components of one unknown on the interleaved space W = P1^(gdim + 1), so that one kernel per
+cell fills the whole matrix (``MixedSystem``). The solution goes into u and p Functions of
+their own spaces. Both a direct solver (MUMPS) and GMRES with a Schur fieldsplit
+preconditioner (ILU on the velocity, GAMG on the "selfp" Schur-complement approximation) work
+on it; the fields of the split are index sets, not contiguous blocks.
 """
 
 from __future__ import annotations
@@ -225,8 +227,9 @@ class BlockLinearSolver:
         base.update(s.petsc_options)
         return base
 
-    def set_operator(self, A: PETSc.Mat, n_u_owned: int, n_p_owned: int) -> None:
-        """Give the assembled block matrix; local sizes of the velocity and pressure rows.
+    def set_operator(self, A: PETSc.Mat, fields: tuple[np.ndarray, np.ndarray]) -> None:
+        """Give the assembled matrix and the global indices of this rank's velocity rows and
+        pressure rows (``fields``, for the fieldsplit).
 
         A new matrix (a new mesh) resets the solver and its splits; the same matrix with new
         values only triggers a new factorisation / preconditioner set-up at the next solve.
@@ -240,9 +243,10 @@ class BlockLinearSolver:
         pc = self.ksp.getPC()
         if self.settings.kind == "gmres-fieldsplit":
             pc.setType("fieldsplit")
-            r0 = A.getOwnershipRange()[0]
-            is_u = PETSc.IS().createStride(n_u_owned, first=r0, step=1, comm=self.comm)
-            is_p = PETSc.IS().createStride(n_p_owned, first=r0 + n_u_owned, step=1, comm=self.comm)
+            is_u, is_p = (
+                PETSc.IS().createGeneral(np.asarray(f, dtype=PETSc.IntType), comm=self.comm)
+                for f in fields
+            )
             pc.setFieldSplitIS(("u", is_u), ("p", is_p))
         # Options live in the global database only while this solver and its sub-solvers read
         # them, so that solvers of other prefixes and later meshes see a clean database.
@@ -269,92 +273,29 @@ class BlockLinearSolver:
         self.ksp.destroy()
 
 
-def node_graph(cells: np.ndarray, n: int):
-    """Sorted CSR (indptr, indices) of the node-to-node graph of a mesh: i and j are
-    adjacent when a cell holds both (every node is its own neighbour)."""
-    from scipy import sparse
-
-    nv = cells.shape[1]
-    rows = np.repeat(cells, nv, axis=1).ravel()
-    cols = np.tile(cells, (1, nv)).ravel()
-    G = sparse.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
-    G.sum_duplicates()
-    G.sort_indices()
-    return G.indptr, G.indices
-
-
-def block_sparsity(indptr: np.ndarray, indices: np.ndarray, bs: int):
-    """CSR (indptr, indices) of the (velocity, pressure) block matrix of P1^bs / P1 on one
-    rank, from the node graph: rows and columns [u of node 0 (bs), ..., u of node n - 1,
-    p of node 0, ..., p of node n - 1], the layout of dolfinx's "mpi" block matrix there.
-    Each row of node i holds, in ascending order, the bs velocity columns of every
-    neighbour j, then the pressure column of every neighbour."""
-    n = len(indptr) - 1
-    deg = np.diff(indptr)
-    length = (bs + 1) * deg  # columns of each of node i's rows
-    base = np.concatenate([[0], np.cumsum(length)])
-    node = np.repeat(np.arange(n), deg)  # the node of each graph entry
-    k = np.arange(len(indices)) - indptr[:-1][node]  # its rank among the node's neighbours
-    cols = np.empty(base[-1], dtype=PETSc.IntType)  # node i's column list at base[i]
-    for c in range(bs):
-        cols[base[node] + bs * k + c] = bs * indices + c
-    cols[base[node] + bs * deg[node] + k] = bs * n + indices
-    # velocity rows repeat their node's list bs times, then one pressure row per node: entry e
-    # of velocity row r (of node i) is cols[base[i] + e - u_ptr[r]]
-    u_len = np.repeat(length, bs)
-    u_ptr = np.concatenate([[0], np.cumsum(u_len)])
-    n_u = int(u_ptr[-1])
-    shift = np.repeat((u_ptr[:-1] - np.repeat(base[:-1], bs)).astype(PETSc.IntType), u_len)
-    out = np.empty(n_u + len(cols), dtype=PETSc.IntType)
-    np.subtract(np.arange(n_u, dtype=PETSc.IntType), shift, out=shift)
-    np.take(cols, shift, out=out[:n_u])
-    out[n_u:] = cols
-    ptr = np.concatenate([u_ptr, n_u + base[1:]]).astype(PETSc.IntType)
-    return ptr, out
-
-
-def create_block_matrix(a, V: dolfinx.fem.FunctionSpace, Q: dolfinx.fem.FunctionSpace):
-    """The PETSc matrix of the (velocity, pressure) block forms ``a`` on the spaces V (P1^bs)
-    and Q (P1): on one rank, with all four
-    blocks present and both spaces on the same nodes, its sparsity comes straight from the
-    cells (``node_graph``, ``block_sparsity``): 60 ms at 5e4 nodes against dolfinx's
-    0.14-0.22 s, for the same matrix. Otherwise dolfinx's ``create_matrix``."""
-    comm = V.mesh.comm
-    same_nodes = (
-        comm.size == 1
-        and all(f is not None for row in a for f in row)
-        and Q.dofmap.index_map_bs == 1
-        and np.array_equal(V.dofmap.list, Q.dofmap.list)
-    )
-    if not same_nodes:
-        return dolfinx.fem.petsc.create_matrix(a, kind="mpi")
-    n = V.dofmap.index_map.size_local
-    bs = V.dofmap.index_map_bs
-    ptr, idx = block_sparsity(*node_graph(V.dofmap.list, n), bs)
-    size = (bs + 1) * n
-    A = PETSc.Mat().createAIJ((size, size), csr=(ptr, idx), comm=comm)
-    lg = PETSc.LGMap().create(np.arange(size, dtype=PETSc.IntType), comm=comm)
-    A.setLGMap(lg, lg)
-    return A
-
-
 class BlockSystem:
     """Matrix, vector and solve for 2x2 block forms ``a`` (bilinear) and ``L`` (linear).
 
     Any (velocity, pressure) block forms work, from ``create_form`` or ``dolfinx.fem.form``;
-    the solution goes into the Functions ``u`` and ``p``.
+    the solution goes into the Functions ``u`` and ``p``. The matrix is dolfinx's "mpi" block
+    matrix, whose local rows are [velocity owned, pressure owned]. ``FluidSolver`` uses the
+    faster ``MixedSystem``; this one is for block forms a user writes by hand.
     """
 
     def __init__(self, a, L, u, p, linear_solver: BlockLinearSolver):
         self.a, self.L, self.u, self.p = a, L, u, p
         self.linear_solver = linear_solver
-        self.A = create_block_matrix(a, u.function_space, p.function_space)
+        self.A = dolfinx.fem.petsc.create_matrix(a, kind="mpi")
         spaces = [u.function_space, p.function_space]
         self.b = dolfinx.fem.petsc.create_vector(spaces, kind="mpi")
         self.x = dolfinx.fem.petsc.create_vector(spaces, kind="mpi")  # ghosted, for assign
         V, Q = u.function_space, p.function_space
-        self.n_u_owned = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
-        self.n_p_owned = Q.dofmap.index_map.size_local
+        n_u = V.dofmap.index_map.size_local * V.dofmap.index_map_bs
+        r0 = self.A.getOwnershipRange()[0]
+        self.fields = (
+            np.arange(r0, r0 + n_u),
+            np.arange(r0 + n_u, r0 + n_u + Q.dofmap.index_map.size_local),
+        )
 
     def assemble(self) -> None:
         """Assemble A and b and hand A to the linear solver."""
@@ -371,15 +312,98 @@ class BlockSystem:
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def setup_solver(self) -> None:
-        self.linear_solver.set_operator(self.A, self.n_u_owned, self.n_p_owned)
+        self.linear_solver.set_operator(self.A, self.fields)
 
     def solve(self) -> int:
         its = self.linear_solver.solve(self.b, self.x)
         dolfinx.fem.petsc.assign(self.x, [self.u, self.p])
         self.u.x.scatter_forward()
         self.p.x.scatter_forward()
-        if not (np.isfinite(self.u.x.array).all() and np.isfinite(self.p.x.array).all()):
-            raise SolverError("fluid solve produced non-finite velocity or pressure")
+        _check_finite(self.u, self.p)
+        return its
+
+    def destroy(self) -> None:
+        for obj in (self.A, self.b, self.x):
+            obj.destroy()
+
+
+def _check_finite(u, p) -> None:
+    if not (np.isfinite(u.x.array).all() and np.isfinite(p.x.array).all()):
+        raise SolverError("fluid solve produced non-finite velocity or pressure")
+
+
+class MixedSystem:
+    """Matrix, vector and solve for a (velocity, pressure) system written as one bilinear
+    form ``a`` and one linear form ``L`` on the interleaved space ``W`` = P1^(gdim + 1): the
+    unknowns of node i are (u_1, ..., u_gdim, p) at rows (gdim + 1) i + k.
+
+    One kernel per cell fills all four blocks at once. On one rank the forms are assembled
+    into a dolfinx ``MatrixCSR`` whose arrays the PETSc matrix shares (no PETSc insertion, no
+    copy): 0.20 s for the matrix at 1e5 nodes against 0.35-0.42 s for dolfinx's PETSc block
+    assembly, and 0.09 s for its sparsity against 0.24 s. On several ranks the PETSc matrix
+    comes from ``dolfinx.fem.petsc.create_matrix``. The solution goes into ``u`` (P1^gdim)
+    and ``p`` (P1), whose node numbering must be W's.
+    """
+
+    def __init__(self, a, L, W: dolfinx.fem.FunctionSpace, u, p, linear_solver: BlockLinearSolver):
+        self.a, self.L, self.u, self.p = a, L, u, p
+        self.linear_solver = linear_solver
+        self.gdim = u.function_space.dofmap.index_map_bs
+        bs = W.dofmap.index_map_bs
+        if bs != self.gdim + 1 or not (
+            np.array_equal(W.dofmap.list, u.function_space.dofmap.list)
+            and np.array_equal(W.dofmap.list, p.function_space.dofmap.list)
+        ):
+            raise ValueError("W must be P1^(gdim + 1) on the node numbering of u and p")
+        comm = W.mesh.comm
+        n_local = W.dofmap.index_map.size_local
+        if comm.size == 1:
+            self._csr = dolfinx.fem.create_matrix(a, block_mode=dolfinx.la.BlockMode.expanded)
+            n = bs * n_local
+            csr = (
+                self._csr.indptr.astype(PETSc.IntType),
+                self._csr.indices.astype(PETSc.IntType),
+                self._csr.data,  # shared: assembling into _csr fills A
+            )
+            self.A = PETSc.Mat().createAIJWithArrays((n, n), csr, comm=comm)
+        else:
+            self._csr = None
+            self.A = dolfinx.fem.petsc.create_matrix(a)
+        self.b = dolfinx.fem.petsc.create_vector(W)
+        self.x = dolfinx.fem.petsc.create_vector(W)
+        r0 = self.A.getOwnershipRange()[0]
+        rows = r0 + np.arange(bs * n_local).reshape(n_local, bs)
+        self.fields = (rows[:, : self.gdim].ravel(), rows[:, self.gdim].copy())
+
+    def assemble(self) -> None:
+        """Assemble A and b and hand A to the linear solver."""
+        self.assemble_forms()
+        self.setup_solver()
+
+    def assemble_forms(self) -> None:
+        if self._csr is not None:
+            self._csr.data[:] = 0.0
+            dolfinx.fem.assemble_matrix(self._csr, self.a)
+        else:
+            self.A.zeroEntries()
+            dolfinx.fem.petsc.assemble_matrix(self.A, self.a)
+        self.A.assemble()  # also marks new values for the preconditioner
+        with self.b.localForm() as bl:
+            bl.set(0.0)
+        dolfinx.fem.petsc.assemble_vector(self.b, self.L)
+        self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+
+    def setup_solver(self) -> None:
+        self.linear_solver.set_operator(self.A, self.fields)
+
+    def solve(self) -> int:
+        its = self.linear_solver.solve(self.b, self.x)
+        self.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
+        with self.x.localForm() as xl:
+            w = xl.array_r.reshape(-1, self.gdim + 1)
+            self.u.x.array[:] = w[:, : self.gdim].ravel()
+            self.p.x.array[:] = w[:, self.gdim]
+        _check_finite(self.u, self.p)
         return its
 
     def destroy(self) -> None:
@@ -428,9 +452,12 @@ class FluidSolver:
         Ve = basix.ufl.element("Lagrange", cell, 1, shape=(self.gdim,))
         Qe = basix.ufl.element("Lagrange", cell, 1)
         V, Q = ufl.FunctionSpace(domain, Ve), ufl.FunctionSpace(domain, Qe)
-        W = ufl.MixedFunctionSpace(V, Q)
-        u, p = ufl.TrialFunctions(W)
-        u_t, p_t = ufl.TestFunctions(W)
+        # the unknowns on one interleaved space P1^(gdim + 1): velocity components, then p
+        We = basix.ufl.element("Lagrange", cell, 1, shape=(self.gdim + 1,))
+        W = ufl.FunctionSpace(domain, We)
+        w, w_t = ufl.TrialFunction(W), ufl.TestFunction(W)
+        u, p = ufl.as_vector([w[i] for i in range(self.gdim)]), w[self.gdim]
+        u_t, p_t = ufl.as_vector([w_t[i] for i in range(self.gdim)]), w_t[self.gdim]
         self._coeff_spaces = {"u_n": "V", "eps": "Q", "v": "V", "f": "V", "w": "V"}
         extra = {}
         if self.settings.grain_exchange:
@@ -468,14 +495,14 @@ class FluidSolver:
             implicit_tension=self.settings.implicit_tension,
             **extra,
         )
-        a, L = split_blocks(F)
-        if any(blk is None for row in a for blk in row) or any(blk is None for blk in L):
-            raise ValueError("the residual must give all four bilinear and both linear blocks")
-        self._compiled_a = [[dolfinx.fem.compile_form(self.comm, blk) for blk in row] for row in a]
-        self._compiled_L = [dolfinx.fem.compile_form(self.comm, blk) for blk in L]
+        a, L = ufl.lhs(F), ufl.rhs(F)
+        if a.empty() or L.empty():
+            raise ValueError("the residual must have a bilinear and a linear part")
+        self._compiled_a = dolfinx.fem.compile_form(self.comm, a)
+        self._compiled_L = dolfinx.fem.compile_form(self.comm, L)
         self._slots = {
             id(cf): _form_slots(cf, self._ufl_coeffs, self._ufl_consts)
-            for cf in [*(cf for row in self._compiled_a for cf in row), *self._compiled_L]
+            for cf in (self._compiled_a, self._compiled_L)
         }
 
     def _create_form(self, cf, spaces, msh, subdomains) -> dolfinx.fem.Form:
@@ -538,15 +565,10 @@ class FluidSolver:
             ]
         for domains in subdomains.values():
             domains.sort(key=lambda d: d[0])
-        VQ = [self.V, self.Q]
-        self.a = [
-            [self._create_form(cf, [VQ[i], VQ[j]], msh, subdomains) for j, cf in enumerate(row)]
-            for i, row in enumerate(self._compiled_a)
-        ]
-        self.L = [
-            self._create_form(cf, [VQ[i]], msh, subdomains) for i, cf in enumerate(self._compiled_L)
-        ]
-        self.system = BlockSystem(self.a, self.L, self.u, self.p, self.linear_solver)
+        self.W = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (self.gdim + 1,)))
+        self.a = self._create_form(self._compiled_a, [self.W, self.W], msh, subdomains)
+        self.L = self._create_form(self._compiled_L, [self.W], msh, subdomains)
+        self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver)
 
     # -- once per step ----------------------------------------------------------------------
     def assemble(self, dt: float) -> None:

@@ -1,4 +1,5 @@
-"""The block matrix built from the cells on one rank is dolfinx's, entry for entry."""
+"""The interleaved (velocity, pressure) system of FluidSolver is dolfinx's, entry for entry,
+and solves the same discrete problem as the block system."""
 
 from __future__ import annotations
 
@@ -7,56 +8,84 @@ from mpi4py import MPI
 import dolfinx.fem.petsc
 import numpy as np
 import pytest
+import ufl
 
 from pfemdem_fenicsx.fluid import (
+    BlockLinearSolver,
+    BlockSystem,
     FluidProperties,
     FluidSolver,
     SolverSettings,
-    block_sparsity,
-    create_block_matrix,
-    node_graph,
+    fluid_residual,
+    split_blocks,
 )
 from pfemdem_fenicsx.mesh import polygon_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 
 
-def test_node_graph_and_block_rows_of_two_triangles():
-    # nodes 0-1-2 and 1-3-2: 0 and 3 are not neighbours
-    indptr, indices = node_graph(np.array([[0, 1, 2], [1, 3, 2]]), 4)
-    rows = [list(indices[indptr[i] : indptr[i + 1]]) for i in range(4)]
-    assert rows == [[0, 1, 2], [0, 1, 2, 3], [0, 1, 2, 3], [1, 2, 3]]
-    ptr, cols = block_sparsity(indptr, indices, bs=2)
-    assert len(ptr) == 3 * 4 + 1
-    # the velocity rows of node 3 (rows 6 and 7) and its pressure row (row 11)
-    expect = [2, 3, 4, 5, 6, 7, 8 + 1, 8 + 2, 8 + 3]
-    for row in (6, 7, 11):
-        assert list(cols[ptr[row] : ptr[row + 1]]) == expect
-
-
-@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the direct sparsity is the one-rank path")
-def test_block_matrix_from_the_cells_equals_dolfinx_on_an_unstructured_mesh():
-    """Same structure (non-zero count) and same values after assembling the full VANS
-    system with surface tension, free-slip walls and a free surface (facet integrals)."""
-    comm = MPI.COMM_SELF
+def _solver(comm):
+    """The full VANS system with surface tension, free-slip walls and a free surface (facet
+    integrals), random wall and previous velocities, on an unstructured mesh."""
     verts = [[0.0, 0.0], [1.0, 0.0], [1.2, 0.7], [0.1, 0.9]]
     msh, ft = polygon_mesh(comm, verts, [B.WALL, B.MOVING_WALL, B.FREE_SURFACE, B.WALL], 0.07)
     s = FluidSolver(comm, FluidProperties(1000.0, 1e-3, (0.0, -9.81), 0.07), SolverSettings())
     s.set_mesh(msh, ft)
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(comm.rank)
     for f in (s.fields["u_n"], s.fields["w"]):
         f.x.array[:] = rng.normal(size=f.x.array.shape)
-    s.constants["dt"].value = 1e-3
-    mats = [create_block_matrix(s.a, s.V, s.Q), dolfinx.fem.petsc.create_matrix(s.a, kind="mpi")]
-    for A in mats:
-        A.zeroEntries()
-        dolfinx.fem.petsc.assemble_matrix(A, s.a)
-        A.assemble()
-    ours, theirs = mats
-    assert ours.getInfo()["nz_used"] == theirs.getInfo()["nz_used"]
-    assert ours.getInfo()["nz_allocated"] == ours.getInfo()["nz_used"]  # no spare entries
-    i0, j0, v0 = ours.getValuesCSR()
-    i1, j1, v1 = theirs.getValuesCSR()
-    assert np.array_equal(i0, i1) and np.array_equal(j0, j1)
-    assert np.abs(v0 - v1).max() <= 1e-13 * np.abs(v1).max()
-    # the solver's own matrix is the direct one
-    assert s.system.A.getInfo()["nz_used"] == theirs.getInfo()["nz_used"]
+        f.x.scatter_forward()
+    return s, msh, ft
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the shared CSR is the one-rank path")
+def test_shared_csr_matrix_equals_dolfinx_petsc_assembly_and_follows_new_values():
+    s, _, _ = _solver(MPI.COMM_SELF)
+    theirs = dolfinx.fem.petsc.create_matrix(s.a)
+    for dt in (1e-3, 2e-2):  # the second assembly must reach the PETSc matrix too
+        s.assemble(dt)
+        theirs.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(theirs, s.a)
+        theirs.assemble()
+        ours = s.system.A
+        assert ours.getInfo()["nz_used"] == theirs.getInfo()["nz_used"]
+        i0, j0, v0 = ours.getValuesCSR()
+        i1, j1, v1 = theirs.getValuesCSR()
+        assert np.array_equal(i0, i1) and np.array_equal(j0, j1)
+        assert np.abs(v0 - v1).max() <= 1e-13 * np.abs(v1).max()
+
+
+@pytest.mark.mpi
+def test_interleaved_system_solves_the_block_system():
+    """The same residual written on separate P1^2 and P1 spaces (dolfinx's block matrix)
+    gives the same velocity and pressure, serial and on several ranks."""
+    comm = MPI.COMM_WORLD
+    s, msh, ft = _solver(comm)
+    s.solve(1e-3)
+    V, Q = s.V, s.Q
+    VQ = ufl.MixedFunctionSpace(V, Q)
+    (u, p), (u_t, p_t) = ufl.TrialFunctions(VQ), ufl.TestFunctions(VQ)
+    c = {**s.fields, **s.constants}
+    md = {"quadrature_degree": s.settings.quadrature_degree}
+    F = fluid_residual(
+        u,
+        p,
+        u_t,
+        p_t,
+        c,
+        dx=ufl.Measure("dx", domain=msh, metadata=md),
+        ds=ufl.Measure("ds", domain=msh, subdomain_data=ft, metadata=md),
+        beta=s.settings.nitsche_beta,
+        implicit_tension=True,
+    )
+    a, L = split_blocks(F)
+    ub, pb = dolfinx.fem.Function(V), dolfinx.fem.Function(Q)
+    lin = BlockLinearSolver(comm, SolverSettings(kind="mumps"))
+    system = BlockSystem(dolfinx.fem.form(a), dolfinx.fem.form(L), ub, pb, lin)
+    system.assemble()
+    system.solve()
+    for ours, theirs in ((s.u, ub), (s.p, pb)):
+        scale = comm.allreduce(np.abs(theirs.x.array).max(), op=MPI.MAX)
+        err = comm.allreduce(np.abs(ours.x.array - theirs.x.array).max(), op=MPI.MAX)
+        assert err <= 1e-7 * scale  # the GMRES tolerance (rtol 1e-10) against a direct solve
+    system.destroy()
+    lin.destroy()

@@ -150,3 +150,36 @@ def test_polygon_mesh_size_does_not_depend_on_an_earlier_graded_mesh():
             gmsh.finalize()
     # about 2 / (sqrt(3) / 2 h^2) ~ 130 nodes for h = 0.1 on the unit square, as before
     assert len(after) == len(before) and len(cells) > 150
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="the one-rank facet search")
+def test_serial_facet_tags_equal_dolfinx_meshtags_from_entities():
+    """Every edge of a Delaunay mesh tagged, given in random order and orientation: the
+    direct search finds the facets dolfinx finds; an edge that is no facet is refused."""
+    import dolfinx.graph
+    from scipy.spatial import Delaunay
+
+    from pfemdem_fenicsx.mesh import _facet_tags_serial, create_mesh
+
+    rng = np.random.default_rng(3)
+    pts = rng.random((400, 2))
+    tri = Delaunay(pts).simplices
+    msh = create_mesh(MPI.COMM_SELF, pts, tri)
+    msh.topology.create_connectivity(1, 2)
+    node = np.empty(len(pts), dtype=np.int64)
+    node[msh.geometry.input_global_indices] = np.arange(len(pts))
+    e = np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1)
+    e = np.unique(e, axis=0)
+    e = e[rng.permutation(len(e))]
+    e[::2] = e[::2, ::-1]
+    vals = rng.integers(1, 9, len(e)).astype(np.int32)
+    theirs = dolfinx.mesh.meshtags_from_entities(
+        msh, 1, dolfinx.graph.adjacencylist(node[e].astype(np.int32)), vals
+    )
+    ours = _facet_tags_serial(msh, node[e], vals)
+    assert len(ours.indices) == msh.topology.index_map(1).size_local
+    assert np.array_equal(ours.indices, theirs.indices)
+    assert np.array_equal(ours.values, theirs.values)
+    far = np.array([[e[0, 0], e[0, 0]]])  # a degenerate pair is no facet
+    with pytest.raises(ValueError, match="not a facet"):
+        _facet_tags_serial(msh, node[far], vals[:1])
