@@ -285,6 +285,10 @@ class SolverSection:
     nitsche_beta: float = spec(10.0, positive, "Nitsche penalty factor on walls")
     implicit_tension: bool = spec(True, doc="semi-implicit surface tension (x + dt u)")
     fallback_to_direct: bool = spec(True, doc="retry a failed GMRES solve with MUMPS")
+    warm_start: bool = spec(True, doc="GMRES starts from the previous velocity and pressure")
+    schur: str = spec(
+        "selfp", one_of("selfp", "laplacian"), "GAMG's Schur matrix (laplacian: water only)"
+    )
     petsc: list[str] = spec(
         [], doc='extra PETSc options under the solver prefix: ["fieldsplit_u_pc_type=jacobi"]'
     )
@@ -344,6 +348,8 @@ class Case:
                 out.append("[[walls]]: a grains case needs at least one wall")
             if self.is_dry and not self.time.dt > 0:
                 out.append("time.dt: must be positive for a grains run")
+            if not self.is_dry and self.solver.schur == "laplacian":
+                out.append("solver.schur: 'laplacian' is for the fluid alone; use selfp")
         if self.domain is not None:
             out += self.domain.problems()
             if self.mesh is None:

@@ -34,6 +34,7 @@ from . import forms
 from .tags import Boundary
 
 SOLVER_KINDS = ("gmres-fieldsplit", "mumps")
+SCHUR_KINDS = ("selfp", "laplacian")
 _counter = itertools.count()
 
 
@@ -63,7 +64,12 @@ class SolverSettings:
     nitsche_beta: float = 10.0
     implicit_tension: bool = True
     fallback_to_direct: bool = True  # retry a failed GMRES solve with MUMPS
-    quadrature_degree: int = 3
+    warm_start: bool = True  # GMRES starts from (u_n, p), not from zero
+    schur: str = "selfp"  # what GAMG works on: PETSc's selfp, or schur_laplacian_form
+    # None: 2 for the fluid alone, where every integrand is a product of two P1 functions
+    # with element-constant factors (exact, 30% less matrix assembly than 3), and 3 with the
+    # grain exchange, whose void fraction eps is a third P1 factor; <= 0: UFL's estimate
+    quadrature_degree: int | None = None
     grain_exchange: bool = False  # grain reaction: fields K, v_hat and phi (coupling)
     explicit_drag: bool = False  # the exchange's drag at u_n (lagged) instead of u
     petsc_options: Mapping[str, Any] = field(default_factory=dict)
@@ -71,6 +77,12 @@ class SolverSettings:
     def __post_init__(self):
         if self.kind not in SOLVER_KINDS:
             raise ValueError(f"solver kind must be one of {SOLVER_KINDS}, not {self.kind!r}")
+        if self.quadrature_degree is None:
+            object.__setattr__(self, "quadrature_degree", 3 if self.grain_exchange else 2)
+        if self.schur not in SCHUR_KINDS:
+            raise ValueError(f"schur must be one of {SCHUR_KINDS}, not {self.schur!r}")
+        if self.schur == "laplacian" and self.grain_exchange:
+            raise ValueError("schur = 'laplacian' is for the fluid alone; with grains use selfp")
 
 
 # Which facet tags each boundary term acts on.
@@ -168,6 +180,24 @@ def split_blocks(F: ufl.Form) -> tuple[list[list[ufl.Form]], list[ufl.Form]]:
     return a, L
 
 
+def schur_laplacian_form(p, p_t, *, rho, eta, dt, dx, ds_free, c_s=0.5, gamma=10.0):
+    """A Laplacian that stands in for the pressure Schur complement of the fluid alone:
+    (tau + c_s dt / rho) grad p . grad p_t on the cells, plus c_s (dt / rho) (gamma / h) p p_t
+    on the free surface, where the pressure is held by the traction condition.
+
+    With the mass term rho / dt dominating the velocity block, S = A_pp - A_pu diag(A_uu)^-1
+    A_up is about tau K + 2 (dt / rho) B M_L^-1 B^T, a Laplacian with a wider stencil (K is
+    the P1 stiffness matrix, B the divergence), zero on the free surface. This one has the
+    compact P1 stencil (7 instead of about 19 entries a row), so GAMG sets up faster and no
+    matrix product is formed. c_s = 0.5 and gamma = 10 gave the fewest iterations on a 1e5
+    tank (14, as many as selfp), scanned over c_s in {0.5, 1, 2} and gamma in {3, 10, 30}."""
+    h = ufl.CellDiameter(ufl.domain.extract_unique_domain(p))
+    tau = forms.pspg_parameter(rho, eta, dt, h) / rho
+    k = c_s * dt / rho
+    volume = (tau + k) * ufl.inner(ufl.grad(p), ufl.grad(p_t)) * dx
+    return volume + k * gamma / h * p * p_t * ds_free
+
+
 class BlockLinearSolver:
     """PETSc solver for the 2x2 (velocity, pressure) block system, with a unique options prefix.
 
@@ -212,7 +242,7 @@ class BlockLinearSolver:
                 "pc_type": "fieldsplit",
                 "pc_fieldsplit_type": "schur",
                 "pc_fieldsplit_schur_fact_type": "upper",
-                "pc_fieldsplit_schur_precondition": "selfp",
+                "pc_fieldsplit_schur_precondition": "user" if s.schur == "laplacian" else "selfp",
                 "fieldsplit_u_ksp_type": "preonly",
                 "fieldsplit_u_pc_type": "bjacobi",
                 "fieldsplit_u_sub_pc_type": "ilu",
@@ -227,9 +257,15 @@ class BlockLinearSolver:
         base.update(s.petsc_options)
         return base
 
-    def set_operator(self, A: PETSc.Mat, fields: tuple[np.ndarray, np.ndarray]) -> None:
+    def set_operator(
+        self,
+        A: PETSc.Mat,
+        fields: tuple[np.ndarray, np.ndarray],
+        schur: PETSc.Mat | None = None,
+    ) -> None:
         """Give the assembled matrix and the global indices of this rank's velocity rows and
-        pressure rows (``fields``, for the fieldsplit).
+        pressure rows (``fields``, for the fieldsplit); ``schur`` is the matrix GAMG works on
+        in place of PETSc's selfp (with ``schur = "laplacian"``).
 
         A new matrix (a new mesh) resets the solver and its splits; the same matrix with new
         values only triggers a new factorisation / preconditioner set-up at the next solve.
@@ -254,6 +290,10 @@ class BlockLinearSolver:
         for k, v in self.options.items():
             opts[f"{self.prefix}{k}"] = v
         self.ksp.setFromOptions()
+        if schur is None and self.settings.schur == "laplacian":
+            raise ValueError("schur = 'laplacian' needs the Laplacian's matrix")
+        if schur is not None and self.settings.kind == "gmres-fieldsplit":
+            pc.setFieldSplitSchurPreType(PETSc.PC.FieldSplitSchurPreType.USER, schur)
         self.ksp.setUp()  # creates the fieldsplit sub-solvers, which read their options here
         for k in self.options:
             del opts[f"{self.prefix}{k}"]
@@ -332,6 +372,29 @@ def _check_finite(u, p) -> None:
         raise SolverError("fluid solve produced non-finite velocity or pressure")
 
 
+def _shared_matrix(a) -> tuple[dolfinx.la.MatrixCSR | None, PETSc.Mat]:
+    """A PETSc matrix for the bilinear form ``a``: on one rank an AIJ matrix on the arrays
+    of a dolfinx ``MatrixCSR`` (returned too; assembling into it fills the PETSc matrix), on
+    several ranks ``dolfinx.fem.petsc.create_matrix``'s."""
+    comm = a.mesh.comm
+    if comm.size > 1:
+        return None, dolfinx.fem.petsc.create_matrix(a)
+    csr = dolfinx.fem.create_matrix(a, block_mode=dolfinx.la.BlockMode.expanded)
+    n = len(csr.indptr) - 1
+    arrays = (csr.indptr.astype(PETSc.IntType), csr.indices.astype(PETSc.IntType), csr.data)
+    return csr, PETSc.Mat().createAIJWithArrays((n, n), arrays, comm=comm)
+
+
+def _assemble_shared(csr: dolfinx.la.MatrixCSR | None, A: PETSc.Mat, a) -> None:
+    if csr is not None:
+        csr.data[:] = 0.0
+        dolfinx.fem.assemble_matrix(csr, a)
+    else:
+        A.zeroEntries()
+        dolfinx.fem.petsc.assemble_matrix(A, a)
+    A.assemble()  # also marks new values for the preconditioner
+
+
 class MixedSystem:
     """Matrix, vector and solve for a (velocity, pressure) system written as one bilinear
     form ``a`` and one linear form ``L`` on the interleaved space ``W`` = P1^(gdim + 1): the
@@ -345,8 +408,17 @@ class MixedSystem:
     and ``p`` (P1), whose node numbering must be W's.
     """
 
-    def __init__(self, a, L, W: dolfinx.fem.FunctionSpace, u, p, linear_solver: BlockLinearSolver):
-        self.a, self.L, self.u, self.p = a, L, u, p
+    def __init__(
+        self,
+        a,
+        L,
+        W: dolfinx.fem.FunctionSpace,
+        u,
+        p,
+        linear_solver: BlockLinearSolver,
+        schur=None,
+    ):
+        self.a, self.L, self.u, self.p, self.schur = a, L, u, p, schur
         self.linear_solver = linear_solver
         self.gdim = u.function_space.dofmap.index_map_bs
         bs = W.dofmap.index_map_bs
@@ -355,20 +427,9 @@ class MixedSystem:
             and np.array_equal(W.dofmap.list, p.function_space.dofmap.list)
         ):
             raise ValueError("W must be P1^(gdim + 1) on the node numbering of u and p")
-        comm = W.mesh.comm
         n_local = W.dofmap.index_map.size_local
-        if comm.size == 1:
-            self._csr = dolfinx.fem.create_matrix(a, block_mode=dolfinx.la.BlockMode.expanded)
-            n = bs * n_local
-            csr = (
-                self._csr.indptr.astype(PETSc.IntType),
-                self._csr.indices.astype(PETSc.IntType),
-                self._csr.data,  # shared: assembling into _csr fills A
-            )
-            self.A = PETSc.Mat().createAIJWithArrays((n, n), csr, comm=comm)
-        else:
-            self._csr = None
-            self.A = dolfinx.fem.petsc.create_matrix(a)
+        self._csr, self.A = _shared_matrix(a)
+        self._schur_csr, self.S = _shared_matrix(schur) if schur is not None else (None, None)
         self.b = dolfinx.fem.petsc.create_vector(W)
         self.x = dolfinx.fem.petsc.create_vector(W)
         r0 = self.A.getOwnershipRange()[0]
@@ -381,20 +442,24 @@ class MixedSystem:
         self.setup_solver()
 
     def assemble_forms(self) -> None:
-        if self._csr is not None:
-            self._csr.data[:] = 0.0
-            dolfinx.fem.assemble_matrix(self._csr, self.a)
-        else:
-            self.A.zeroEntries()
-            dolfinx.fem.petsc.assemble_matrix(self.A, self.a)
-        self.A.assemble()  # also marks new values for the preconditioner
+        _assemble_shared(self._csr, self.A, self.a)
+        if self.S is not None:
+            _assemble_shared(self._schur_csr, self.S, self.schur)
         with self.b.localForm() as bl:
             bl.set(0.0)
         dolfinx.fem.petsc.assemble_vector(self.b, self.L)
         self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def setup_solver(self) -> None:
-        self.linear_solver.set_operator(self.A, self.fields)
+        self.linear_solver.set_operator(self.A, self.fields, self.S)
+
+    def set_initial_guess(self, u0: dolfinx.fem.Function, p0: dolfinx.fem.Function) -> None:
+        """Start the next iterative solve from (u0, p0) instead of zero."""
+        with self.x.localForm() as xl:
+            w = xl.array_w.reshape(-1, self.gdim + 1)
+            w[:, : self.gdim] = u0.x.array.reshape(-1, self.gdim)
+            w[:, self.gdim] = p0.x.array
+        self.linear_solver.ksp.setInitialGuessNonzero(True)
 
     def solve(self) -> int:
         its = self.linear_solver.solve(self.b, self.x)
@@ -407,8 +472,9 @@ class MixedSystem:
         return its
 
     def destroy(self) -> None:
-        for obj in (self.A, self.b, self.x):
-            obj.destroy()
+        for obj in (self.A, self.S, self.b, self.x):
+            if obj is not None:
+                obj.destroy()
 
 
 class FluidSolver:
@@ -500,9 +566,23 @@ class FluidSolver:
             raise ValueError("the residual must have a bilinear and a linear part")
         self._compiled_a = dolfinx.fem.compile_form(self.comm, a)
         self._compiled_L = dolfinx.fem.compile_form(self.comm, L)
+        compiled = [self._compiled_a, self._compiled_L]
+        self._compiled_S = None
+        if self.settings.schur == "laplacian":
+            pq, pq_t = ufl.TrialFunction(Q), ufl.TestFunction(Q)
+            S = schur_laplacian_form(
+                pq,
+                pq_t,
+                rho=c["rho"],
+                eta=c["eta"],
+                dt=c["dt"],
+                dx=dx,
+                ds_free=ds(FREE_TAGS + OPEN_TAGS),
+            )
+            self._compiled_S = dolfinx.fem.compile_form(self.comm, S)
+            compiled.append(self._compiled_S)
         self._slots = {
-            id(cf): _form_slots(cf, self._ufl_coeffs, self._ufl_consts)
-            for cf in (self._compiled_a, self._compiled_L)
+            id(cf): _form_slots(cf, self._ufl_coeffs, self._ufl_consts) for cf in compiled
         }
 
     def _create_form(self, cf, spaces, msh, subdomains) -> dolfinx.fem.Form:
@@ -568,7 +648,10 @@ class FluidSolver:
         self.W = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (self.gdim + 1,)))
         self.a = self._create_form(self._compiled_a, [self.W, self.W], msh, subdomains)
         self.L = self._create_form(self._compiled_L, [self.W], msh, subdomains)
-        self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver)
+        schur = None
+        if self._compiled_S is not None:
+            schur = self._create_form(self._compiled_S, [self.Q, self.Q], msh, subdomains)
+        self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver, schur)
 
     # -- once per step ----------------------------------------------------------------------
     def assemble(self, dt: float) -> None:
@@ -585,7 +668,14 @@ class FluidSolver:
 
         If GMRES fails and ``fallback_to_direct`` is set, the step is solved again with MUMPS
         (counted in ``fallbacks``); a failure of the direct solver raises ``SolverError``.
+        With ``warm_start`` GMRES starts from (``u_n``, ``p``), the previous velocity and the
+        pressure the Function holds (a PFEM step puts the particles' pressure there).
         """
+        if self.settings.kind != "mumps":
+            if self.settings.warm_start:
+                self.system.set_initial_guess(self.fields["u_n"], self.p)
+            else:
+                self.linear_solver.ksp.setInitialGuessNonzero(False)
         try:
             return self.system.solve()
         except SolverError:

@@ -1,5 +1,7 @@
-"""The interleaved (velocity, pressure) system of FluidSolver is dolfinx's, entry for entry,
-and solves the same discrete problem as the block system."""
+"""The fluid's linear system: the interleaved (velocity, pressure) matrix of FluidSolver is
+dolfinx's entry for entry and solves the same discrete problem as the block system; the
+default quadrature is exact for water; the Laplacian Schur preconditioner and the warm start
+change the iterations, not the solution."""
 
 from __future__ import annotations
 
@@ -23,12 +25,13 @@ from pfemdem_fenicsx.mesh import polygon_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 
 
-def _solver(comm):
+def _solver(comm, **settings):
     """The full VANS system with surface tension, free-slip walls and a free surface (facet
     integrals), random wall and previous velocities, on an unstructured mesh."""
     verts = [[0.0, 0.0], [1.0, 0.0], [1.2, 0.7], [0.1, 0.9]]
     msh, ft = polygon_mesh(comm, verts, [B.WALL, B.MOVING_WALL, B.FREE_SURFACE, B.WALL], 0.07)
-    s = FluidSolver(comm, FluidProperties(1000.0, 1e-3, (0.0, -9.81), 0.07), SolverSettings())
+    props = FluidProperties(1000.0, 1e-3, (0.0, -9.81), 0.07)
+    s = FluidSolver(comm, props, SolverSettings(**settings))
     s.set_mesh(msh, ft)
     rng = np.random.default_rng(comm.rank)
     for f in (s.fields["u_n"], s.fields["w"]):
@@ -89,3 +92,59 @@ def test_interleaved_system_solves_the_block_system():
         assert err <= 1e-7 * scale  # the GMRES tolerance (rtol 1e-10) against a direct solve
     system.destroy()
     lin.destroy()
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="one-rank matrices compared")
+def test_default_quadrature_is_exact_for_the_fluid_alone():
+    """Without grains every integrand is a product of two P1 functions and element-wise
+    constants, so the default degree 2 gives the degree-6 matrix and vector to round-off;
+    with the grain exchange (eps a third P1 factor) the default is 3."""
+    comm = MPI.COMM_SELF
+    out = []
+    for qd in (None, 6):
+        s, _, _ = _solver(comm, quadrature_degree=qd)
+        s.assemble(1e-3)
+        out.append((s.system.A.getValuesCSR()[2], s.system.b.array.copy()))
+    assert s.settings.quadrature_degree == 6
+    assert SolverSettings().quadrature_degree == 2
+    assert SolverSettings(grain_exchange=True).quadrature_degree == 3
+    (a2, b2), (a6, b6) = out
+    assert np.abs(a2 - a6).max() <= 1e-13 * np.abs(a6).max()
+    assert np.abs(b2 - b6).max() <= 1e-13 * np.abs(b6).max()
+
+
+@pytest.mark.mpi
+def test_laplacian_schur_preconditioner_gives_the_same_solution():
+    comm = MPI.COMM_WORLD
+    sols = []
+    for schur in ("selfp", "laplacian"):
+        s, _, _ = _solver(comm, schur=schur, rtol=1e-12, warm_start=False)
+        its = s.solve(1e-3)
+        assert 0 < its < 100
+        sols.append((s.u.x.array.copy(), s.p.x.array.copy()))
+    for a, b in zip(*sols):
+        scale = comm.allreduce(np.abs(a).max(), op=MPI.MAX)
+        assert comm.allreduce(np.abs(a - b).max(), op=MPI.MAX) <= 1e-8 * scale
+    with pytest.raises(ValueError, match="fluid alone"):
+        SolverSettings(schur="laplacian", grain_exchange=True)
+    with pytest.raises(ValueError, match="schur must be"):
+        SolverSettings(schur="ilu")
+
+
+@pytest.mark.mpi
+def test_warm_start_takes_fewer_iterations_for_the_same_solution():
+    """A tank settling from rest: from the second step on the previous velocity and pressure
+    are close to the solution, and GMRES started there stops earlier, at the same answer."""
+    from problems import hydrostatic_tank
+
+    comm = MPI.COMM_WORLD
+    runs = {}
+    for warm in (True, False):
+        s = hydrostatic_tank(comm, "gmres-fieldsplit", tilted=False, steps=2)
+        s.settings.__dict__["warm_start"] = warm  # frozen dataclass: set for this test only
+        its = s.solve(0.01)
+        runs[warm] = (its, s.u.x.array.copy(), s.p.x.array.copy())
+    assert runs[True][0] < runs[False][0]
+    # the tank is at rest: velocities on the scale sqrt(g H), pressures on rho g H (H = 1 m)
+    for a, b, scale in zip(runs[True][1:], runs[False][1:], (np.sqrt(9.81), 1000.0 * 9.81)):
+        assert comm.allreduce(np.abs(a - b).max(), op=MPI.MAX) <= 1e-8 * scale

@@ -138,3 +138,10 @@ def test_parse_override_values():
         parse_override("novalue")
     d = apply_overrides({"a": {"b": 1}}, ["a.c=2"])
     assert d == {"a": {"b": 1, "c": 2}}
+
+
+def test_laplacian_schur_is_refused_with_grains():
+    path = ROOT / "cases" / "dam_break_grains.toml"
+    with pytest.raises(CaseError, match=r"solver\.schur: 'laplacian' is for the fluid alone"):
+        load_case(path, ["solver.schur=laplacian"])
+    assert load_case(ROOT / "cases" / "dam_break_water.toml", ["solver.schur=laplacian"])
