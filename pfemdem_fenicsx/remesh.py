@@ -131,9 +131,11 @@ def colour_edges(x0: np.ndarray, x1: np.ndarray, walls: WallSet, tol: np.ndarray
 
 def size_field(x: np.ndarray, surface: np.ndarray, s: RemeshSettings) -> np.ndarray:
     """h(x) = min(h_max, h_min + growth * distance to the nearest free-surface point)."""
-    if len(surface) == 0:
+    reach = (s.h_max - s.h_min) / s.growth if s.growth > 0 else np.inf  # h_max beyond it
+    if len(surface) == 0 or reach <= 0:
         return np.full(len(x), s.h_max)
-    d, _ = cKDTree(surface).query(x, workers=-1)
+    # points farther than ``reach`` from the surface get d = inf (h_max) without a search
+    d, _ = cKDTree(surface).query(x, workers=-1, distance_upper_bound=reach)
     return np.minimum(s.h_max, s.h_min + s.growth * d)
 
 
@@ -219,10 +221,9 @@ def triangulate(
     edges, _ = alpha_shape.boundary_edges(cells)
     tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
     colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
-    used = np.unique(cells)
-    mask = np.ones(len(x), dtype=bool)
-    mask[used] = False
-    return Triangulation(cells, edges, colours, used, np.flatnonzero(mask))
+    in_mesh = np.zeros(len(x), dtype=bool)
+    in_mesh[cells.ravel()] = True  # np.unique(cells), without the sort
+    return Triangulation(cells, edges, colours, np.flatnonzero(in_mesh), np.flatnonzero(~in_mesh))
 
 
 def restore_area(

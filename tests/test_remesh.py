@@ -25,6 +25,14 @@ def test_size_field():
     x = np.array([[0.0, 0.0], [0.0, 0.02], [0.0, 1.0]])
     h = size_field(x, np.array([[0.0, 0.0]]), s)
     assert h == pytest.approx([0.01, 0.02, 0.05])
+    # the bounded search agrees with the formula on both sides of the reach (0.08 m)
+    rng = np.random.default_rng(0)
+    x, surf = rng.random((500, 2)) * 0.3, rng.random((7, 2)) * 0.3
+    d = np.linalg.norm(x[:, None] - surf[None], axis=2).min(axis=1)
+    assert (d < 0.08).any() and (d > 0.08).any()
+    assert size_field(x, surf, s) == pytest.approx(np.minimum(0.05, 0.01 + 0.5 * d), rel=1e-12)
+    uniform = RemeshSettings(h_min=0.02, h_max=0.02)
+    assert (size_field(x, surf, uniform) == 0.02).all()
     with pytest.raises(ValueError, match="insert_ratio"):
         RemeshSettings(h_min=0.01, h_max=0.05, insert_ratio=1.3, alpha=1.2)
 
