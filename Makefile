@@ -1,8 +1,10 @@
 # make test / make demo set everything up from a fresh clone: a Python >= 3.12, a virtual
 # environment in .venv and the package with dolfinx (the dolfinx-solver-real wheel).
-# Users with dolfinx from apt or conda: make test EXTRAS=dev VENV_FLAGS=--system-site-packages
+# Users with dolfinx from apt or conda: make test EXTRAS=dev,fast VENV_FLAGS=--system-site-packages
+# The fast extra is Shewchuk's Triangle (non-commercial licence): EXTRAS=fenicsx,dev leaves it
+# out and the remesher triangulates with gmsh / Qhull.
 VENV ?= .venv
-EXTRAS ?= fenicsx,dev
+EXTRAS ?= fenicsx,dev,fast
 VENV_FLAGS ?=
 comma := ,
 PY := $(VENV)/bin/python

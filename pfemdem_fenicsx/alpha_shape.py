@@ -5,39 +5,71 @@ Pure functions over numpy arrays (Leysens et al. 2025, sections 4.1-4.2, Figure 
 
 from __future__ import annotations
 
-import numpy as np
-from scipy.spatial import Delaunay
+import importlib.util
 
-DELAUNAY_METHODS = ("auto", "gmsh", "qhull")
-#: "auto" uses gmsh from this many points on (2D): below it Qhull is faster here
-#: (5k points: 12.6 against 16.2 ms; 20k: 64 against 70 ms; 1e5: 480 against 376 ms).
+import numpy as np
+from scipy.spatial import Delaunay, QhullError
+
+DELAUNAY_METHODS = ("auto", "triangle", "gmsh", "qhull")
+#: without Triangle, "auto" uses gmsh from this many points on (2D): below it Qhull is faster
+#: here (5k points: 12.6 against 16.2 ms; 20k: 64 against 70 ms; 1e5: 480 against 376 ms).
 GMSH_FROM = 30_000
+#: Shewchuk's Triangle through the optional ``triangle`` package (the ``fast`` extra)
+HAVE_TRIANGLE = importlib.util.find_spec("triangle") is not None
 
 
 def delaunay(x: np.ndarray, method: str = "qhull") -> np.ndarray:
     """Simplices (M, d+1) of the Delaunay triangulation of points x (N, d), as int64.
 
     ``method="qhull"`` (scipy, any dimension) covers the whole convex hull.
-    ``method="auto"`` is gmsh for 2D clouds of ``GMSH_FROM`` points or more, else Qhull.
-    ``method="gmsh"`` (2D) is ``gmsh.algorithm.triangulate``, 1.4x faster at 1e5 points.
-    It returns the Delaunay triangles whose circumcircles stay within the cloud's bounding
-    box enlarged by three times its size, which is all of them up to slivers on the hull
-    that any alpha shape removes. Of exactly coincident points, both methods keep one and
-    leave the others out of every triangle.
+    ``method="triangle"`` (2D) is Shewchuk's Triangle (the optional ``triangle`` package,
+    non-commercial licence): the same triangles as Qhull, 0.07 s at 1e5 points against
+    0.40 s for gmsh and 0.68 s for Qhull here.
+    ``method="auto"`` is Triangle for 2D clouds when it is installed; otherwise gmsh from
+    ``GMSH_FROM`` points on, else Qhull.
+    ``method="gmsh"`` (2D) is ``gmsh.algorithm.triangulate``, 1.4x faster than Qhull at 1e5
+    points. It returns the Delaunay triangles whose circumcircles stay within the cloud's
+    bounding box enlarged by three times its size, which is all of them up to slivers on the
+    hull that any alpha shape removes. Of exactly coincident points, every method keeps one
+    and leaves the others out of every triangle.
     """
     if method not in DELAUNAY_METHODS:
         raise ValueError(f"Delaunay method must be one of {DELAUNAY_METHODS}, not {method!r}")
     if len(x) < x.shape[1] + 1:
         return np.empty((0, x.shape[1] + 1), dtype=np.int64)
-    if method == "auto":
-        method = "gmsh" if len(x) >= GMSH_FROM else "qhull"
+    if method == "auto" and x.shape[1] == 2:
+        method = "triangle" if HAVE_TRIANGLE else "gmsh" if len(x) >= GMSH_FROM else "qhull"
+    if method == "triangle" and x.shape[1] == 2:
+        return _delaunay_triangle(x)
     if method == "gmsh" and x.shape[1] == 2:
         return _delaunay_gmsh(x)
     # Qbb Qc Qz Q12: scipy's defaults (every point kept). Q3 Q5 skip Qhull's merging of
     # redundant vertices and its final outer-plane correction: 35% faster at 1e5 points
     # here, and the hull-coverage and empty-circle test still holds.
-    tri = Delaunay(x, qhull_options="Qbb Qc Qz Q12 Q3 Q5")
+    try:
+        tri = Delaunay(x, qhull_options="Qbb Qc Qz Q12 Q3 Q5")
+    except QhullError:
+        if np.linalg.matrix_rank(x - x.mean(axis=0)) < x.shape[1]:  # all on one line/plane
+            return np.empty((0, x.shape[1] + 1), dtype=np.int64)
+        raise
     return tri.simplices.astype(np.int64)
+
+
+def _delaunay_triangle(x: np.ndarray) -> np.ndarray:
+    if not HAVE_TRIANGLE:
+        raise ImportError(
+            "the 'triangle' Delaunay method needs the triangle package: pip install triangle"
+            " (or the fast extra), or choose pfem.triangulator = 'gmsh' or 'qhull'"
+        )
+    import triangle
+
+    # Q: quiet, z: zero-based indices. The input numbering is kept (no 'j'), so of
+    # coincident points the unused copies simply appear in no triangle.
+    out = triangle.triangulate({"vertices": np.ascontiguousarray(x, dtype=np.float64)}, "Qz")
+    tri = out.get("triangles")  # absent when all points are collinear
+    if tri is None:
+        return np.empty((0, 3), dtype=np.int64)
+    return np.asarray(tri, dtype=np.int64)
 
 
 def _delaunay_gmsh(x: np.ndarray) -> np.ndarray:

@@ -188,8 +188,9 @@ class PFEMSection:
     )
     triangulator: str = spec(
         "auto",
-        one_of("auto", "gmsh", "qhull"),
-        "Delaunay triangulation of the cloud (auto: gmsh from 30k points in 2D, else Qhull)",
+        one_of("auto", "triangle", "gmsh", "qhull"),
+        "Delaunay triangulation of the cloud (auto: Triangle if installed, else gmsh from 30k"
+        " points, else Qhull)",
     )
     adapt_now: bool = spec(
         False, doc="adapt before the solve and triangulate twice (exact area split)"

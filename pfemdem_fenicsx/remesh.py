@@ -34,7 +34,7 @@ class RemeshSettings:
     alpha_surface: float = 10.0  # eq (19) for elements with all nodes on the free surface
     fill_air: bool = True  # accept elements that lie in the last steps' air (see triangulate)
     air_memory: int = 2  # with fill_air off: steps for which fluid may be fluid again
-    triangulator: str = "auto"  # alpha_shape.delaunay method (auto: gmsh for large 2D clouds)
+    triangulator: str = "auto"  # alpha_shape.delaunay method (auto: Triangle if installed)
 
     def __post_init__(self):
         if not (0 < self.h_min <= self.h_max):

@@ -47,7 +47,11 @@ def test_alpha_filter_recovers_a_non_convex_shape():
     assert alpha_shape.signed_areas(x, cells).sum() > area + 0.05  # the hull is bigger
 
 
-def test_delaunay_covers_the_hull():
+HULL_METHODS = ["qhull", *(["triangle"] if alpha_shape.HAVE_TRIANGLE else [])]
+
+
+@pytest.mark.parametrize("method", HULL_METHODS)
+def test_delaunay_covers_the_hull(method):
     """Every point is a vertex, the triangles tile the convex hull exactly (a triangulation
     that misses hull triangles, as gmsh.algorithm.triangulate does, would lose fluid along
     straight walls), and the Delaunay empty-circle property holds."""
@@ -55,7 +59,7 @@ def test_delaunay_covers_the_hull():
 
     rng = np.random.default_rng(4)
     x = np.vstack([rng.random((3000, 2)), grid(10, 10, 0.1)])  # with collinear hull points
-    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x, method))
     area = alpha_shape.signed_areas(x, cells)
     assert area.sum() == pytest.approx(ConvexHull(x).volume, rel=1e-12)
     assert len(np.unique(cells)) == len(x)
@@ -76,10 +80,10 @@ def test_delaunay_covers_the_hull():
     assert (dist2 >= r2[:, None] * (1 - 1e-9)).all()
 
 
-def test_gmsh_delaunay_matches_qhull_within_any_alpha_shape():
-    """The gmsh triangulation (with far corners) gives the same alpha shape as Qhull, covers
-    a square cloud with collinear points on all four sides exactly, and leaves exact
-    duplicates out as Qhull does."""
+def test_gmsh_and_triangle_delaunay_match_qhull_within_any_alpha_shape():
+    """The gmsh triangulation (with far corners) and Triangle's give the same alpha shape as
+    Qhull, cover a square cloud with collinear points on all four sides exactly, and leave
+    exact duplicates out as Qhull does."""
     rng = np.random.default_rng(7)
     t = rng.random((4, 60))
     sides = np.concatenate([np.c_[t[0], 0 * t[0]], np.c_[t[1], 1 + 0 * t[1]],
@@ -90,7 +94,8 @@ def test_gmsh_delaunay_matches_qhull_within_any_alpha_shape():
     same = np.arange(len(x))
     same[-7:] = np.arange(7)  # the methods may keep different copies of a duplicate
     shapes = {}
-    for method in ("qhull", "gmsh"):
+    methods = ["qhull", "gmsh", *(["triangle"] if alpha_shape.HAVE_TRIANGLE else [])]
+    for method in methods:
         cells = alpha_shape.orient(x, alpha_shape.delaunay(x, method))
         assert len(np.unique(cells)) == len(x) - 7
         assert alpha_shape.signed_areas(x, cells).sum() == pytest.approx(1.0, rel=1e-12)
@@ -98,6 +103,10 @@ def test_gmsh_delaunay_matches_qhull_within_any_alpha_shape():
             kept = cells[alpha_shape.alpha_filter(x, cells, h, alpha)]
             shapes[method, alpha] = {tuple(c) for c in np.sort(same[kept], axis=1)}
     for alpha in (1.2, 5.0, 50.0):
-        assert shapes["gmsh", alpha] == shapes["qhull", alpha]
+        for method in methods[1:]:
+            assert shapes[method, alpha] == shapes["qhull", alpha]
     with pytest.raises(ValueError, match="Delaunay method"):
-        alpha_shape.delaunay(x, "triangle")
+        alpha_shape.delaunay(x, "cgal")
+    collinear = np.c_[np.arange(5.0), np.zeros(5)]
+    for method in methods:
+        assert alpha_shape.delaunay(collinear, method).shape[1] == 3
