@@ -412,12 +412,22 @@ def grain_exchange(
     else:
         K_p, c_p, v_hat = beta.copy(), np.ones(n), v.copy()
     safe_mass = np.where(has, mass, 1.0)  # nodes without cells receive nothing anyway
-    K, vh = exchange_fields(ov, x, cells, K_p, v_hat, safe_mass)
-    phi = project_solid_fraction(x, cells, ov, c_p) / safe_mass
-    q = project_solid_fraction(x, cells, ov, c_p[:, None] * v_hat) / safe_mass[:, None]
     kappa_p = c_p * dt * volume / m if scheme == "semi-implicit" else np.zeros(n)
-    kappa = project_solid_fraction(x, cells, ov, kappa_p) / safe_mass
-    flux = project_solid_fraction(x, cells, ov, v)
+    # every projection at once: P times the per-grain columns [beta s, beta s v_hat, c_p,
+    # c_p v_hat, kappa_p, v] (one sparse product instead of six; exchange_fields and
+    # project_solid_fraction are the same sums column by column)
+    b = _per_area(ov, np.asarray(K_p, dtype=float))
+    gd = v.shape[1]
+    cols = np.column_stack([b, b[:, None] * v_hat, c_p, c_p[:, None] * v_hat, kappa_p, v])
+    out = ov.matrix(x, cells, n) @ cols
+    bw, bv = out[:, 0], out[:, 1 : 1 + gd]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        vh = np.where(bw[:, None] > 0, bv / bw[:, None], 0.0)
+    K = bw / safe_mass
+    phi = out[:, 1 + gd] / safe_mass
+    q = out[:, 2 + gd : 2 + 2 * gd] / safe_mass[:, None]
+    kappa = out[:, 2 + 2 * gd] / safe_mass
+    flux = out[:, 3 + 2 * gd :]
     v_nodal = np.zeros_like(flux)
     on = solid > 0
     v_nodal[on] = flux[on] / solid[on, None]
