@@ -314,7 +314,7 @@ def adapt(
     boundary[tri.edges.ravel()] = True
     protected = boundary.copy()
     protected[cells[surface[cells].any(axis=1)].ravel()] = True
-    lo, hi = np.sort(e, axis=1).T
+    lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
     tiny = e_len < s.surface_remove_ratio * e_h
     short = (e_len < s.remove_ratio * e_h) & ~(protected[lo] & protected[hi]) | tiny
     lo, hi, tiny = lo[short], hi[short], tiny[short]

@@ -102,6 +102,7 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         **same_named(case.solver, SolverSettings),
         petsc_options=dict(o.split("=", 1) for o in case.solver.petsc),
         grain_exchange=coupled,
+        grain_fields=coupled,  # water alone: eps = 1, v = f = 0 compiled into the forms
         explicit_drag=coupled and case.grains.drag == "explicit",
     )
     return FluidSolver(comm, props, settings)

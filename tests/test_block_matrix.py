@@ -148,3 +148,21 @@ def test_warm_start_takes_fewer_iterations_for_the_same_solution():
     # the tank is at rest: velocities on the scale sqrt(g H), pressures on rho g H (H = 1 m)
     for a, b, scale in zip(runs[True][1:], runs[False][1:], (np.sqrt(9.81), 1000.0 * 9.81)):
         assert comm.allreduce(np.abs(a - b).max(), op=MPI.MAX) <= 1e-8 * scale
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="one-rank matrices compared")
+def test_fluid_alone_forms_equal_the_general_ones_at_eps_one():
+    """grain_fields=False compiles eps = 1, v = f = 0 into the forms: the same matrix and
+    right-hand side as the general forms with those Function values, without the Functions."""
+    comm = MPI.COMM_SELF
+    out = []
+    for grain_fields in (True, False):
+        s, _, _ = _solver(comm, grain_fields=grain_fields)
+        s.assemble(1e-3)
+        out.append((s.system.A.getValuesCSR()[2], s.system.b.array.copy()))
+        assert ("eps" in s.fields) == grain_fields
+    (a1, b1), (a0, b0) = out
+    assert np.abs(a1 - a0).max() <= 1e-13 * np.abs(a1).max()
+    assert np.abs(b1 - b0).max() <= 1e-13 * np.abs(b1).max()
+    with pytest.raises(ValueError, match="needs the grain fields"):
+        SolverSettings(grain_exchange=True, grain_fields=False)
