@@ -628,6 +628,9 @@ class FluidSolver:
         spaces = {"V": self.V, "Q": self.Q}
         self.u = dolfinx.fem.Function(self.V, name="velocity")
         self.p = dolfinx.fem.Function(self.Q, name="pressure")
+        # where a caller may put an initial guess for solve_linear(guess=...)
+        self.guess_u = dolfinx.fem.Function(self.V)
+        self.guess_p = dolfinx.fem.Function(self.Q)
         self.fields = {
             name: dolfinx.fem.Function(spaces[sp], name=name)
             for name, sp in self._coeff_spaces.items()
@@ -676,17 +679,19 @@ class FluidSolver:
         self.constants["dt"].value = dt
         self.system.assemble()
 
-    def solve_linear(self) -> int:
+    def solve_linear(self, guess=None) -> int:
         """Solve the assembled system into ``u`` and ``p``; returns the iteration count.
 
         If GMRES fails and ``fallback_to_direct`` is set, the step is solved again with MUMPS
         (counted in ``fallbacks``); a failure of the direct solver raises ``SolverError``.
-        With ``warm_start`` GMRES starts from (``u_n``, ``p``), the previous velocity and the
-        pressure the Function holds (a PFEM step puts the particles' pressure there).
+        With ``warm_start`` GMRES starts from ``guess`` = (velocity, pressure) Functions, by
+        default (``u_n``, ``p``): the previous velocity and the pressure the Function holds
+        (a PFEM step passes u^n + dt du/dt and p^n + dt dp/dt of the particles instead).
         """
         if self.settings.kind != "mumps":
             if self.settings.warm_start:
-                self.system.set_initial_guess(self.fields["u_n"], self.p)
+                u0, p0 = guess if guess is not None else (self.fields["u_n"], self.p)
+                self.system.set_initial_guess(u0, p0)
             else:
                 self.linear_solver.ksp.setInitialGuessNonzero(False)
         try:

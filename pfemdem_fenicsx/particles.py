@@ -22,21 +22,29 @@ class FluidParticles:
     p: np.ndarray  # (N,) pressure
     h: np.ndarray  # (N,) size-field value at the particle
     ids: np.ndarray | None = None  # (N,) int64 identities (default 0..N-1)
+    # (N, 2) and (N,): du/dt and dp/dt over the last step (zero at the start), for the
+    # solver's initial guess u^n + dt du/dt, p^n + dt dp/dt
+    dudt: np.ndarray | None = None
+    dpdt: np.ndarray | None = None
 
     def __post_init__(self):
         if self.ids is None:
             self.ids = np.arange(len(self.x), dtype=np.int64)
+        if self.dudt is None:
+            self.dudt = np.zeros_like(self.u)
+        if self.dpdt is None:
+            self.dpdt = np.zeros_like(self.p)
 
     @property
     def n(self) -> int:
         return len(self.x)
 
     def fields(self) -> dict[str, np.ndarray]:
-        return {"u": self.u, "p": self.p, "h": self.h}
+        return {"u": self.u, "p": self.p, "h": self.h, "dudt": self.dudt, "dpdt": self.dpdt}
 
     @classmethod
     def from_fields(cls, x: np.ndarray, f: dict[str, np.ndarray]) -> FluidParticles:
-        return cls(x=x, u=f["u"], p=f["p"], h=f["h"])
+        return cls(x=x, u=f["u"], p=f["p"], h=f["h"], dudt=f.get("dudt"), dpdt=f.get("dpdt"))
 
     def check(self) -> None:
         n = self.n

@@ -480,7 +480,10 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             with timer("assembly"):
                 solver.assemble(dt)
             with timer("solve"):
-                its = solver.solve_linear()
+                if case.solver.warm_start:  # start GMRES from u^n + dt du/dt, p^n + dt dp/dt
+                    vmap.to_function(parts.u + dt * parts.dudt if root else None, solver.guess_u)
+                    qmap.to_function(parts.p + dt * parts.dpdt if root else None, solver.guess_p)
+                its = solver.solve_linear(guess=(solver.guess_u, solver.guess_p))
             with timer("advection"):
                 u_new = np.zeros_like(parts.u) if root else None
                 p_new = np.zeros_like(parts.p) if root else None
@@ -579,7 +582,15 @@ def advance(
     area_projected = alpha_shape.signed_areas(x_new, tri.cells).sum()
     budget.add(walls=area_projected - area_moved)
     budget.last_area = area_projected
-    return FluidParticles(x=x_new, u=u_new, p=p_new, h=parts.h, ids=parts.ids)
+    return FluidParticles(
+        x=x_new,
+        u=u_new,
+        p=p_new,
+        h=parts.h,
+        ids=parts.ids,
+        dudt=(u_new - parts.u) / dt,
+        dpdt=(p_new - parts.p) / dt,
+    )
 
 
 def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -> dict:

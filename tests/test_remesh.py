@@ -266,3 +266,23 @@ def test_restore_area_offsets_the_free_surface_by_the_deficit():
     dx = restore_area(x, tri.edges, tri.colours, 1.0, max_offset=1e-3)  # far too much
     assert np.linalg.norm(dx, axis=1).max() <= 1e-3 * (1 + 1e-12)
     assert np.all(restore_area(x, tri.edges, tri.colours, 0.0, 1.0) == 0)
+
+
+def test_rates_of_change_travel_with_the_particles_through_adaptation():
+    """du/dt and dp/dt (the solver's initial guess u^n + dt du/dt) are particle fields:
+    zero by default, carried by from_fields, and linear along split edges like u and p."""
+    from pfemdem_fenicsx.particles import FluidParticles
+    from pfemdem_fenicsx.stepper import adapt_particles
+
+    x = square_cloud(5)
+    parts = FluidParticles(x=x, u=np.zeros_like(x), p=np.zeros(len(x)), h=np.full(len(x), 0.05))
+    assert not parts.dudt.any() and parts.dpdt.shape == (len(x),)
+    parts.dudt = np.column_stack([x[:, 0], -2 * x[:, 1]])
+    parts.dpdt = 1 + x[:, 0] + x[:, 1]
+    s = RemeshSettings(h_min=0.05, h_max=0.05)
+    tri = triangulate(x, np.full(len(x), 0.1), TANK, s)
+    new, inserted, _ = adapt_particles(parts, tri, s, TANK)
+    assert inserted > 0
+    xn = new.x
+    assert np.allclose(new.dudt, np.column_stack([xn[:, 0], -2 * xn[:, 1]]))
+    assert np.allclose(new.dpdt, 1 + xn[:, 0] + xn[:, 1])
