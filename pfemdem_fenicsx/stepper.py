@@ -394,9 +394,11 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     s = remesh_settings_for(case)
     walls = walls_for(case)
     g = np.asarray(case.physics.gravity, dtype=float)
-    with timer("remesh"):
+    # the one-off initial fill and the form compilation under stages of their own, so that
+    # the per-step stages (and benchmarks that difference two runs) do not carry them
+    with timer("fill"):
         parts = initial_particles(case, walls, s) if root else None
-    with timer("assembly"):
+    with timer("compile"):
         solver = fluid_solver_for(case, comm)
     metrics_csv = CSVWriter(out / "metrics.csv", comm)
     pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
