@@ -4,7 +4,8 @@ The Martin & Moyce column (cases/dam_break_water.toml) with a uniform size h (no
 that the particle count is set by h: about 5k, 20k and 100k particles by default. Each size
 runs a few steps (the first, with the JIT and set-up, is left out of the per-step figures).
 Prints a table of milliseconds per step and stage, the exponent b of each stage's cost ~ N^b
-between the smallest and largest size, and writes benchmarks/results/pfem_step.csv.
+between the smallest and largest size, and writes benchmarks/results/pfem_step.csv and a
+stacked chart of the stages against N, pfem_step.png (docs/img/pfem_step_cost.png).
 
     .venv/bin/python benchmarks/pfem_step.py [--particles 5000 20000 100000] [--steps 8]
     .venv/bin/mpiexec -n 2 .venv/bin/python benchmarks/pfem_step.py --particles 100000
@@ -81,6 +82,33 @@ def main() -> None:
         exps = {c: np.log(max(hi[c], 1e-9) / max(lo[c], 1e-9)) / ratio for c in cols}
         print(f"{'N^b, b =':>14} " + " ".join(f"{exps[c]:>10.2f}" for c in cols))
     write_table(args.out, rows)
+    if len(rows) > 1:
+        plot(rows, cols, Path(args.out).with_suffix(".png"))
+
+
+def plot(rows: list[dict], cols: list[str], path: Path) -> None:
+    """Stacked per-stage milliseconds per step against nodes, with the 1.5 s goal at 1e5
+    and the fixed-mesh code's 0.26 s at 17.6k nodes scaled linearly (issue 3, item 6)."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    stages = [c for c in cols if c != "total"]
+    n = np.array([r["nodes"] for r in rows], dtype=float)
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    ax.stackplot(n, *[[r[c] / 1e3 for r in rows] for c in stages], labels=stages, alpha=0.85)
+    ax.plot(n, 0.26 * n / 17.6e3, "k--", lw=1, label="fixed-mesh FEM, 0.26 s at 17.6k (x N)")
+    ax.plot([1e5], [1.5], "r*", ms=10, label="goal: 1.5 s at 1e5")
+    ax.set_xlabel("nodes")
+    ax.set_ylabel("s per step (one rank)")
+    ax.set_title("PFEM water step: where the time goes")
+    ax.legend(loc="upper left", fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    print(f"wrote {path}")
 
 
 if __name__ == "__main__":
