@@ -212,6 +212,14 @@ class PFEMSection:
             out.append(f"pfem.h_min: {self.h_min} exceeds pfem.h_max = {self.h_max}")
         if self.dt_min > self.dt_max:
             out.append(f"pfem.dt_min: {self.dt_min} exceeds pfem.dt_max = {self.dt_max}")
+        if self.triangulator == "triangle":
+            from . import alpha_shape
+
+            if not alpha_shape.HAVE_TRIANGLE:
+                out.append(
+                    "pfem.triangulator: 'triangle' needs the triangle package (pip install"
+                    " triangle, or the fast extra); 'auto' falls back to gmsh / Qhull"
+                )
         return out
 
 

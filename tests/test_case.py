@@ -145,3 +145,15 @@ def test_laplacian_schur_is_refused_with_grains():
     with pytest.raises(CaseError, match=r"solver\.schur: 'laplacian' is for the fluid alone"):
         load_case(path, ["solver.schur=laplacian"])
     assert load_case(ROOT / "cases" / "dam_break_water.toml", ["solver.schur=laplacian"])
+
+
+def test_triangle_triangulator_without_the_package_is_a_case_error(monkeypatch):
+    from pfemdem_fenicsx import alpha_shape
+
+    path = ROOT / "cases" / "dam_break_water.toml"
+    monkeypatch.setattr(alpha_shape, "HAVE_TRIANGLE", False)
+    with pytest.raises(CaseError, match=r"pfem\.triangulator: 'triangle' needs the triangle"):
+        load_case(path, ["pfem.triangulator=triangle"])
+    assert load_case(path, ["pfem.triangulator=auto"])  # falls back quietly
+    monkeypatch.setattr(alpha_shape, "HAVE_TRIANGLE", True)
+    assert load_case(path, ["pfem.triangulator=triangle"])
