@@ -9,6 +9,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+from pfemdem_fenicsx import alpha_shape
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import read_csv
 from pfemdem_fenicsx.stepper import run_case
@@ -50,10 +51,21 @@ def test_water_at_rest_stays_at_rest_5s(tmp_path):
     assert np.abs(top - 0.1).max() < case.pfem.h_min / 10
 
 
+TRIANGULATORS = ["qhull", "gmsh", *(["triangle"] if alpha_shape.HAVE_TRIANGLE else [])]
+
+
 @pytest.mark.mpi
-def test_dam_break_short(tmp_path):
+@pytest.mark.parametrize("triangulator", TRIANGULATORS)
+def test_dam_break_short(tmp_path, triangulator):
+    """Every triangulator runs the early dam break ("auto" is Triangle when installed, else
+    gmsh / Qhull), with the same checks."""
     case, m, out = run(
-        tmp_path, "demo_water", "time.end=0.06", "output.png=false", "output.every=5"
+        tmp_path,
+        "demo_water",
+        "time.end=0.06",
+        "output.png=false",
+        "output.every=5",
+        f"pfem.triangulator={triangulator}",
     )
     # the column collapses: the front advances every output
     assert (np.diff(m["front_x"]) > 0).all() and m["Z"][-1] > 1.3
