@@ -679,7 +679,9 @@ class FluidSolver:
         self.constants["dt"].value = dt
         self.system.assemble()
 
-    def solve_linear(self, guess=None) -> int:
+    def solve_linear(
+        self, guess: tuple[dolfinx.fem.Function, dolfinx.fem.Function] | None = None
+    ) -> int:
         """Solve the assembled system into ``u`` and ``p``; returns the iteration count.
 
         If GMRES fails and ``fallback_to_direct`` is set, the step is solved again with MUMPS
