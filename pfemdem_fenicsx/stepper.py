@@ -533,12 +533,21 @@ def front_plot(case: Case, out: Path) -> None:
 
 
 def wall_velocity(x: np.ndarray, walls: WallSet, s: RemeshSettings) -> np.ndarray:
-    """Velocity of the wall each particle sits on (zero off walls), for the Nitsche term."""
+    """Normal velocity (w.n) n of the wall each particle sits on (zero off walls), for the
+    free-slip Nitsche term, which constrains only u.n = w.n.
+
+    Only the normal part is given: w is a nodal (P1) field, and a node where a moving wall
+    meets a fixed one (the foot of a lifted gate on the floor) carries it into the fixed
+    wall's facets too. With the whole velocity there, a gate sliding up its own line
+    imposed u.n = w.n on the floor next to it and threw the water up at the gate's speed."""
     w = np.zeros_like(x)
     if walls.moving.any():
         _d, seg, _ = walls.nearest(x, s.wall_tol * s.h_max)
-        on = seg >= 0
-        w[on] = walls.seg_velocity[seg[on]]
+        on = np.flatnonzero(seg >= 0)
+        on = on[walls.moving[seg[on]]]
+        n = left_normals(walls.a[seg[on]], walls.b[seg[on]])
+        vn = np.einsum("kd,kd->k", walls.seg_velocity[seg[on]], n)
+        w[on] = vn[:, None] * n
     return w
 
 

@@ -1,6 +1,7 @@
 """PFEM runs end to end: water at rest stays at rest; the dam break moves, stays in its tank
 and accounts for every bit of area it gains or loses."""
 
+import tomllib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -10,9 +11,11 @@ import numpy as np
 import pytest
 
 from pfemdem_fenicsx import alpha_shape
-from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.case import apply_overrides, case_from_dict, load_case
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.remesh import RemeshSettings
+from pfemdem_fenicsx.stepper import run_case, wall_velocity
+from pfemdem_fenicsx.walls import Wall, WallSet
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
@@ -145,6 +148,52 @@ def test_gate_lifted_releases_the_column(tmp_path):
         # no node on the far side of the gate above its bottom edge (the gate is a wall there)
         right = points[:, 0] > a + tol
         assert (points[right, 1] <= speed * t + case.pfem.h_min).all()
+
+
+def test_wall_velocity_is_the_normal_motion_of_the_wall():
+    """The free-slip Nitsche term sees only w.n: a gate sliding up its own line gives the
+    nodes on it no velocity (its foot sits on the floor too, and there a tangential w would
+    become the floor's normal velocity); a piston's normal motion is kept; nodes off moving
+    walls get none."""
+    s = RemeshSettings(h_min=0.01, h_max=0.01)
+    gate = Wall("gate", [[1.0, 0.0], [1.0, 1.0]], velocity=[0.3, 8.0])  # fluid at x < 1
+    tank = Wall("tank", [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0]])
+    walls = WallSet([tank, gate])
+    x = np.array([[1.0, 0.0], [1.0, 0.5], [0.5, 0.0], [0.5, 0.5]])  # foot, face, floor, inside
+    w = wall_velocity(x, walls, s)
+    # the gate's left normal is (-1, 0): w.n n = (0.3, 0) at its foot and on its face
+    np.testing.assert_allclose(w[1], [0.3, 0.0], atol=1e-15)
+    assert w[0, 1] == 0.0  # never the gate's vertical speed at the foot
+    np.testing.assert_allclose(w[2:], 0.0, atol=0.0)
+
+
+@pytest.mark.mpi
+def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
+    """The first step of a column behind a gate lifted at 8 m/s is the step behind the same
+    gate at rest, which holds the column (free slip: a wall's tangential motion does
+    nothing). With the whole wall velocity at the nodes, the gate's foot threw the water
+    next to it up at several m/s."""
+    with open(ROOT / "cases" / "gate_release.toml", "rb") as fh:
+        base = tomllib.load(fh)
+    over = ["time.end=0.001", "pfem.dt_max=0.001", "output.every=1", "output.vtk=false",
+            "output.png=false", "solver.rtol=1e-10"]  # fmt: skip
+    energy = {}
+    for v in (0.0, 8.0):
+        data = apply_overrides(base, over)
+        data["walls"][1]["velocity"] = [0.0, v]
+        out = MPI.COMM_WORLD.bcast(tmp_path / f"v{v}", root=0)
+        run_case(case_from_dict(data), out, MPI.COMM_WORLD)
+        MPI.COMM_WORLD.barrier()
+        m = read_csv(out / "metrics.csv")
+        assert m["step"][-1] == 1
+        energy[v] = (m["kinetic_energy"][-1], m["max_speed"][-1])
+    # behind the closed gate the column is at rest: both runs leave it so to round-off,
+    # 1e-4 of the g dt = 1 cm/s that one step of gravity would give a free fluid
+    # (before the fix the 8 m/s gate gave 0.57 J/m of kinetic energy after this step)
+    scale = 1e-4 * G * 1e-3
+    for v in (0.0, 8.0):
+        assert energy[v][1] < scale
+        assert energy[v][0] < 1e3 * 0.0065 * scale**2  # rho * column area * speed^2
 
 
 @pytest.mark.slow
