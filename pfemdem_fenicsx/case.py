@@ -271,6 +271,10 @@ class WallSection:
     name: str = spec(doc="wall name")
     points: list[list[float]] = spec(doc="polyline; the fluid is on the left of each segment")
     velocity: list[float] = spec([0.0, 0.0], doc="rigid translation velocity", unit="m/s")
+    angular_velocity: float = spec(0.0, doc="rotation rate, counter-clockwise", unit="rad/s")
+    centre: list[float] | None = spec(
+        None, doc="pivot of the rotation at t = 0 (default: the first point)", unit="m"
+    )
     start: float = spec(0.0, nonnegative, "time the wall starts moving", "s")
     stop: float = spec(1e30, nonnegative, "time the wall stops moving (default: never)", "s")
     remove: float = spec(1e30, nonnegative, "time after which the wall is gone (a gate)", "s")
@@ -375,6 +379,8 @@ class Case:
                 out.append(f"walls[{i}].points: a polyline of at least 2 points, 2 coordinates")
             if len(w.velocity) != 2:
                 out.append(f"walls[{i}].velocity: must have 2 components")
+            if w.centre is not None and len(w.centre) != 2:
+                out.append(f"walls[{i}].centre: must have 2 components")
             if w.stop < w.start:
                 out.append(f"walls[{i}].stop: {w.stop} is before walls[{i}].start = {w.start}")
         if len(self.physics.gravity) != 2:

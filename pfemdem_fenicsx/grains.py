@@ -263,7 +263,7 @@ def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: 
         j = np.concatenate([j, np.full(len(pi), -1)])
         n = np.concatenate([n, nw])
         gap = np.concatenate([gap, gw])
-        wv = np.concatenate([wv, walls.seg_velocity[si]])
+        wv = np.concatenate([wv, walls.velocity(si, c)])
         mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
         sid = walls.segment_id[si]  # stable across steps, even when a wall is removed
         key = np.concatenate([key, -(pi * (walls.n_all_segments + 1) + sid + 1)])
@@ -522,7 +522,7 @@ def step(
         g.v += dt * force / g.m[:, None]
     margin = 2.0 * g.max_speed() * dt + 1e-3 * float(g.r.min())
     if walls is not None:
-        margin += 2.0 * float(np.abs(walls.seg_velocity).max(initial=0.0)) * dt
+        margin += 2.0 * walls.max_speed() * dt
     c = detect(g, walls, margin, law.mu, law.mu_wall)
     c.dt = dt
     warm_start(c, g.last_contacts)
@@ -607,9 +607,7 @@ def settle(
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
     t0 = walls.t
-    still = WallSet(
-        [Wall(w.name, w.points + w.displacement(t0)) for w in walls.walls if w.present(t0)]
-    )
+    still = WallSet([Wall(w.name, w.points_at(t0)) for w in walls.walls if w.present(t0)])
     g.last_contacts = None
     t, n, quiet = 0.0, 0, 0.0
     while t < max_time:

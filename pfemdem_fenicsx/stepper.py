@@ -249,7 +249,16 @@ def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
 def walls_for(case: Case) -> WallSet:
     return WallSet(
         [
-            Wall(w.name, np.asarray(w.points), np.asarray(w.velocity), w.start, w.stop, w.remove)
+            Wall(
+                w.name,
+                np.asarray(w.points),
+                np.asarray(w.velocity),
+                w.start,
+                w.stop,
+                w.remove,
+                w.angular_velocity,
+                None if w.centre is None else np.asarray(w.centre),
+            )
             for w in case.walls
         ]
     )
@@ -542,11 +551,11 @@ def wall_velocity(x: np.ndarray, walls: WallSet, s: RemeshSettings) -> np.ndarra
     imposed u.n = w.n on the floor next to it and threw the water up at the gate's speed."""
     w = np.zeros_like(x)
     if walls.moving.any():
-        _d, seg, _ = walls.nearest(x, s.wall_tol * s.h_max)
+        _d, seg, c = walls.nearest(x, s.wall_tol * s.h_max)
         on = np.flatnonzero(seg >= 0)
         on = on[walls.moving[seg[on]]]
         n = left_normals(walls.a[seg[on]], walls.b[seg[on]])
-        vn = np.einsum("kd,kd->k", walls.seg_velocity[seg[on]], n)
+        vn = np.einsum("kd,kd->k", walls.velocity(seg[on], c[on]), n)
         w[on] = vn[:, None] * n
     return w
 
@@ -585,10 +594,10 @@ def advance(
         budget.add(correction=area_corrected - area_moved)
         area_moved = area_corrected
     walls.move_to(t + dt)
-    x_new, hit, seg = project_crossings(walls, parts.x, x_new)
+    x_new, hit, seg = project_crossings(walls, parts.x, x_new, dt)
     if len(hit):
         n = left_normals(walls.a[seg], walls.b[seg])
-        rel = u_new[hit] - walls.seg_velocity[seg]
+        rel = u_new[hit] - walls.velocity(seg, x_new[hit])
         u_new[hit] -= np.minimum(np.einsum("kd,kd->k", rel, n), 0.0)[:, None] * n
     area_projected = alpha_shape.signed_areas(x_new, tri.cells).sum()
     budget.add(walls=area_projected - area_moved)

@@ -12,6 +12,7 @@ the points (segments in 2D; 3D walls would be triangles).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -21,9 +22,12 @@ from scipy.spatial import cKDTree
 
 @dataclass
 class Wall:
-    """A polyline wall. ``velocity`` (m/s) translates it rigidly; ``moving`` selects the
-    MOVING_WALL colour. ``start``/``stop`` bound the time interval in which it moves; after
-    ``remove`` it is gone (a gate pulled out at once)."""
+    """A polyline wall in rigid motion. ``velocity`` (m/s) translates it and
+    ``angular_velocity`` (rad/s, counter-clockwise) turns it about ``centre`` (its first point
+    unless given), which moves with the translation: at time t the points are
+    ``c + v tau + R(omega tau) (x - c)``, tau the time spent moving. ``start``/``stop`` bound
+    the interval in which it moves; after ``remove`` it is gone (a gate pulled out at once).
+    ``moving`` selects the MOVING_WALL colour."""
 
     name: str
     points: np.ndarray  # (n, 2) polyline vertices at t = 0
@@ -31,6 +35,8 @@ class Wall:
     start: float = 0.0
     stop: float = np.inf
     remove: float = np.inf
+    angular_velocity: float = 0.0
+    centre: np.ndarray | None = None  # pivot at t = 0 (default: the first point)
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -39,21 +45,44 @@ class Wall:
             raise ValueError(f"wall {self.name!r}: a polyline needs at least 2 points")
         if np.any(np.linalg.norm(np.diff(self.points, axis=0), axis=1) == 0):
             raise ValueError(f"wall {self.name!r}: repeated consecutive points")
+        self.angular_velocity = float(self.angular_velocity)
+        if self.angular_velocity != 0 and self.points.shape[1] != 2:
+            raise ValueError(f"wall {self.name!r}: rotation is about z, for 2D walls only")
+        self.centre = np.asarray(
+            self.points[0] if self.centre is None else self.centre, dtype=np.float64
+        )
+        if self.centre.shape != self.points.shape[1:]:
+            raise ValueError(
+                f"wall {self.name!r}: centre must have {self.points.shape[1]} coordinates"
+            )
 
     @property
     def moving(self) -> bool:
-        return bool(np.any(self.velocity != 0))
+        return bool(np.any(self.velocity != 0) or self.angular_velocity != 0)
 
-    def displacement(self, t: float) -> np.ndarray:
-        """Rigid displacement at time t."""
-        tau = np.clip(t, self.start, self.stop) - self.start
-        return self.velocity * max(tau, 0.0)
+    def _tau(self, t: float) -> float:
+        return max(float(np.clip(t, self.start, self.stop)) - self.start, 0.0)
+
+    def centre_at(self, t: float) -> np.ndarray:
+        return self.centre + self.velocity * self._tau(t)
+
+    def points_at(self, t: float) -> np.ndarray:
+        """The polyline's vertices at time t."""
+        tau = self._tau(t)
+        if self.angular_velocity == 0:
+            return self.points + self.velocity * tau
+        # math, not numpy: numpy's SIMD sin/cos can differ in the last bit with the array's
+        # alignment, which made runs with a turning wall differ from one process to the next
+        c, s = math.cos(self.angular_velocity * tau), math.sin(self.angular_velocity * tau)
+        r = self.points - self.centre
+        turned = np.column_stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1]])
+        return self.centre + self.velocity * tau + turned
 
     def present(self, t: float) -> bool:
         return t <= self.remove
 
-    def velocity_at(self, t: float) -> np.ndarray:
-        return self.velocity if self.start <= t < self.stop else np.zeros_like(self.velocity)
+    def moves_at(self, t: float) -> bool:
+        return self.start <= t < self.stop
 
 
 class WallSet:
@@ -92,16 +121,22 @@ class WallSet:
         ).astype(np.int64)
         if not here:
             self.a = self.b = np.empty((0, 2))
-            self.seg_velocity = np.empty((0, 2))
+            self.seg_velocity = self.seg_centre = np.empty((0, 2))
+            self.seg_omega = np.empty(0)
             self.moving = np.empty(0, dtype=bool)
             self.free_end = np.empty((0, 2), dtype=bool)
             self._tree = None
             return
-        pts = [self.walls[i].points + self.walls[i].displacement(t) for i in here]
+        pts = [self.walls[i].points_at(t) for i in here]
         self.a = np.concatenate([p[:-1] for p in pts])
         self.b = np.concatenate([p[1:] for p in pts])
-        self.seg_velocity = np.array([self.walls[i].velocity_at(t) for i in self._owner])
-        self.moving = np.array([self.walls[i].moving for i in self._owner], dtype=bool)
+        # per segment, its wall's rigid motion at t: translation, angular velocity, pivot
+        owners = [self.walls[i] for i in self._owner]
+        on = np.array([w.moves_at(t) for w in owners], dtype=bool)
+        self.seg_velocity = np.array([w.velocity for w in owners]) * on[:, None]
+        self.seg_omega = np.array([w.angular_velocity for w in owners]) * on
+        self.seg_centre = np.array([w.centre_at(t) for w in owners])
+        self.moving = np.array([w.moving for w in owners], dtype=bool)
         self.free_end = np.concatenate([self._ends[i] for i in here])  # (segments, 2)
         # Tree over sample points along the segments, spaced at most the shortest segment
         # length: a point within r of a segment is within r + spacing/2 of some sample.
@@ -117,6 +152,36 @@ class WallSet:
     @property
     def n_segments(self) -> int:
         return len(self.a)
+
+    def velocity(self, seg: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """Velocity of the wall material of segments ``seg`` at ``points`` (K, 2), at the
+        current time: v + omega z x (x - c)."""
+        v = self.seg_velocity[seg].copy()
+        om = self.seg_omega[seg]
+        if np.any(om):
+            r = points - self.seg_centre[seg]
+            v[:, 0] -= om * r[:, 1]
+            v[:, 1] += om * r[:, 0]
+        return v
+
+    def carry(self, seg: np.ndarray, points: np.ndarray, dt: float) -> np.ndarray:
+        """Where the rigid motion of segments ``seg`` over the last ``dt`` (from t - dt to the
+        current t) takes ``points``: c + R(omega dt) (x - c + v dt), c the pivot at t."""
+        v, c = self.seg_velocity[seg], self.seg_centre[seg]
+        r = points - c + v * dt
+        # per segment with math (bitwise reproducible, see ``Wall.points_at``), then gathered
+        co = np.array([math.cos(o * dt) for o in self.seg_omega])[seg]
+        si = np.array([math.sin(o * dt) for o in self.seg_omega])[seg]
+        return c + np.column_stack([co * r[:, 0] - si * r[:, 1], si * r[:, 0] + co * r[:, 1]])
+
+    def max_speed(self) -> float:
+        """The largest wall speed anywhere (a rigid motion's speed along a segment is
+        largest at one of its ends)."""
+        if self.n_segments == 0:
+            return 0.0
+        seg = np.arange(self.n_segments)
+        ends = np.concatenate([self.velocity(seg, self.a), self.velocity(seg, self.b)])
+        return float(np.linalg.norm(ends, axis=1).max())
 
     def candidates(self, points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """Pairs (point index, segment index) with the point possibly within ``radius``."""
@@ -200,10 +265,14 @@ def segment_crossings(
 
 
 def project_crossings(
-    walls: WallSet, x0: np.ndarray, x1: np.ndarray
+    walls: WallSet, x0: np.ndarray, x1: np.ndarray, dt: float = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Put back on the wall every particle whose path x0 -> x1 went into a wall (Figure 9).
 
+    The walls are where they are at the end of the step. A wall that moved during the last
+    ``dt`` is crossed in its own frame: the path starts at x0 carried with the wall's motion
+    (``WallSet.carry``), so a piston or a turning flap that overtakes a particle puts it back
+    on its face, as a fixed wall does a particle that runs into it.
     The end point is projected on the first segment the path crossed (its closest point
     there), which keeps the motion along the wall. Returns the corrected positions, the
     indices of the corrected particles and the segment each one was put on.
@@ -214,10 +283,12 @@ def project_crossings(
         return x1, none, none
     step = np.linalg.norm(x1 - x0, axis=1)
     mid = 0.5 * (x0 + x1)
-    pi, si = walls.candidates(mid, float(step.max()) * 0.5 + 1e-12)
+    sweep = walls.max_speed() * dt if dt > 0 and walls.moving.any() else 0.0
+    pi, si = walls.candidates(mid, float(step.max()) * 0.5 + sweep + 1e-12)
     if len(pi) == 0:
         return x1, none, none
-    crosses, t = segment_crossings(x0[pi], x1[pi], walls.a[si], walls.b[si])
+    start = walls.carry(si, x0[pi], dt) if sweep > 0 else x0[pi]
+    crosses, t = segment_crossings(start, x1[pi], walls.a[si], walls.b[si])
     pi, si, t = pi[crosses], si[crosses], t[crosses]
     if len(pi) == 0:
         return x1, none, none
@@ -226,9 +297,10 @@ def project_crossings(
     hit, seg = pi[first], si[first]
     x1[hit], _ = closest_on_segments(x1[hit], walls.a[seg], walls.b[seg])
     # a projection at a concave corner can land behind the other wall: put it on that one
-    still = np.flatnonzero(in_solid(walls, x1[hit], float(step.max()) + 1e-12))
+    reach = float(step.max()) + 2 * sweep + 1e-12
+    still = np.flatnonzero(in_solid(walls, x1[hit], reach))
     if len(still):
-        _, s2, c2 = walls.nearest(x1[hit[still]], float(step.max()) + 1e-12)
+        _, s2, c2 = walls.nearest(x1[hit[still]], reach)
         x1[hit[still]], seg[still] = c2, s2
     return x1, hit, seg
 

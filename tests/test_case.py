@@ -1,10 +1,17 @@
 """Case files: valid ones load; every kind of mistake is refused, all listed, key and file named."""
 
+import tomllib
 from pathlib import Path
 
 import pytest
 
-from pfemdem_fenicsx.case import CaseError, apply_overrides, load_case, parse_override
+from pfemdem_fenicsx.case import (
+    CaseError,
+    apply_overrides,
+    case_from_dict,
+    load_case,
+    parse_override,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 GOOD = """
@@ -157,3 +164,20 @@ def test_triangle_triangulator_without_the_package_is_a_case_error(monkeypatch):
     assert load_case(path, ["pfem.triangulator=auto"])  # falls back quietly
     monkeypatch.setattr(alpha_shape, "HAVE_TRIANGLE", True)
     assert load_case(path, ["pfem.triangulator=triangle"])
+
+
+def test_rotating_wall_keys():
+    """A wall's angular velocity and pivot are read; a pivot that is not a 2D point or a
+    rate that is not a number is refused, naming the wall."""
+    path = ROOT / "cases" / "flap_wavemaker.toml"
+    walls = {w.name: w for w in load_case(path).walls}
+    assert walls["flap"].angular_velocity == -1.0 and walls["flap"].centre == [0.05, 0.0]
+    assert walls["tank"].angular_velocity == 0.0 and walls["tank"].centre is None
+    data = tomllib.loads(path.read_text())
+    data["walls"][1]["centre"] = [0.05, 0.0, 0.0]
+    with pytest.raises(CaseError, match=r"walls\[1\]\.centre: must have 2 components"):
+        case_from_dict(data)
+    data = tomllib.loads(path.read_text())
+    data["walls"][1]["angular_velocity"] = "fast"
+    with pytest.raises(CaseError, match=r"angular_velocity"):
+        case_from_dict(data)

@@ -85,7 +85,9 @@ def test_dam_break_short(tmp_path, triangulator):
         assert p[:, 0].min() >= -1e-12 and p[:, 0].max() <= L + 1e-12 and p[:, 1].min() >= -1e-12
 
 
-def vtu_frames(out):
+def vtu_frames(out, fields=False):
+    """(times, frames) of a run's VTU output; a frame is (points, triangles, boundary lines,
+    their tags), and the nodal velocity too with ``fields``."""
     pv = pytest.importorskip("pyvista")
     frames = []
     for f in sorted(out.glob("fluid_*.vtu")):
@@ -93,7 +95,13 @@ def vtu_frames(out):
         tri = g.cells_dict[5]
         lines = g.cells_dict.get(3, np.empty((0, 2), dtype=int))
         tags = g.cell_data["boundary"][g.celltypes == 3]
-        frames.append((g.points[:, :2], tri, lines, tags))
+        # a file written on several ranks repeats the nodes their parts share: merge them
+        _, first, node = np.unique(
+            np.round(g.points[:, :2], 12), axis=0, return_index=True, return_inverse=True
+        )
+        node = node.ravel()
+        frame = (g.points[first, :2], node[tri], node[lines], tags)
+        frames.append((*frame, g.point_data["velocity"][first, :2]) if fields else frame)
     pvd = ET.parse(out / "fluid.pvd").getroot()
     times = [float(d.get("timestep")) for d in pvd.iter("DataSet")]
     return times, frames
@@ -194,6 +202,39 @@ def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
     for v in (0.0, 8.0):
         assert energy[v][1] < scale
         assert energy[v][0] < 1e3 * 0.0065 * scale**2  # rho * column area * speed^2
+
+
+@pytest.mark.mpi
+def test_turning_flap_pushes_the_water_with_its_normal_velocity(tmp_path):
+    """A flap hinged at the floor turning at omega = -1 rad/s (cases/flap_wavemaker.toml):
+    at every output its moving-wall edges lie on it at its angle, the water's normal
+    velocity there is the flap's, -omega s at distance s from the hinge (the free-slip
+    condition, to 1% of the flap's speed at the water line; weakly imposed, Nitsche), no
+    particle is behind it, and the water keeps its area (0.5%) in one piece."""
+    case, m, out = run(tmp_path, "flap_wavemaker", "time.end=0.3", "output.every=15")
+    om, hinge = -1.0, np.array([0.05, 0.0])
+    tol = case.pfem.wall_tol * case.pfem.h_max
+    # the flap starts at once: the first 15 steps cut 0.07-0.3% of the area at the contact
+    # point (the spread is round-off deciding single cuts; later the area holds)
+    assert np.abs(np.asarray(m["area_change"])).max() < 5e-3
+    assert (np.asarray(m["n_regions"]) == 1).all()
+    times, frames = vtu_frames(out, fields=True)
+    assert len(times) >= 5
+    err = []
+    for t, (points, tri, lines, tags, u) in zip(times, frames):
+        check_valid_mesh(points, tri, lines, tags)
+        n = np.array([np.cos(om * t), np.sin(om * t)])  # the flap's normal into the water
+        r = points - hinge
+        assert (r @ n).min() >= -tol  # no particle behind the flap
+        if t == 0:
+            continue
+        on = np.unique(lines[tags == 2])  # MOVING_WALL
+        assert len(on) > 10
+        assert np.abs(r[on] @ n).max() <= tol
+        s = r[on] @ np.array([-np.sin(om * t), np.cos(om * t)])
+        err.append(np.abs(u[on] @ n + om * s).max())  # (omega z x s t) . n = -omega s
+    # measured: 0.2-0.8% of the water-line speed, largest in the first steps
+    assert max(err) < 0.01 * abs(om) * 0.1, err
 
 
 @pytest.mark.slow

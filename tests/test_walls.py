@@ -5,7 +5,13 @@ import pytest
 
 from pfemdem_fenicsx.remesh import colour_edges
 from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.walls import Wall, WallSet, closest_on_segments, project_crossings
+from pfemdem_fenicsx.walls import (
+    Wall,
+    WallSet,
+    closest_on_segments,
+    in_solid,
+    project_crossings,
+)
 
 TANK = [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0], [2.0, 1.0]]  # fluid on the left of each segment
 
@@ -77,6 +83,61 @@ def test_moving_wall_translates():
     ws.move_to(3.0)  # stopped at t = 1
     assert ws.b[0] == pytest.approx([1.0, 0.5])
     assert ws.seg_velocity[0] == pytest.approx([0.0, 0.0])
+
+
+def test_rotating_wall_turns_about_its_centre():
+    """A flap hinged at (1, 0) turning at omega: its tip at angle omega t, its material
+    velocity omega z x (x - c), its speed largest at the tip; with a translation too the
+    pivot moves; carry() takes a point of the wall at t - dt onto the wall at t."""
+    om = np.pi / 2  # a quarter turn in 1 s
+    flap = Wall("flap", [[1.0, 0.0], [1.0, 2.0]], angular_velocity=om, stop=1.0)
+    ws = WallSet([flap])
+    assert ws.moving.tolist() == [True]
+    ws.move_to(1.0)  # turned counter-clockwise by 90 degrees about (1, 0)
+    assert ws.a[0] == pytest.approx([1.0, 0.0]) and ws.b[0] == pytest.approx([-1.0, 0.0])
+    ws.move_to(0.5)
+    tip = np.array([[1.0 - np.sqrt(2.0), np.sqrt(2.0)]])
+    assert ws.b[0] == pytest.approx(tip[0])
+    assert ws.velocity(np.array([0]), tip)[0] == pytest.approx(
+        om * np.array([-np.sqrt(2), -np.sqrt(2)])
+    )
+    assert ws.max_speed() == pytest.approx(2.0 * om)
+    # translating and turning: the pivot moves with the translation
+    both = Wall("b", [[0.0, 0.0], [1.0, 0.0]], velocity=[0.5, 0.0], angular_velocity=1.0)
+    wb = WallSet([both])
+    dt = 0.01
+    wb.move_to(0.3 - dt)
+    on_wall = 0.2 * wb.a + 0.8 * wb.b
+    wb.move_to(0.3)
+    assert wb.seg_centre[0] == pytest.approx([0.15, 0.0])
+    carried = wb.carry(np.array([0]), on_wall, dt)
+    assert carried[0] == pytest.approx(0.2 * wb.a[0] + 0.8 * wb.b[0], abs=1e-14)
+    ws.move_to(2.0)  # stopped: no velocity, the position of t = 1
+    assert ws.max_speed() == 0.0 and ws.b[0] == pytest.approx([-1.0, 0.0])
+    with pytest.raises(ValueError, match="centre"):
+        Wall("c", [[0.0, 0.0], [1.0, 0.0]], angular_velocity=1.0, centre=[0.0, 0.0, 0.0])
+
+
+def test_walls_moving_into_particles_put_them_back_on_their_face():
+    """Figure 9 for moving walls: a piston or a turning flap that overtakes particles at
+    rest (their path x0 -> x1 is empty) puts them back on its face, never behind it; the
+    same particles are left alone by the walls at rest."""
+    dt = 0.01
+    piston = Wall("piston", [[0.0, 1.0], [0.0, 0.0]], velocity=[1.0, 0.0])  # fluid at x > 0
+    flap = Wall("flap", [[3.0, 1.0], [3.0, 0.0]], angular_velocity=-2.0, centre=[3.0, 0.0])
+    ws = WallSet([piston, flap])
+    x0 = np.array([[0.005, 0.5], [0.02, 0.5], [3.005, 0.9], [3.005, 0.1]])
+    ws.move_to(dt)  # the piston is at x = 0.01, the flap's top has moved by 0.02
+    x1, hit, seg = project_crossings(ws, x0, x0.copy(), dt)
+    assert seg.tolist() == [0, 1]  # the piston, the flap
+    assert hit.tolist() == [0, 2]  # overtaken: next to the piston, near the flap's top
+    assert x1[0] == pytest.approx([0.01, 0.5])
+    n = np.array([np.cos(-2 * dt), np.sin(-2 * dt)])  # the flap's normal, into the fluid
+    assert np.dot(x1[2] - [3.0, 0.0], n) == pytest.approx(0.0, abs=1e-14)
+    assert x1[1] == pytest.approx(x0[1]) and x1[3] == pytest.approx(x0[3])
+    assert not in_solid(ws, x1, 0.1).any()
+    _, hit0, _ = project_crossings(ws, x0, x0.copy())  # walls taken at rest: nothing crossed
+    assert len(hit0) == 0
 
 
 def test_nearest_with_the_search_tree_many_segments():
