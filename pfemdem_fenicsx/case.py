@@ -439,6 +439,8 @@ def _convert(value: Any, hint: Any) -> Any:
             raise TypeError(f"must be a list, got {type(value).__name__} {value!r}")
         return [_convert(v, item) for v in value]
     if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in typing.get_args(hint):
+            return None  # TOML has no null: only a case built from a dict (asdict) has it
         for arg in typing.get_args(hint):
             try:
                 return _convert(value, arg)
