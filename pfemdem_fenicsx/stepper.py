@@ -619,8 +619,11 @@ def pfem_metrics(case: Case, t: float, msh, solver, parts, sm, comm: MPI.Comm) -
     if comm.rank == 0:
         tri = sm.tri
         xs = parts.x[tri.used]
+        up = -np.asarray(case.physics.gravity, dtype=float)
+        up = up / max(float(np.linalg.norm(up)), 1e-300)
         local = dict(
             front_x=float(xs[:, 0].max()),
+            top_height=float((xs @ up).max()),  # the fluid's highest point against gravity
             n_regions=n_regions(tri.cells, parts.n),
             min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
             n_free=len(tri.free),
@@ -873,17 +876,21 @@ class GrainPhase:
         self.gs = case.grains
         self.gravity = np.asarray(case.physics.gravity, dtype=float)
         self.law = contact_law_for(case)
+        # the third law's scale: the buoyancy of every grain immersed (set with the grains)
+        self.force_scale = 0.0
         self.g = grains_for(case) if self.root else None
         n = self.g.count if self.root else 0
         self.f_contact = np.zeros((n, 2))
         self.f_fluid = np.zeros((n, 2))
         self.ex: coupling.Exchange | None = None
         self.info: grains_mod.AdvanceInfo | None = None
-        self.balance = 0.0  # largest |momentum the fluid gets + what the grains get| / |force|
+        self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
         self.volume0: float | None = None  # fluid volume of the first output
         self.series = SeriesWriter(out, "grains", "vtp") if case.output.vtk and self.root else None
         if self.root:
             r = self.g.r
+            g_abs = float(np.linalg.norm(self.gravity))
+            self.force_scale = case.fluid.density * g_abs * float(np.pi * (r**2).sum())
             _say(comm, f"  {n} grains, r in [{r.min():.4g}, {r.max():.4g}] m, {self.gs.drag} drag")
 
     def settle(self, walls: WallSet) -> None:
@@ -928,7 +935,7 @@ class GrainPhase:
         g = self.g
         F, imbalance, self.f_contact, self.info = step_grains_in_fluid(
             g, self.ex, parts.x, tri.cells, parts.u, u_new, p_new, dt, self.gravity, walls,
-            self.law, self.gs.substep_fraction, self.timer,
+            self.law, self.gs.substep_fraction, self.timer, self.force_scale,
         )  # fmt: skip
         self.balance = max(self.balance, imbalance)
         if not np.isfinite(g.y).all() or not np.isfinite(g.v).all():
@@ -997,19 +1004,25 @@ def step_grains_in_fluid(
     law: grains_mod.ContactLaw,
     fraction: float = 0.1,
     timer: StageTimer | None = None,
+    force_scale: float = 0.0,
 ):
     """After the fluid solve (u, p on the nodes x, cells of the exchange ``ex``; u_n the
     velocity the explicit scheme's drag used): the fluid force on each grain, the relative
     mismatch of Newton's third law against what the fluid received, then the sub-stepped NSCD
     step over dt with that force. Returns (F, mismatch, contact force of the step, advance
-    info); the contact force is m dv/dt - m g - F, the F_c^n of eq (20) for the next step."""
+    info); the contact force is m dv/dt - m g - F, the F_c^n of eq (20) for the next step.
+
+    The mismatch is relative to the larger of sum |F| and ``force_scale`` (the run passes the
+    buoyancy of all its grains immersed): while the grains only graze the water (a landslide
+    before it enters) the forces are 1e-16 N and their round-off, 1e-17 N, is not a
+    relative error of 50%."""
     timer = timer or StageTimer()
     with timer("coupling"):
         u_drag = u_n if ex.scheme == "explicit" else u
         gp = coupling.nodal_gradient(x, cells, p, ex.mass)
         F = coupling.fluid_force_on_grains(ex, x, cells, u_drag, p, gp)
         back = coupling.force_on_fluid(ex, x, cells, u_drag, p, gp)
-        scale = float(np.abs(F).sum())
+        scale = max(float(np.abs(F).sum()), force_scale)
         mismatch = float(np.abs(back + F.sum(axis=0)).max()) / scale if scale > 0 else 0.0
     with timer("dem"):
         v0 = g.v.copy()

@@ -193,6 +193,34 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
 
 
 @pytest.mark.slow
+def test_landslide_into_water_raises_a_wave(tmp_path):
+    """A dry granular column collapses into a 4 cm water bed (cases/landslide_water.toml,
+    to 0.3 s). Newton's third law holds to 1e-10 at every step, also while the grains only
+    graze the water (their forces are then 1e-16 N; measured against the buoyancy of all
+    grains, not against those forces); the fluid volume stays within 1%; the grains enter
+    the water and stay in the tank; the water they push rises into a wave more than half
+    as high as the bed is deep (the full run: A / h0 = 0.79, crest speed within 2% of
+    sqrt(g (h0 + A)), cases/landslide_study.py)."""
+    case = load_case(
+        ROOT / "cases" / "landslide_water.toml",
+        ["time.end=0.3", "output.png=false", "output.vtk=false", "output.every=10"],
+    )
+    out = tmp_path / "ls"
+    run_case(case, out, MPI.COMM_WORLD)
+    m = read_csv(out / "metrics.csv")
+    h0 = 0.04
+    assert m["third_law_error"].max() < 1e-10
+    assert np.abs(m["fluid_volume_change"]).max() < 0.01
+    assert m["top_height"][0] == pytest.approx(h0, abs=1e-9)
+    assert m["top_height"][-1] > 1.5 * h0
+    g = np.load(out / "grains_final.npz")
+    lo, hi = g["y"] - g["r"][:, None], g["y"] + g["r"][:, None]
+    tol = 0.01 * case.grains.radius
+    assert lo[:, 0].min() > -tol and hi[:, 0].max() < 1.0 + tol and lo[:, 1].min() > -tol
+    assert hi[:, 0].max() > 0.06 + 0.05  # the front ran 5 cm into the water
+
+
+@pytest.mark.slow
 def test_fine_mesh_grains_dam_break_stays_bounded(tmp_path):
     """At twice the default resolution (h_min = 0.75 mm = r / 1.8), with the issue's
     eps_min = 1e-8, the grains dam break stays sound to t = 0.15 s: the kinetic energy stays
