@@ -68,16 +68,109 @@ def _serial_mesh(comm: MPI.Comm, x: np.ndarray, c: np.ndarray, domain: ufl.Mesh)
     return dolfinx.mesh.Mesh(cpp.mesh.Mesh_float64(comm, topology, geometry), domain)
 
 
-def create_mesh(
-    comm: MPI.Comm, points: npt.ArrayLike, cells: npt.ArrayLike, root: int = 0
-) -> dolfinx.mesh.Mesh:
-    """A P1 simplex mesh from points (N, gdim) and cells (M, tdim+1) held on rank ``root``.
+def _partition(
+    x: np.ndarray, c: np.ndarray, size: int, edges: np.ndarray | None = None
+) -> list[dict]:
+    """Rank ``root``'s half of ``_distributed_mesh``: split the cells (x, c) into ``size``
+    parts of equal count along a Morton curve of their centroids, give each vertex to the
+    lowest part that uses it, number the vertices part by part, and pack for each part its
+    cells in local numbering (owned vertices first, then ghosts), the ghosts' global numbers
+    and owners, coordinates and input indices of its vertices, its cells' input indices and
+    the ``edges`` (vertex pairs, input indices; boundary edges of the mesh) that lie in its
+    cells, in local numbering, with their positions in ``edges``."""
+    nv, nc, k = len(x), len(c), c.shape[1]
+    part = np.empty(nc, dtype=np.int32)
+    part[spatial_order(x[c].mean(axis=1))] = (np.arange(nc, dtype=np.int64) * size) // nc
+    owner = np.full(nv, size, dtype=np.int32)
+    np.minimum.at(owner, c.ravel(), np.repeat(part, k))
+    vorder = spatial_order(x)
+    perm = vorder[np.argsort(owner[vorder], kind="stable")]  # global number -> input index
+    vnum = np.empty(nv, dtype=np.int64)
+    vnum[perm] = np.arange(nv)
+    offsets = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=size))])
+    if edges is not None and len(edges):
+        # each boundary edge lies in one cell: find it by the edge's sorted vertex pair
+        ce = np.sort(np.stack([c, np.roll(c, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+        ckey = ce[:, 0] * nv + ce[:, 1]
+        e = np.sort(np.asarray(edges, dtype=np.int64), axis=1)
+        ekey = e[:, 0] * nv + e[:, 1]
+        order = np.argsort(ckey)
+        pos = np.minimum(np.searchsorted(ckey, ekey, sorter=order), len(ckey) - 1)
+        hit = order[pos]
+        if not np.array_equal(ckey[hit], ekey):
+            raise ValueError("a tagged edge is not an edge of the mesh")
+        edge_part = part[hit // k]
+    else:
+        e = np.empty((0, 2), dtype=np.int64)
+        edge_part = np.empty(0, dtype=np.int32)
+    by_part = np.argsort(part, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(part, minlength=size))])
+    out = []
+    for r in range(size):
+        cr = by_part[bounds[r] : bounds[r + 1]]
+        gc = vnum[c[cr]]
+        keep = np.argsort(gc.min(axis=1), kind="stable")  # cells in vertex order (locality)
+        cr, gc = cr[keep], gc[keep]
+        lo, hi = offsets[r], offsets[r + 1]
+        used = np.unique(gc)
+        ghosts = used[(used < lo) | (used >= hi)]
+        n_owned = int(hi - lo)
 
-    Other ranks' arrays are ignored (they may pass None). The particle-to-node map of the
-    result is ``msh.geometry.input_global_indices``; cells keep ``original_cell_index``.
-    On one rank the mesh is built directly (``_serial_mesh``); on several, dolfinx
-    partitions and distributes it.
-    """
+        def local(g, lo=lo, hi=hi, ghosts=ghosts, n_owned=n_owned):
+            own = (g >= lo) & (g < hi)
+            return np.where(own, g - lo, n_owned + np.searchsorted(ghosts, g))
+
+        mine = np.flatnonzero(edge_part == r)
+        out.append(
+            dict(
+                n_owned=n_owned,
+                ghosts=ghosts.astype(np.int64),
+                owners=(np.searchsorted(offsets, ghosts, side="right") - 1).astype(np.int32),
+                cells=np.ascontiguousarray(local(gc), dtype=np.int32),
+                x=np.ascontiguousarray(x[perm[np.concatenate([np.arange(lo, hi), ghosts])]]),
+                input_index=perm[np.concatenate([np.arange(lo, hi), ghosts])].astype(np.int64),
+                cell_index=cr.astype(np.int64),
+                edges=local(vnum[e[mine]]).astype(np.int64),
+                edge_rows=mine,
+            )
+        )
+    return out
+
+
+_INDEXMAP_TAG = 7741  # MPI tag of the index maps' ghost-owner exchange
+
+
+def _distributed_mesh(
+    comm: MPI.Comm, payload: list[dict] | None, domain: ufl.Mesh, root: int = 0
+) -> tuple[dolfinx.mesh.Mesh, dict]:
+    """A distributed dolfinx P1 mesh built directly from ``_partition``'s parts (on
+    ``root``): one scatter, then each rank makes its index maps, topology and geometry
+    (no graph partitioner, no dual graph). Cells are not ghosted (dolfinx's default
+    GhostMode.none); vertices on the parts' interfaces are owned by the lower part.
+    0.05 s on each rank plus 0.1 s of packing for 1e5 points, against 0.45-0.53 s for
+    ``dolfinx.mesh.create_mesh`` on two ranks. Returns the mesh and this rank's part."""
+    from dolfinx import cpp
+
+    d = comm.scatter(payload, root=root)
+    vmap = cpp.common.IndexMap(comm, d["n_owned"], d["ghosts"], d["owners"], _INDEXMAP_TAG)
+    cmap = cpp.common.IndexMap(comm, len(d["cells"]))
+    topology = cpp.mesh.Topology(
+        cell_type=dolfinx.mesh.to_type(domain.ufl_cell().cellname),
+        vertex_map=vmap,
+        cell_map=cmap,
+        cells=cpp.graph.AdjacencyList_int32(d["cells"]),
+        original_index=d["cell_index"],
+    )
+    element = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
+    geometry = cpp.mesh.Geometry_float64(
+        vmap, d["cells"], element._cpp_object, d["x"], d["input_index"]
+    )
+    return dolfinx.mesh.Mesh(cpp.mesh.Mesh_float64(comm, topology, geometry), domain), d
+
+
+def _checked_arrays(comm: MPI.Comm, points, cells, root: int):
+    """Validate (points, cells) on ``root``; every rank gets the arrays it passes on (empty
+    off root), the domain and whether every point is in a cell."""
     if comm.rank == root:
         x = np.ascontiguousarray(points, dtype=np.float64)
         c = np.ascontiguousarray(cells, dtype=np.int64)
@@ -87,18 +180,34 @@ def create_mesh(
             raise ValueError("cells refer to points that do not exist")
         if not 1 <= c.shape[1] - 1 <= x.shape[1] <= 3:
             raise ValueError(f"cells of {c.shape[1]} vertices in {x.shape[1]}D are not simplices")
-        shape = (x.shape[1], c.shape[1])
+        info = (x.shape[1], c.shape[1], bool(np.bincount(c.ravel(), minlength=len(x)).all()))
     else:
-        shape = None
-    gdim, nv = comm.bcast(shape, root=root)
+        info = None
+    gdim, nv, all_used = comm.bcast(info, root=root)
     if comm.rank != root:
         x = np.empty((0, gdim), dtype=np.float64)
         c = np.empty((0, nv), dtype=np.int64)
-    tdim = nv - 1
-    domain = ufl.Mesh(basix.ufl.element("Lagrange", _SIMPLEX[tdim], 1, shape=(gdim,)))
-    if comm.size == 1 and np.bincount(c.ravel(), minlength=len(x)).all():
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", _SIMPLEX[nv - 1], 1, shape=(gdim,)))
+    return x, c, domain, all_used
+
+
+def create_mesh(
+    comm: MPI.Comm, points: npt.ArrayLike, cells: npt.ArrayLike, root: int = 0
+) -> dolfinx.mesh.Mesh:
+    """A P1 simplex mesh from points (N, gdim) and cells (M, tdim+1) held on rank ``root``.
+
+    Other ranks' arrays are ignored (they may pass None). The particle-to-node map of the
+    result is ``msh.geometry.input_global_indices``; cells keep ``original_cell_index``.
+    On one rank the mesh is built directly (``_serial_mesh``); on several, ``root`` splits
+    it along a space-filling curve and each rank builds its part (``_distributed_mesh``).
+    Points in no cell (which dolfinx leaves out) go through ``dolfinx.mesh.create_mesh``.
+    """
+    x, c, domain, all_used = _checked_arrays(comm, points, cells, root)
+    if all_used and comm.size == 1:
         return _serial_mesh(comm, x, c, domain)
-    # several ranks, or points in no cell (which dolfinx leaves out of the mesh)
+    if all_used:
+        payload = _partition(x, c, comm.size) if comm.rank == root else None
+        return _distributed_mesh(comm, payload, domain, root)[0]
     return dolfinx.mesh.create_mesh(comm, c, domain, x)
 
 
@@ -276,23 +385,38 @@ def create_mesh_with_facet_tags(
     root: int = 0,
 ) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:
     """``create_mesh`` plus facet tags given on rank ``root`` as vertex pairs (indices into
-    ``points``) and their values; dolfinx sends each tag to the rank owning its facet."""
+    ``points``) and their values. On several ranks each part carries the tags of its cells'
+    edges (triangles; otherwise dolfinx sends each tag to the rank owning its facet)."""
     import dolfinx.graph
     import dolfinx.io
 
-    msh = create_mesh(comm, points, cells, root=root)
-    tdim = msh.topology.dim
+    x, c, domain, all_used = _checked_arrays(comm, points, cells, root)
     if comm.rank == root:
         ent = np.ascontiguousarray(edges, dtype=np.int64)
         val = np.ascontiguousarray(values, dtype=np.int32)
     else:
-        ent = np.empty((0, tdim), dtype=np.int64)
+        ent = np.empty((0, c.shape[1] - 1), dtype=np.int64)
         val = np.empty(0, dtype=np.int32)
+    if all_used and comm.size > 1 and c.shape[1] == 3:
+        # each rank gets the tagged edges of its own cells with its part: no search
+        payload = None
+        if comm.rank == root:
+            payload = _partition(x, c, comm.size, ent)
+            for d in payload:
+                d["edge_values"] = val[d["edge_rows"]]
+        msh, d = _distributed_mesh(comm, payload, domain, root)
+        msh.topology.create_connectivity(1, 2)
+        return msh, _facet_tags_local(msh, d["edges"], d["edge_values"])
+    if all_used and comm.size == 1:
+        msh = _serial_mesh(comm, x, c, domain)
+    else:
+        msh = dolfinx.mesh.create_mesh(comm, c, domain, x)
+    tdim = msh.topology.dim
     msh.topology.create_connectivity(tdim - 1, tdim)
     if comm.size == 1:  # input point i is node rank[i]: nothing to send
         rank = np.empty(msh.geometry.x.shape[0], dtype=np.int64)
         rank[msh.geometry.input_global_indices] = np.arange(len(rank))
-        return msh, _facet_tags_serial(msh, rank[ent], val)
+        return msh, _facet_tags_local(msh, rank[ent], val)
     local_ent, local_val = dolfinx.io.distribute_entity_data(msh, tdim - 1, ent, val)
     tags = dolfinx.mesh.meshtags_from_entities(
         msh, tdim - 1, dolfinx.graph.adjacencylist(local_ent), local_val.astype(np.int32)
@@ -300,10 +424,11 @@ def create_mesh_with_facet_tags(
     return msh, tags
 
 
-def _facet_tags_serial(
+def _facet_tags_local(
     msh: dolfinx.mesh.Mesh, nodes: np.ndarray, values: np.ndarray
 ) -> dolfinx.mesh.MeshTags:
-    """Facet tags of a one-rank P1 mesh from facets given by their geometry nodes: each
+    """Facet tags of a P1 mesh (this rank's part) from facets given by their local geometry
+    nodes: each
     facet is found by its sorted vertex tuple among all facets (one sort; 15 ms at 2e5
     cells against 90 ms for ``meshtags_from_entities``). Raises if a facet is not one of
     the mesh's."""

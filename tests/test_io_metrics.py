@@ -159,7 +159,7 @@ def test_serial_facet_tags_equal_dolfinx_meshtags_from_entities():
     import dolfinx.graph
     from scipy.spatial import Delaunay
 
-    from pfemdem_fenicsx.mesh import _facet_tags_serial, create_mesh
+    from pfemdem_fenicsx.mesh import _facet_tags_local, create_mesh
 
     rng = np.random.default_rng(3)
     pts = rng.random((400, 2))
@@ -176,10 +176,68 @@ def test_serial_facet_tags_equal_dolfinx_meshtags_from_entities():
     theirs = dolfinx.mesh.meshtags_from_entities(
         msh, 1, dolfinx.graph.adjacencylist(node[e].astype(np.int32)), vals
     )
-    ours = _facet_tags_serial(msh, node[e], vals)
+    ours = _facet_tags_local(msh, node[e], vals)
     assert len(ours.indices) == msh.topology.index_map(1).size_local
     assert np.array_equal(ours.indices, theirs.indices)
     assert np.array_equal(ours.values, theirs.values)
     far = np.array([[e[0, 0], e[0, 0]]])  # a degenerate pair is no facet
     with pytest.raises(ValueError, match="not a facet"):
-        _facet_tags_serial(msh, node[far], vals[:1])
+        _facet_tags_local(msh, node[far], vals[:1])
+
+
+@pytest.mark.mpi
+def test_distributed_mesh_is_the_input_mesh_on_every_rank():
+    """On several ranks ``mesh.create_mesh_with_facet_tags`` splits the mesh itself: every
+    input point is a node owned by exactly one rank (x = points[input_global_indices], ghosts
+    included), every input cell is on exactly one rank with its vertices, the area, a P1
+    integral and the exterior boundary are dolfinx's own create_mesh's, and every tagged
+    edge is found once with its value, on the rank of its cell."""
+    import basix.ufl
+    import ufl
+
+    from pfemdem_fenicsx import alpha_shape
+    from pfemdem_fenicsx.mesh import create_mesh_with_facet_tags
+
+    comm = MPI.COMM_WORLD
+    rng = np.random.default_rng(5)
+    x = rng.random((3000, 2))
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(x))
+    edges, _ = alpha_shape.boundary_edges(cells)
+    vals = rng.integers(1, 4, len(edges)).astype(np.int32)
+    root = comm.rank == 0
+    msh, tags = create_mesh_with_facet_tags(
+        comm, x if root else None, cells if root else None, edges if root else None,
+        vals if root else None,
+    )  # fmt: skip
+    inp = msh.geometry.input_global_indices
+    assert np.array_equal(msh.geometry.x[:, :2], x[inp])
+    n_owned = msh.topology.index_map(0).size_local
+    owned = np.concatenate(comm.allgather(inp[:n_owned]))
+    assert np.array_equal(np.sort(owned), np.arange(len(x)))
+    local = msh.geometry.dofmaps[0]
+    orig = msh.topology.original_cell_index
+    assert np.array_equal(np.sort(inp[local], axis=1), np.sort(cells[orig], axis=1))
+    assert np.array_equal(np.sort(np.concatenate(comm.allgather(orig))), np.arange(len(cells)))
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", "triangle", 1, shape=(2,)))
+    ref = dolfinx.mesh.create_mesh(comm, cells if root else np.empty((0, 3), np.int64), domain,
+                                   x if root else np.empty((0, 2)))  # fmt: skip
+    for m in (msh, ref):
+        m.topology.create_connectivity(1, 2)
+    f = [(1 + ufl.SpatialCoordinate(m)[0] ** 2) * ufl.dx(domain=m) for m in (msh, ref)]
+    val = [comm.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(g))) for g in f]
+    assert val[0] == pytest.approx(val[1], rel=1e-13)
+    ext = [comm.allreduce(len(dolfinx.mesh.exterior_facet_indices(m.topology))) for m in (msh, ref)]
+    assert ext[0] == ext[1] == len(edges)
+    # every tag once, with its value: the tagged facets' vertex pairs are the input edges
+    msh.topology.create_connectivity(1, 0)
+    f2v = msh.topology.connectivity(1, 0)
+    c2v = msh.topology.connectivity(2, 0).array
+    node_of_vertex = np.empty(len(inp), dtype=np.int64)
+    node_of_vertex[c2v] = local.ravel()
+    got = [
+        (tuple(sorted(inp[node_of_vertex[f2v.links(k)]])), v)
+        for k, v in zip(tags.indices, tags.values)
+    ]
+    got = sorted(g for part in comm.allgather(got) for g in part)
+    want = sorted((tuple(sorted(e)), int(v)) for e, v in zip(edges.tolist(), vals))
+    assert got == want
