@@ -72,34 +72,45 @@ def _partition(
     x: np.ndarray, c: np.ndarray, size: int, edges: np.ndarray | None = None
 ) -> list[dict]:
     """Rank ``root``'s half of ``_distributed_mesh``: split the cells (x, c) into ``size``
-    parts of equal count along a Morton curve of their centroids, give each vertex to the
-    lowest part that uses it, number the vertices part by part, and pack for each part its
+    parts of equal count along a Morton curve (by each cell's first vertex on it), give each
+    vertex to the lowest part that uses it, number the vertices part by part, and pack for
+    each part its
     cells in local numbering (owned vertices first, then ghosts), the ghosts' global numbers
     and owners, coordinates and input indices of its vertices, its cells' input indices and
     the ``edges`` (vertex pairs, input indices; boundary edges of the mesh) that lie in its
     cells, in local numbering, with their positions in ``edges``."""
     nv, nc, k = len(x), len(c), c.shape[1]
+    vorder = spatial_order(x)
+    morton = np.empty(nv, dtype=np.int64)
+    morton[vorder] = np.arange(nv)
+    # cells in the Morton order of their first vertex along the curve, cut into equal counts
     part = np.empty(nc, dtype=np.int32)
-    part[spatial_order(x[c].mean(axis=1))] = (np.arange(nc, dtype=np.int64) * size) // nc
+    part[np.argsort(morton[c].min(axis=1), kind="stable")] = (
+        np.arange(nc, dtype=np.int64) * size
+    ) // nc
     owner = np.full(nv, size, dtype=np.int32)
     np.minimum.at(owner, c.ravel(), np.repeat(part, k))
-    vorder = spatial_order(x)
     perm = vorder[np.argsort(owner[vorder], kind="stable")]  # global number -> input index
     vnum = np.empty(nv, dtype=np.int64)
     vnum[perm] = np.arange(nv)
     offsets = np.concatenate([[0], np.cumsum(np.bincount(owner, minlength=size))])
     if edges is not None and len(edges):
-        # each boundary edge lies in one cell: find it by the edge's sorted vertex pair
-        ce = np.sort(np.stack([c, np.roll(c, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
-        ckey = ce[:, 0] * nv + ce[:, 1]
+        # each boundary edge lies in one cell: find it by the edge's sorted vertex pair among
+        # the edges of the cells with two or more vertices on tagged edges
         e = np.sort(np.asarray(edges, dtype=np.int64), axis=1)
+        tagged = np.zeros(nv, dtype=bool)
+        tagged[e.ravel()] = True
+        cand = np.flatnonzero(tagged[c].sum(axis=1) >= 2)
+        cc = c[cand]
+        ce = np.sort(np.stack([cc, np.roll(cc, -1, axis=1)], axis=2).reshape(-1, 2), axis=1)
+        ckey = ce[:, 0] * nv + ce[:, 1]
         ekey = e[:, 0] * nv + e[:, 1]
         order = np.argsort(ckey)
         pos = np.minimum(np.searchsorted(ckey, ekey, sorter=order), len(ckey) - 1)
         hit = order[pos]
         if not np.array_equal(ckey[hit], ekey):
             raise ValueError("a tagged edge is not an edge of the mesh")
-        edge_part = part[hit // k]
+        edge_part = part[cand[hit // k]]
     else:
         e = np.empty((0, 2), dtype=np.int64)
         edge_part = np.empty(0, dtype=np.int32)
