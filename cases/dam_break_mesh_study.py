@@ -51,15 +51,39 @@ def front_on_reference_times(run: Path) -> tuple[np.ndarray, np.ndarray]:
     return ref[sel, 0], np.interp(ref[sel, 0], np.asarray(m["T"]), np.asarray(m["Z"]))
 
 
+def timed_run(case, run: Path, comm: MPI.Comm) -> None:
+    """Run the case into ``run`` and keep its wall time in ``run/wall_time.txt``."""
+    t0 = time.perf_counter()
+    run_case(case, run, comm)
+    if comm.rank == 0:
+        (run / "wall_time.txt").write_text(f"{time.perf_counter() - t0}\n")
+
+
+def front_axes(ax, runs: list[tuple[Path, str]], band: bool = False) -> None:
+    """The data and the runs' fronts Z(T) (``runs``: directory, label) on ``ax``; with
+    ``band`` the data's +-5% too."""
+    ref = reference()
+    ax.plot(ref[:, 0], ref[:, 1], "ko", label="Martin & Moyce (1952)")
+    if band:
+        ax.fill_between(ref[:, 0], 0.95 * ref[:, 1], 1.05 * ref[:, 1], color="0.85",
+                        label="data ±5%")  # fmt: skip
+    for run, label in runs:
+        m = read_csv(run / "metrics.csv")
+        ax.plot(m["T"], m["Z"], label=label)
+    ax.axvspan(*T_RANGE, color="0.93", zorder=0)
+    ax.set_xlabel("T = t sqrt(2g/a)")
+    ax.set_ylabel("Z = x / a")
+    ax.set_xlim(0, 3.6)
+    ax.set_ylim(1, 4.2)
+    ax.legend(fontsize=8)
+    ax.set_title("surge front")
+
+
 def run_all(sizes: list[float], out: Path, comm: MPI.Comm) -> None:
     for h in sizes:
         over = [f"pfem.h_min={h}", f"pfem.h_max={h * 8 / 3}", "output.vtk=false",
                 "output.png=false", "output.every=5", "output.progress_every=0"]  # fmt: skip
-        case = load_case(HERE / "dam_break_water.toml", over)
-        t0 = time.perf_counter()
-        run_case(case, out / run_name(h), comm)
-        if comm.rank == 0:
-            (out / run_name(h) / "wall_time.txt").write_text(f"{time.perf_counter() - t0}\n")
+        timed_run(load_case(HERE / "dam_break_water.toml", over), out / run_name(h), comm)
 
 
 def report(sizes: list[float], out: Path) -> list[dict]:
@@ -109,19 +133,10 @@ def plot(rows: list[dict], out: Path) -> None:
     mpl.use("Agg")
     import matplotlib.pyplot as plt
 
-    ref = reference()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    a1.plot(ref[:, 0], ref[:, 1], "ko", label="Martin & Moyce (1952)")
-    for r in rows:
-        m = read_csv(out / run_name(r["h_min"]) / "metrics.csv")
-        a1.plot(m["T"], m["Z"], label=f"h_min = {1e3 * r['h_min']:.2f} mm ({r['nodes']} nodes)")
-    a1.axvspan(*T_RANGE, color="0.92", zorder=0)
-    a1.set_xlabel("T = t sqrt(2g/a)")
-    a1.set_ylabel("Z = x / a")
-    a1.set_xlim(0, 3.6)
-    a1.set_ylim(1, 4.2)
-    a1.legend(fontsize=8)
-    a1.set_title("surge front")
+    runs = [(out / run_name(r["h_min"]), f"h_min = {1e3 * r['h_min']:.2f} mm ({r['nodes']} nodes)")
+            for r in rows]  # fmt: skip
+    front_axes(a1, runs)
     cost = [r["wall_s"] for r in rows]
     a2.plot(cost, [100 * r["front_dev_max"] for r in rows], "o-", label="front lead, max (%)")
     a2.plot(cost, [100 * r["area_change_max"] for r in rows], "s-", label="|area change|, max (%)")

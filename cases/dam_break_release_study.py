@@ -23,18 +23,16 @@ from __future__ import annotations
 
 import argparse
 import csv
-import time
 import tomllib
 from pathlib import Path
 
 from mpi4py import MPI
 
 import numpy as np
-from dam_break_mesh_study import T_RANGE, reference
+from dam_break_mesh_study import T_RANGE, front_axes, reference, timed_run
 
 from pfemdem_fenicsx.case import apply_overrides, case_from_dict
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
 
 HERE = Path(__file__).parent
 CASE = HERE / "dam_break_water.toml"
@@ -80,10 +78,7 @@ def best_shift(T: np.ndarray, Z: np.ndarray, ref: np.ndarray) -> tuple[float, fl
 def run_all(speeds: list[float], out: Path, comm: MPI.Comm) -> None:
     over = ["output.vtk=false", "output.png=false", "output.every=5", "output.progress_every=0"]
     for v in speeds:
-        t0 = time.perf_counter()
-        run_case(gated_case(v, over), out / run_name(v), comm)
-        if comm.rank == 0:
-            (out / run_name(v) / "wall_time.txt").write_text(f"{time.perf_counter() - t0}\n")
+        timed_run(gated_case(v, over), out / run_name(v), comm)
 
 
 def report(speeds: list[float], out: Path) -> list[dict]:
@@ -131,21 +126,11 @@ def plot(rows: list[dict], out: Path) -> None:
     mpl.use("Agg")
     import matplotlib.pyplot as plt
 
-    ref = reference()
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
-    a1.plot(ref[:, 0], ref[:, 1], "ko", label="Martin & Moyce (1952)")
-    a1.fill_between(ref[:, 0], 0.95 * ref[:, 1], 1.05 * ref[:, 1], color="0.85", label="data ±5%")
-    for r in rows:
-        m = read_csv(out / run_name(r["v_gate"]) / "metrics.csv")
-        name = "instant release" if r["v_gate"] == 0 else f"gate lifted at {r['v_gate']:g} m/s"
-        a1.plot(m["T"], m["Z"], label=name)
-    a1.axvspan(*T_RANGE, color="0.95", zorder=0)
-    a1.set_xlabel("T = t sqrt(2g/a)")
-    a1.set_ylabel("Z = x / a")
-    a1.set_xlim(0, 3.6)
-    a1.set_ylim(1, 4.2)
-    a1.legend(fontsize=8)
-    a1.set_title("surge front")
+    runs = [(out / run_name(r["v_gate"]),
+             "instant release" if r["v_gate"] == 0 else f"gate lifted at {r['v_gate']:g} m/s")
+            for r in rows]  # fmt: skip
+    front_axes(a1, runs, band=True)
     gated = [r for r in rows if r["v_gate"] > 0]
     v = [r["v_gate"] for r in gated]
     a2.plot(v, [100 * r["front_dev_max"] for r in gated], "o-", label="largest deviation")
