@@ -81,6 +81,25 @@ def test_disc_on_a_moving_belt_is_carried_by_friction():
     assert g.w[0] * R == pytest.approx(2 * U / 3, rel=1e-2)
 
 
+def test_disc_on_a_turning_plate_is_carried_by_its_surface_speed():
+    """The belt again, made by rotation: a plate turning at omega about a pivot Rp below it
+    moves at omega Rp under the disc (the wall velocity at the contact point, omega z x r,
+    not the wall's translation, which is zero). Over the run the plate tilts by 1e-4 rad,
+    so the disc ends as on the belt: v = U / 3, omega r = 2 U / 3."""
+    U, mu, dt, Rp = 0.3, 0.4, 1e-4, 100.0
+    plate = Wall("plate", [[-10.0, 0.0], [10.0, 0.0]], angular_velocity=-U / Rp,
+                 centre=[0.0, -Rp])  # fmt: skip
+    walls = WallSet([plate])
+    g = Grains.discs([[0.0, R]], R, 2500.0)
+    t_star = U / (3 * mu * G)
+    n = round(2 * t_star / dt)
+    for k in range(n):
+        walls.move_to(k * dt)
+        step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-12 * dt))
+    assert g.v[0, 0] == pytest.approx(U / 3, rel=1e-2)
+    assert g.w[0] * R == pytest.approx(2 * U / 3, rel=1e-2)
+
+
 def test_column_at_rest_carries_its_weight():
     """Five discs stacked on the floor for 1 s: overlaps below 1e-3 r, no drift above 1e-4 r,
     and the floor's normal impulse per step equals the column's weight times dt."""
