@@ -258,9 +258,11 @@ def plot_state(
     g: Mapping[str, Any],
     title: str = "",
     discs: tuple[np.ndarray, np.ndarray] | None = None,
+    segments: np.ndarray | None = None,
 ) -> None:
     """PNG of pressure (colour) and velocity (arrows) from ``gather_p1`` output on rank 0,
-    with ``discs`` (centres, radii) drawn to scale over it."""
+    with ``discs`` (centres, radii) drawn to scale over it and the walls' ``segments``
+    (K, 2, 2) as dark lines (they do not widen the view: walls may reach far above)."""
     import matplotlib as mpl
 
     mpl.use("Agg")
@@ -297,6 +299,14 @@ def plot_state(
         hi = np.maximum(pts.max(axis=0), (y + r[:, None]).max(axis=0))
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
+    if segments is not None and len(segments):
+        from matplotlib.collections import LineCollection
+
+        xl, yl = ax.get_xlim(), ax.get_ylim()
+        pad = 0.03 * max(xl[1] - xl[0], yl[1] - yl[0])
+        ax.add_collection(LineCollection(segments, colors="0.25", linewidths=1.5), autolim=False)
+        ax.set_xlim(xl[0] - pad, xl[1] + pad)
+        ax.set_ylim(yl[0] - pad, yl[1] + pad)
     _save_xy_plot(fig, ax, path, title)
 
 

@@ -479,7 +479,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                         row.update(grains.metrics(t, parts, tri if root else None, area, walls))
                         discs = grains.write(t) if root else None
                     metrics_csv.write(row)
-                    write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs)
+                    write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs, walls)
             if done:
                 break
             # time step from the velocities at the start of the step (section 4.7)
@@ -667,9 +667,10 @@ def n_regions(cells: np.ndarray, n: int) -> int:
     return len(np.unique(labels[np.unique(cells)]))
 
 
-def write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs=None) -> None:
+def write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs=None, walls=None) -> None:
     """VTU (velocity at the start of the step, pressure) and PNG of the current mesh, with
-    ``discs`` (centres, radii) drawn over it."""
+    ``discs`` (centres, radii) and the ``walls`` (a WallSet, where they are now) drawn over
+    it."""
     if pvd is None and not case.output.png:
         return
     u = solver.fields["u_n"]
@@ -681,8 +682,13 @@ def write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs=None) -> N
     finally:
         u.name = name
     if case.output.png and comm.rank == 0:
+        segments = np.stack([walls.a, walls.b], axis=1) if walls is not None else None
         plot_state(
-            out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s", discs=discs
+            out / f"snapshot_{step:06d}.png",
+            g,
+            f"{case.case.name}, t = {t:.4g} s",
+            discs=discs,
+            segments=segments,
         )
 
 
