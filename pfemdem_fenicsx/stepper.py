@@ -482,8 +482,9 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                     write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs, walls)
             if done:
                 break
-            # time step from the velocities at the start of the step (section 4.7)
-            umax = metrics.max_abs(solver.fields["u_n"])
+            # time step from the velocities at the start of the step (section 4.7), the
+            # walls' among them: a wall must not pass more than C h_min in a step either
+            umax = max(metrics.max_abs(solver.fields["u_n"]), walls.max_speed())
             dt = float(np.clip(pf.cfl * pf.h_min / max(umax, 1e-300), pf.dt_min, pf.dt_max))
             dt = min(dt, t_end - t)
             if grains is not None:

@@ -180,10 +180,12 @@ def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
     """The first step of a column behind a gate lifted at 8 m/s is the step behind the same
     gate at rest, which holds the column (free slip: a wall's tangential motion does
     nothing). With the whole wall velocity at the nodes, the gate's foot threw the water
-    next to it up at several m/s."""
+    next to it up at several m/s. The step is C h_min / 8 m/s: the walls' speed counts in
+    the time step as the fluid's does."""
     with open(ROOT / "cases" / "gate_release.toml", "rb") as fh:
         base = tomllib.load(fh)
-    over = ["time.end=0.001", "pfem.dt_max=0.001", "output.every=1", "output.vtk=false",
+    dt = 0.5 * 0.002 / 8.0  # C h_min / the gate's speed: the time step counts the walls
+    over = [f"time.end={dt}", "pfem.dt_max=0.001", "output.every=1", "output.vtk=false",
             "output.png=false", "solver.rtol=1e-10"]  # fmt: skip
     energy = {}
     for v in (0.0, 8.0):
@@ -193,12 +195,12 @@ def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
         run_case(case_from_dict(data), out, MPI.COMM_WORLD)
         MPI.COMM_WORLD.barrier()
         m = read_csv(out / "metrics.csv")
-        assert m["step"][-1] == 1
+        assert m["step"][-1] == 1 and m["dt"][-1] == pytest.approx(dt, rel=1e-12)
         energy[v] = (m["kinetic_energy"][-1], m["max_speed"][-1])
     # behind the closed gate the column is at rest: both runs leave it so to round-off,
-    # 1e-4 of the g dt = 1 cm/s that one step of gravity would give a free fluid
-    # (before the fix the 8 m/s gate gave 0.57 J/m of kinetic energy after this step)
-    scale = 1e-4 * G * 1e-3
+    # 1e-4 of the g dt that one step of gravity would give a free fluid (before the fix
+    # the 8 m/s gate gave 0.57 J/m of kinetic energy after a step of 1 ms)
+    scale = 1e-4 * G * dt
     for v in (0.0, 8.0):
         assert energy[v][1] < scale
         assert energy[v][0] < 1e3 * 0.0065 * scale**2  # rho * column area * speed^2
