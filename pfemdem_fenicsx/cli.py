@@ -17,6 +17,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="pfemdem", description="PFEM-DEM fluid-granular flows.")
     p.add_argument("--version", action="version", version=f"pfemdem-fenicsx {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
+    sub.add_parser("keys", help="print every case-file key (Markdown)")
     for name, help_ in (("validate", "check a case file"), ("run", "run a case")):
         sp = sub.add_parser(name, help=help_)
         sp.add_argument("case", help="case file (TOML)")
@@ -35,6 +36,11 @@ def _parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
+    if args.command == "keys":
+        from .case import reference
+
+        print(reference(), end="")
+        return 0
     try:
         case = load_case(args.case, args.overrides)
     except CaseError as e:

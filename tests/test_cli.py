@@ -91,3 +91,22 @@ def test_gmres_failure_falls_back_to_mumps(tmp_path):
     assert r.returncode == 0, r.stderr
     m = read_csv(out / "metrics.csv")
     assert (m["kinetic_energy"] < 1e-12).all()  # the direct solves are right
+
+
+def test_keys_lists_every_case_key_and_the_docs_hold_the_same(capsys):
+    """``pfemdem keys`` prints one table row per field of every case section, with its unit
+    and meaning, and docs/case_keys.md is that text (regenerate it with
+    ``pfemdem keys > docs/case_keys.md`` after adding a key)."""
+    from dataclasses import fields
+
+    from pfemdem_fenicsx.case import SECTIONS, reference
+    from pfemdem_fenicsx.cli import main
+
+    assert main(["keys"]) == 0
+    text = capsys.readouterr().out
+    assert text == reference()
+    rows = [ln for ln in text.splitlines() if ln.startswith("| `")]
+    assert len(rows) == sum(len(fields(cls)) for cls in SECTIONS.values())
+    assert "| `angular_velocity` | float | 0.0 | rad/s |" in text
+    docs = Path(__file__).resolve().parents[1] / "docs" / "case_keys.md"
+    assert docs.read_text() == text
