@@ -75,8 +75,7 @@ class Wall:
         # alignment, which made runs with a turning wall differ from one process to the next
         c, s = math.cos(self.angular_velocity * tau), math.sin(self.angular_velocity * tau)
         r = self.points - self.centre
-        turned = np.column_stack([c * r[:, 0] - s * r[:, 1], s * r[:, 0] + c * r[:, 1]])
-        return self.centre + self.velocity * tau + turned
+        return self.centre + self.velocity * tau + turn(r, c, s)
 
     def present(self, t: float) -> bool:
         return t <= self.remove
@@ -172,7 +171,7 @@ class WallSet:
         # per segment with math (bitwise reproducible, see ``Wall.points_at``), then gathered
         co = np.array([math.cos(o * dt) for o in self.seg_omega])[seg]
         si = np.array([math.sin(o * dt) for o in self.seg_omega])[seg]
-        return c + np.column_stack([co * r[:, 0] - si * r[:, 1], si * r[:, 0] + co * r[:, 1]])
+        return c + turn(r, co, si)
 
     def max_speed(self) -> float:
         """The largest wall speed anywhere (a rigid motion's speed along a segment is
@@ -223,6 +222,12 @@ class WallSet:
         p = pi[first][ok]
         dist[p], idx[p], closest[p] = d[first][ok], si[first][ok], c[first][ok]
         return dist, idx, closest
+
+
+def turn(r: np.ndarray, cos, sin) -> np.ndarray:
+    """Vectors r (K, 2) turned counter-clockwise by the angles whose cosine and sine are given
+    (scalars or (K,) arrays)."""
+    return np.column_stack([cos * r[:, 0] - sin * r[:, 1], sin * r[:, 0] + cos * r[:, 1]])
 
 
 def closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray):
