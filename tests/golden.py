@@ -1,0 +1,97 @@
+"""Golden outputs: three short runs whose metrics.csv is stored under tests/data and must be
+reproduced to 1e-12 (relative to each column's scale), so that any change that moves a
+result shows up (``tests/test_golden.py``).
+
+Regenerate them only for a change that is meant to move results, and say so in the commit:
+
+    .venv/bin/python tests/golden.py                       # serial goldens
+    .venv/bin/mpiexec -n 2 .venv/bin/python tests/golden.py  # the 2-rank goldens
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data"
+QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
+
+#: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3, the
+#: grains dam break to 0.1 s, and a dry collapse (300 grains, settled) for 200 steps.
+RUNS = {
+    "dam_break_water": (
+        "dam_break_water.toml",
+        [f"time.end={3.0 / np.sqrt(2 * 9.81 / 0.05715):.12g}", "output.every=5"],
+    ),
+    "dam_break_grains": ("dam_break_grains.toml", ["time.end=0.1", "output.every=10"]),
+    "collapse_dry": (
+        "granular_collapse_dry.toml",
+        ["grains.count=300", "time.end=0.02", "output.every=10"],
+    ),
+}
+
+#: Columns that measure round-off: compared as "both below the bound", not digit by digit.
+ROUND_OFF = {"third_law_error": 1e-10}
+
+
+def golden_path(name: str, ranks: int) -> Path:
+    return DATA / f"golden_{name}_np{ranks}.csv"
+
+
+def run(name: str, out: Path, comm: MPI.Comm) -> Path:
+    """Run golden ``name`` into ``out``; returns the metrics.csv path."""
+    from pfemdem_fenicsx.case import load_case
+    from pfemdem_fenicsx.stepper import run_case
+
+    case_file, overrides = RUNS[name]
+    case = load_case(ROOT / "cases" / case_file, [*overrides, *QUIET])
+    run_case(case, out, comm)
+    comm.barrier()
+    return out / "metrics.csv"
+
+
+def compare(got: dict, want: dict, rtol: float = 1e-12) -> list[str]:
+    """Differences between two metrics tables beyond rtol times each column's largest value."""
+    problems = []
+    if list(got) != list(want):
+        return [f"columns differ: {sorted(set(got) ^ set(want))}"]
+    for k, w in want.items():
+        g = got[k]
+        if len(g) != len(w):
+            return [f"{len(g)} rows, the golden output has {len(w)}"]
+        if w.dtype.kind not in "fi":
+            if not np.array_equal(g, w):
+                problems.append(f"{k}: differs")
+            continue
+        if k in ROUND_OFF:
+            if np.abs(g).max(initial=0) > ROUND_OFF[k]:
+                problems.append(f"{k}: {np.abs(g).max():.3g} above {ROUND_OFF[k]:g}")
+            continue
+        scale = max(float(np.abs(w).max(initial=0.0)), 1e-300)
+        err = np.abs(g - w) / scale
+        if err.max(initial=0.0) > rtol:
+            i = int(err.argmax())
+            problems.append(f"{k}: row {i} {g[i]!r} against {w[i]!r} ({err[i]:.2g} of its scale)")
+    return problems
+
+
+if __name__ == "__main__":
+    import shutil
+    import tempfile
+
+    import pfemdem_fenicsx  # noqa: F401
+
+    comm = MPI.COMM_WORLD
+    names = sys.argv[1:] or list(RUNS)
+    tmp = Path(comm.bcast(tempfile.mkdtemp() if comm.rank == 0 else None, root=0))
+    for name in names:
+        path = run(name, tmp / name, comm)
+        if comm.rank == 0:
+            DATA.mkdir(exist_ok=True)
+            shutil.copy(path, golden_path(name, comm.size))
+            print(f"wrote {golden_path(name, comm.size)}")

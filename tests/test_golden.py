@@ -1,0 +1,24 @@
+"""Behaviour kept: three short runs reproduce their stored metrics.csv (tests/golden.py) to
+1e-12 of each column's scale, on one rank and on two (each against its own golden file: the
+two-rank runs differ from the serial ones at round-off, which the remeshing amplifies)."""
+
+from mpi4py import MPI
+
+import pytest
+from golden import RUNS, compare, golden_path, run
+
+from pfemdem_fenicsx.io import read_csv
+
+
+@pytest.mark.mpi
+@pytest.mark.parametrize("name", list(RUNS))
+def test_golden_output_is_reproduced(tmp_path, name):
+    comm = MPI.COMM_WORLD
+    want = golden_path(name, comm.size)
+    if not want.exists():
+        pytest.skip(f"no golden output for {comm.size} ranks")
+    out = comm.bcast(tmp_path / name, root=0)
+    got = run(name, out, comm)
+    problems = compare(read_csv(got), read_csv(want)) if comm.rank == 0 else None
+    problems = comm.bcast(problems, root=0)
+    assert not problems, "\n".join(problems)
