@@ -1,7 +1,7 @@
 """Largest stable time step of the semi-implicit and the explicit drag (issue 5, item 6).
 
 Five glass grains (d = 2.7 mm, 2500 kg/m3) settling in water on fixed structured meshes of
-h = d/4, d and 4d (``stepper.march_fixed_mesh``). A time step is stable if 30 steps run with
+h = d/4, d and 4d (``verification.march_fixed_mesh``). A time step is stable if 30 steps run with
 every speed below 10 m/s; the largest stable step is bisected on a log scale between 1e-9 s
 and --dt-max (default 5 ms, five times the dam break's largest step). Prints a table and
 writes benchmarks/results/drag_stability.csv.
@@ -23,8 +23,8 @@ from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
 from pfemdem_fenicsx.grains import Grains
 from pfemdem_fenicsx.io import write_table
 from pfemdem_fenicsx.mesh import rectangle_mesh
-from pfemdem_fenicsx.stepper import march_fixed_mesh
 from pfemdem_fenicsx.tags import Boundary as B
+from pfemdem_fenicsx.verification import march_fixed_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 D = 2.7e-3

@@ -3,7 +3,7 @@
 By default a disc (d = 2 mm, 1200 kg/m3) in a viscous liquid (1000 kg/m3, 0.05 Pa s: Re ~
 0.2); ``--water`` takes the paper's regime instead, a 2.7 mm grain of 2500 kg/m3 in water
 (Re ~ 500) in a taller tank for longer. Meshes h = 4d, d and d/4, stepped by
-``stepper.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) and the drag of
+``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) and the drag of
 eq (15) at the grain-scale void fraction of ``coupling.grain_void_fraction`` (1 - 1/16 for a
 lone grain). Prints the grain's velocity at the end against the terminal velocity of the
 drag law (buoyant weight = beta v_t) and the fluid velocity at the grain, and writes
@@ -30,8 +30,8 @@ from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
 from pfemdem_fenicsx.grains import Grains
 from pfemdem_fenicsx.io import write_table
 from pfemdem_fenicsx.mesh import rectangle_mesh
-from pfemdem_fenicsx.stepper import march_fixed_mesh
 from pfemdem_fenicsx.tags import Boundary as B
+from pfemdem_fenicsx.verification import march_fixed_mesh
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--water", action="store_true", help="2.7 mm, 2500 kg/m3 grain in water")

@@ -182,3 +182,17 @@ def boundary_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     single[:-1] &= ~same
     idx = np.sort(order[single])  # in the order of e, as before
     return e[idx], idx % len(cells)
+
+
+def n_regions(cells: np.ndarray, n: int) -> int:
+    """Number of connected pieces of fluid (elements sharing a node are connected)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if len(cells) == 0:
+        return 0
+    i = np.repeat(cells[:, 0], 2)
+    j = cells[:, 1:].ravel()
+    graph = coo_matrix((np.ones(len(i)), (i, j)), shape=(n, n))
+    _, labels = connected_components(graph, directed=False)
+    return len(np.unique(labels[np.unique(cells)]))

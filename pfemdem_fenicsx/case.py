@@ -184,7 +184,13 @@ class PFEMSection:
     volume_correction: bool = spec(
         False,
         doc="give back the area the remeshing lost (fluid volume with grains) by moving the "
-        "free surface along its normal, at most 0.05 h_min per step",
+        "free surface along its normal, at most volume_correction_cap h_min per step",
+    )
+    volume_correction_cap: float = spec(
+        0.05,
+        in_range(0.0, 1.0),
+        "largest offset of the free surface per step of the volume correction, in h_min "
+        "(a small fraction: the surface is moved, not re-shaped)",
     )
     triangulator: str = spec(
         "auto",
@@ -258,6 +264,16 @@ class GrainsSection:
         "fluid-grain force: eqs (20)-(21), or lagged (explicit; unstable once h < d)",
     )
     eps_min: float = spec(1e-8, in_range(1e-300, 0.5), "lower bound of the void fraction (eq 16)")
+    drag_eps_scale: float = spec(
+        4.0,
+        in_range(1.0, 100.0),
+        "the drag law's void fraction is measured on the grains in a disc of this many radii "
+        "around each (docs/coupling.md); a lone grain sees 1 - 1/scale^2",
+    )
+    rest_check_every: int = spec(50, positive, "steps between checks of rest_speed")
+    rest_hold: float = spec(
+        0.05, positive, "the pile is at rest once below rest_speed this long", "s"
+    )
 
     def problems(self) -> list[str]:
         out = _polygon_problems("grains.region", self.region)
@@ -287,6 +303,18 @@ class MetricsSection:
     front_reference: str = spec("", doc="CSV of measured (T, Z), relative to the case file")
     column_width: float = spec(
         0.0, nonnegative, "L0: adds runout = (x_front - origin - L0) / L0, height = H / L0", "m"
+    )
+    grain_front_layer: float = spec(
+        2.0,
+        positive,
+        "grain front (coupled runs): the furthest grain whose bottom lies within this many mean "
+        "radii of the lowest grain's (the layer along the floor)",
+    )
+    main_body_gap: float = spec(
+        0.05,
+        positive,
+        "grains closer than this many mean radii belong to one contact network; the dry "
+        "runout, height and rest are measured on the largest",
     )
 
 

@@ -1,38 +1,28 @@
 """Rigid discs with non-smooth contact dynamics (Moreau-Jean), vectorised with numpy.
 
 Leysens et al. (2025), section 3.2 (eqs 10-13) and eq (23): implicit Euler on the velocities,
-contact impulses found so that at the end of the step no contact overlaps (Signorini, no
-bounce) and every tangential impulse lies in the Coulomb cone |p_t| <= mu p_n. The contact
-problem is solved by projected Gauss-Seidel over colour groups of contacts that share no body
-(each group updated with whole-array operations, no Python loop over contacts), or by a
-relaxed projected Jacobi over all contacts at once, both warm-started from the impulses the
-same pairs had at the previous step.
+contact impulses found so that at the end of the step no contact overlaps and every
+tangential impulse lies in the Coulomb cone (``contacts``), then the positions. This module
+holds the grains' state, how they are made and packed, the step and its sub-steps, and
+diagnostics of a pile.
 
-Contact frame of a contact between body i and body j (j = -1 for a wall): n is the unit
-normal from i to j, t = (-n_y, n_x). The relative velocity at the contact point is
-u = v_j - v_i - (omega_i r_i + omega_j r_j) t, the impulse p = p_n n + p_t t acts on j (and -p
-on i), and the torques are -r p_t on both bodies. A wall contact's second body is a body of
-infinite mass that moves with the wall.
-
-Bodies are stored as generalised velocities V = (v_x, v_y, omega) so that the solver's kernels
-are written once over the rows of V; a 3D version would have six columns and spheres.
+Walls are positioned by the caller's clock: ``step`` uses them where they are, and
+``advance`` puts them at the time of each of its sub-steps.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from .contacts import METHODS, Contacts, SolveInfo, detect, solve_contacts, warm_start
 from .walls import Wall, WallSet, closest_on_segments
-
-METHODS = ("gauss-seidel", "jacobi")
 
 
 @dataclass
@@ -196,290 +186,6 @@ def deposit(p: np.ndarray, r: np.ndarray, rmax: float) -> np.ndarray:
     return p
 
 
-# -- contacts ----------------------------------------------------------------------------------
-@dataclass
-class Contacts:
-    """Candidate contacts of one step: bodies (j = -1 for a wall), normal, gap, and for wall
-    contacts the wall velocity."""
-
-    i: np.ndarray
-    j: np.ndarray
-    n: np.ndarray
-    gap: np.ndarray
-    wall_velocity: np.ndarray
-    mu: np.ndarray
-    key: np.ndarray  # identifies the pair across steps: i, and j or the wall segment
-    wall_segment: np.ndarray  # segment index for wall contacts, -1 otherwise
-    p_n: np.ndarray = field(default=None)
-    p_t: np.ndarray = field(default=None)
-    colour: np.ndarray = field(default=None)  # Gauss-Seidel colour (-1: not coloured yet)
-    dt: float = 0.0  # the step the impulses belong to
-
-    def __post_init__(self):
-        if self.p_n is None:
-            self.p_n = np.zeros(len(self.i))
-            self.p_t = np.zeros(len(self.i))
-        if self.colour is None:
-            self.colour = np.full(len(self.i), -1, dtype=np.int64)
-
-    @property
-    def count(self) -> int:
-        return len(self.i)
-
-    @property
-    def active(self) -> int:
-        """Contacts that carry an impulse."""
-        return int(np.count_nonzero(self.p_n > 0))
-
-
-def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: float) -> Contacts:
-    """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
-    step's motion), with their normals and gaps."""
-    nb = g.count
-    rmax = float(g.r.max()) if nb else 0.0
-    if nb > 1:
-        pairs = cKDTree(g.y).query_pairs(2 * rmax + margin, output_type="ndarray")
-    else:
-        pairs = np.empty((0, 2), dtype=np.int64)
-    i, j = pairs[:, 0], pairs[:, 1]
-    d = g.y[j] - g.y[i]
-    dist = np.sqrt(np.einsum("kd,kd->k", d, d))
-    gap = dist - g.r[i] - g.r[j]
-    keep = gap < margin
-    i, j, d, dist, gap = i[keep], j[keep], d[keep], dist[keep], gap[keep]
-    n = d / dist[:, None]
-    wv = np.zeros((len(i), 2))
-    mus = np.full(len(i), mu)
-    key = i * (nb + 1) + j
-    seg = np.full(len(i), -1)
-    if walls is not None and walls.n_segments and nb:
-        pi, si = walls.candidates(g.y, rmax + margin)
-        c, dw = closest_on_segments(g.y[pi], walls.a[si], walls.b[si])
-        gw = dw - g.r[pi]
-        ok = (gw < margin) & (dw > 0)
-        pi, si, c, dw, gw = pi[ok], si[ok], c[ok], dw[ok], gw[ok]
-        nw = (c - g.y[pi]) / dw[:, None]
-        i = np.concatenate([i, pi])
-        j = np.concatenate([j, np.full(len(pi), -1)])
-        n = np.concatenate([n, nw])
-        gap = np.concatenate([gap, gw])
-        wv = np.concatenate([wv, walls.velocity(si, c)])
-        mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
-        sid = walls.segment_id[si]  # stable across steps, even when a wall is removed
-        key = np.concatenate([key, -(pi * (walls.n_all_segments + 1) + sid + 1)])
-        seg = np.concatenate([seg, si])
-    return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg)
-
-
-def warm_start(c: Contacts, previous: Contacts | None) -> None:
-    """Start from the impulses the same pairs had at the previous step (zero for new ones)."""
-    if previous is None or previous.count == 0 or c.count == 0:
-        return
-    order = np.argsort(previous.key)
-    keys = previous.key[order]
-    pos = np.clip(np.searchsorted(keys, c.key), 0, len(keys) - 1)
-    same = keys[pos] == c.key
-    # impulses are forces times the step: scale them if the step changed (settling to run)
-    scale = c.dt / previous.dt if c.dt and previous.dt else 1.0
-    c.p_n[same] = scale * previous.p_n[order][pos[same]]
-    c.p_t[same] = scale * previous.p_t[order][pos[same]]
-    c.colour[same] = previous.colour[order][pos[same]]
-
-
-def colour_contacts(
-    i: np.ndarray, j: np.ndarray, seed: int = 0, keep: np.ndarray | None = None
-) -> list[np.ndarray]:
-    """Split contacts into colours in which no two share a body (j < 0, a wall, is shared by
-    none), vectorised greedy colouring of Jones-Plassmann's kind.
-
-    Each round takes the contacts whose priority is the lowest among the uncoloured contacts
-    on each of their bodies (they share no body with one another) and gives each the lowest
-    colour not yet used on either of its bodies, tracked as a bit mask per body. Priorities
-    are a seeded random permutation: in contact order a chain of touching discs would take
-    one round per disc. The number of colours stays close to the sequential greedy one (at
-    most twice the largest number of contacts on a body, minus one).
-
-    ``keep``: a colour per contact to keep (-1: colour it), e.g. the colours the same pairs
-    had at the previous step, which stay valid: only the new contacts are coloured then.
-    """
-    if np.any(i == j):
-        raise ValueError("a contact joins a body to itself")
-    n = len(i)
-    nb = int(max(i.max(initial=-1), j.max(initial=-1))) + 1
-    left = np.random.default_rng(seed).permutation(n)  # contacts left, in priority order
-    colour = np.full(n, -1, dtype=np.int64)
-    used = np.zeros(nb + 1, dtype=np.uint64)  # colours used on each body; slot nb: walls
-    if keep is not None and np.any(keep >= 0):
-        kept = np.flatnonzero(keep >= 0)
-        colour[kept] = keep[kept]
-        bit = np.left_shift(np.uint64(1), keep[kept].astype(np.uint64))
-        np.bitwise_or.at(used, i[kept], bit)
-        on = j[kept] >= 0
-        np.bitwise_or.at(used, j[kept][on], bit[on])
-        left = left[colour[left] < 0]
-    while len(left):
-        il, jl = i[left], j[left]
-        on = jl >= 0
-        rank = np.arange(len(left))
-        # fancy assignment keeps the last of repeated indices: write in reverse so that the
-        # lowest rank lands in each body's slot
-        fi = np.full(nb, len(left))
-        fi[il[::-1]] = rank[::-1]
-        fj = np.full(nb, len(left))
-        fj[jl[on][::-1]] = rank[on][::-1]
-        first = np.minimum(fi, fj)
-        take = (first[il] == rank) & (~on | (first[np.maximum(jl, 0)] == rank))
-        k = left[take]
-        ib, jb = i[k], np.where(j[k] >= 0, j[k], nb)
-        busy = used[ib] | np.where(j[k] >= 0, used[jb], np.uint64(0))
-        free = ~busy & (busy + np.uint64(1))  # lowest clear bit
-        if np.any(free == 0):
-            raise RuntimeError("more than 64 contact colours: a body has over 32 contacts")
-        colour[k] = np.log2(free.astype(np.float64)).astype(np.int64)
-        used[ib] |= free
-        used[jb] |= np.where(j[k] >= 0, free, np.uint64(0))
-        left = left[~take]
-    order = np.argsort(colour, kind="stable")
-    bounds = np.searchsorted(colour[order], np.arange(colour.max(initial=-1) + 2))
-    groups = [order[bounds[c] : bounds[c + 1]] for c in range(len(bounds) - 1)]
-    return [k for k in groups if len(k)]  # kept colours may have left gaps
-
-
-# -- the contact problem -----------------------------------------------------------------------
-@dataclass
-class SolveInfo:
-    iterations: int
-    residual: float
-    contacts: Contacts | None
-    converged: bool = True
-
-
-def _body_arrays(g: Grains, c: Contacts):
-    """Generalised velocities V (bodies then one infinite-mass body per wall contact), their
-    inverse masses, and each contact's two body rows a, b."""
-    nb = g.count
-    wall = c.j < 0
-    nw = int(np.count_nonzero(wall))
-    b = c.j.copy()
-    b[wall] = nb + np.arange(nw)
-    V = np.zeros((nb + nw, 3))
-    V[:nb, :2], V[:nb, 2] = g.v, g.w
-    V[nb:, :2] = c.wall_velocity[wall]
-    inv = np.zeros((nb + nw, 3))
-    inv[:nb, 0] = inv[:nb, 1] = 1.0 / g.m
-    inv[:nb, 2] = 1.0 / g.inertia
-    rb = np.where(wall, 0.0, g.r[np.maximum(c.j, 0)])
-    return V, inv, c.i, b, g.r[c.i], rb
-
-
-def contact_operators(n: np.ndarray, ra: np.ndarray, rb: np.ndarray):
-    """Per contact, the rows G_a, G_b (k, 2, 3) that map the two bodies' generalised
-    velocities to the relative velocity (u_n, u_t) = G_b V_b - G_a V_a, so that an impulse P
-    changes them by inv_M_a G_a^T P (with a minus sign) and inv_M_b G_b^T P."""
-    k = len(n)
-    t = np.column_stack([-n[:, 1], n[:, 0]])
-    Ga = np.zeros((k, 2, 3))
-    Gb = np.zeros((k, 2, 3))
-    Ga[:, 0, :2] = Gb[:, 0, :2] = n
-    Ga[:, 1, :2] = Gb[:, 1, :2] = t
-    Ga[:, 1, 2] = ra
-    Gb[:, 1, 2] = -rb
-    return Ga, Gb
-
-
-def solve_contacts(
-    g: Grains,
-    c: Contacts,
-    dt: float,
-    tol: float,
-    max_iter: int = 1000,
-    relax: float = 1.0,
-    method: str = "gauss-seidel",
-) -> SolveInfo:
-    """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
-
-    The impulses of ``c`` are the starting point (a warm start): their velocity changes are
-    added first. ``"gauss-seidel"``: contacts are coloured so that no two of a
-    colour share a body, and the colours are swept in turn, each with whole-array operations.
-    ``"jacobi"``: all contacts at once, each body receiving its contacts' corrections divided
-    by their number (times ``relax``). Per contact the normal and tangential parts decouple
-    for discs (W_nt = 0), so the local problem is solved exactly: Signorini on the end-of-step
-    gap, u_n >= -gap / dt, then the Coulomb cone. Convergence: the largest change of a
-    contact's relative velocity in a sweep is below ``tol`` (m/s).
-    """
-    if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, not {method!r}")
-    if c.count == 0:
-        return SolveInfo(0, 0.0, c)
-    V, inv, a, b, ra, rb = _body_arrays(g, c)
-    Ga, Gb = contact_operators(c.n, ra, rb)
-    Ra = inv[a][:, None, :] * Ga  # velocity change of a per unit impulse (before the minus)
-    Rb = inv[b][:, None, :] * Gb
-    W = np.einsum("kcd,kcd->kc", Ga, Ra) + np.einsum("kcd,kcd->kc", Gb, Rb)  # W_nn, W_tt
-    iW = 1.0 / W
-    target = -c.gap / dt
-    mu = c.mu
-    P = np.column_stack([c.p_n, c.p_t])
-    _scatter(V, a, b, np.einsum("kc,kcd->kd", P, Ra), np.einsum("kc,kcd->kd", P, Rb))
-    if method == "gauss-seidel":
-        groups = colour_contacts(a, np.where(c.j < 0, -1, b), keep=c.colour)
-        order = np.concatenate(groups)
-        for col, k in enumerate(groups):
-            c.colour[k] = col
-        bounds = np.cumsum([0] + [len(k) for k in groups])
-        # contiguous colours: every per-colour array below is a slice, not a copy
-        a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P = (
-            x[order] for x in (a, b, Ga, Gb, Ra, Rb, W, iW, target, mu, P)
-        )
-        slices = [slice(s, e) for s, e in itertools.pairwise(bounds)]
-    else:
-        order = None
-        slices = [slice(0, c.count)]
-        nrows = len(V)
-        count = np.bincount(a, minlength=nrows) + np.bincount(b, minlength=nrows)
-        # one share per contact, so that both bodies receive the same impulse correction
-        share = (relax / np.maximum(count[a], count[b]))[:, None]
-    res = np.inf
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007
-        res = 0.0
-        for s in slices:
-            Va, Vb = V[a[s]], V[b[s]]
-            U = np.einsum("kcd,kd->kc", Gb[s], Vb) - np.einsum("kcd,kd->kc", Ga[s], Va)
-            Ps = P[s]
-            pn = np.maximum(Ps[:, 0] - (U[:, 0] - target[s]) * iW[s, 0], 0.0)
-            lim = mu[s] * pn
-            pt = np.minimum(np.maximum(Ps[:, 1] - U[:, 1] * iW[s, 1], -lim), lim)
-            dP = np.column_stack([pn - Ps[:, 0], pt - Ps[:, 1]])
-            res = max(res, float(np.abs(dP * W[s]).max()))
-            if order is not None:
-                P[s] = np.column_stack([pn, pt])
-                V[a[s]] = Va - np.einsum("kc,kcd->kd", dP, Ra[s])
-                V[b[s]] = Vb + np.einsum("kc,kcd->kd", dP, Rb[s])
-            else:
-                dP *= share  # each contact takes a share of its correction
-                P += dP
-                _scatter(V, a, b, np.einsum("kc,kcd->kd", dP, Ra), np.einsum("kc,kcd->kd", dP, Rb))
-        if res < tol:
-            break
-    if order is not None:
-        back = np.empty_like(order)
-        back[order] = np.arange(len(order))
-        P = P[back]
-    c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
-    nb = g.count
-    g.v[:] = V[:nb, :2]
-    g.w[:] = V[:nb, 2]
-    return SolveInfo(it, res, c, converged=res < tol)
-
-
-def _scatter(V: np.ndarray, a: np.ndarray, b: np.ndarray, dVa, dVb) -> None:
-    """V[a] -= dVa and V[b] += dVb, summing over contacts that share a body."""
-    for d in range(V.shape[1]):
-        V[:, d] -= np.bincount(a, dVa[:, d], minlength=len(V))
-        V[:, d] += np.bincount(b, dVb[:, d], minlength=len(V))
-
-
 # -- time stepping -----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class ContactLaw:
@@ -513,8 +219,9 @@ def step(
     timer=None,
 ) -> SolveInfo:
     """One Moreau-Jean step: free velocities with gravity (and ``force`` per grain, N per
-    unit depth), contact impulses, then positions (eq 23). Walls are moved to the end of the
-    step. ``timer`` (a ``StageTimer``) receives "dem-detect" and "dem-solve"."""
+    unit depth), contact impulses, then positions (eq 23). The walls are used where they
+    are (at the step's start; the caller moves them). ``timer`` (a ``StageTimer``) receives
+    "dem-detect" and "dem-solve"."""
     law = law or ContactLaw()
     t0 = time.perf_counter()
     g.v += dt * np.asarray(gravity, dtype=float)
@@ -532,8 +239,6 @@ def step(
     )
     g.last_contacts = c
     g.y += dt * g.v
-    if walls is not None:
-        walls.move_to(walls.t + dt)
     if timer is not None:
         timer.add("dem-detect", t1 - t0)
         timer.add("dem-solve", time.perf_counter() - t1)
@@ -567,6 +272,7 @@ class AdvanceInfo:
 
 def advance(
     g: Grains,
+    t: float,
     dt: float,
     gravity,
     walls: WallSet | None = None,
@@ -575,13 +281,18 @@ def advance(
     fraction: float = 0.1,
     timer=None,
 ) -> AdvanceInfo:
-    """Advance the grains by dt in as many sub-steps as ``substeps`` asks for, with a
-    constant external ``force`` over the step."""
+    """Advance the grains from t to t + dt in as many sub-steps as ``substeps`` asks for,
+    with a constant external ``force`` over the step; the walls are placed at the start of
+    each sub-step (and left there: the caller's clock places them next)."""
     n = substeps(dt, g, fraction, force, gravity)
     its, res, ok, info = 0, 0.0, True, None
+    h, tk = dt / n, t
     for _ in range(n):
-        info = step(g, dt / n, gravity, walls, law, force, timer)
+        if walls is not None:
+            walls.move_to(tk)
+        info = step(g, h, gravity, walls, law, force, timer)
         its, res, ok = max(its, info.iterations), max(res, info.residual), ok and info.converged
+        tk = tk + h
     return AdvanceInfo(n, its, res, info.contacts, ok)
 
 

@@ -446,3 +446,12 @@ def plot_discs(
     ax.set_xlim(extent[0], extent[1])
     ax.set_ylim(extent[2], extent[3])
     _save_xy_plot(fig, ax, path, title)
+
+
+def write_disc_frame(series: SeriesWriter, out: Path, t: float, g, **extra) -> None:
+    """One VTP of the discs of ``g`` (a ``grains.Grains``: radius, velocity, angular velocity
+    and ``extra`` point data) added to the grains time series. Rank 0."""
+    name = series.next_name()
+    data = {"radius": g.r, "velocity": g.v, "angular_velocity": g.w, **extra}
+    write_vtp_discs(out / name, g.y, data)
+    series.add(t, name)

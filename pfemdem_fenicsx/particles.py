@@ -9,7 +9,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 
 @dataclass
@@ -53,15 +52,6 @@ class FluidParticles:
                 raise ValueError(f"particle field {name} has {len(getattr(self, name))} != {n}")
         if not (np.isfinite(self.x).all() and np.isfinite(self.u).all()):
             raise ValueError("non-finite particle positions or velocities")
-
-
-def fill_polygon(vertices: npt.ArrayLike, h: float) -> FluidParticles:
-    """Particles at rest at the nodes of a gmsh mesh of the polygon with size h."""
-    from .mesh import polygon_points_cells
-
-    x, _ = polygon_points_cells(vertices, h)
-    n = len(x)
-    return FluidParticles(x=x, u=np.zeros((n, 2)), p=np.zeros(n), h=np.full(n, float(h)))
 
 
 #: x^{n+1} = x^n + dt u^{n+1} + c dt (u^{n+1} - u^n): the coefficient c of each scheme.

@@ -362,3 +362,22 @@ def crosses_walls(walls: WallSet, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     proper = (denom != 0) & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
     out[pi[proper]] = True
     return out
+
+
+def wall_velocity(x: np.ndarray, walls: WallSet, tol: float) -> np.ndarray:
+    """Normal velocity (w.n) n of the wall each point within ``tol`` of one sits on (zero off
+    walls and on fixed ones), for the free-slip Nitsche term, which constrains only u.n = w.n.
+
+    Only the normal part is given: w is a nodal (P1) field, and a node where a moving wall
+    meets a fixed one (the foot of a lifted gate on the floor) carries it into the fixed
+    wall's facets too. With the whole velocity there, a gate sliding up its own line
+    imposed u.n = w.n on the floor next to it and threw the water up at the gate's speed."""
+    w = np.zeros_like(x)
+    if walls.moving.any():
+        _d, seg, c = walls.nearest(x, tol)
+        on = np.flatnonzero(seg >= 0)
+        on = on[walls.moving[seg[on]]]
+        n = left_normals(walls.a[seg[on]], walls.b[seg[on]])
+        vn = np.einsum("kd,kd->k", walls.velocity(seg[on], c[on]), n)
+        w[on] = vn[:, None] * n
+    return w

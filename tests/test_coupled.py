@@ -64,8 +64,8 @@ def settling_grains(h: float, dt: float, scheme: str):
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.grains import Grains
     from pfemdem_fenicsx.mesh import rectangle_mesh
-    from pfemdem_fenicsx.stepper import march_fixed_mesh
     from pfemdem_fenicsx.tags import Boundary as B
+    from pfemdem_fenicsx.verification import march_fixed_mesh
 
     W = 0.02
     msh, ft = rectangle_mesh(

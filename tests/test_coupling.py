@@ -1,16 +1,23 @@
-"""Issue 5, overlaps and projections: exact disc-triangle intersections against an
-independent adaptive quadrature, and the void fraction's conservation and bounds."""
+"""Overlaps and the exchange the runs compute: exact disc-triangle intersections against an
+independent adaptive quadrature; the void fraction, the semi-implicit force of eqs (20)-(21)
+and a fixed bed's pressure drop, all through ``coupling.grain_exchange``, the function the
+coupled runs call."""
 
 import numpy as np
 import pytest
 from scipy.integrate import quad
 
 from pfemdem_fenicsx.coupling import (
+    drag_factor,
+    drag_gamma,
+    fluid_force_on_grains,
+    grain_exchange,
+    grain_void_fraction,
+)
+from pfemdem_fenicsx.overlaps import (
     disc_triangle_overlap,
-    lumped_mass,
+    grain_averages,
     mesh_overlaps,
-    project_solid_fraction,
-    void_fraction,
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
@@ -133,7 +140,9 @@ def test_pieces_of_a_disc_add_up_to_its_area():
 
 @pytest.mark.parametrize("h_over_d", [0.25, 1.0, 4.0])
 def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
-    """Eq (16), lumped: int (1 - eps) = total grain area to round-off; eps in [eps_min, 1]."""
+    """Eq (16), lumped, as the runs project it (``grain_exchange``): int (1 - eps) = total
+    grain area to round-off (measured 1e-15 relative; asserted 1e-12), eps in [eps_min, 1],
+    on meshes finer than, as fine as and coarser than the grains."""
     d = 0.02
     n = max(2, round(1.0 / (h_over_d * d)))
     x, cells = structured_mesh(n)
@@ -148,86 +157,112 @@ def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
             break
     y = pts[keep]
     r = np.full(len(y), d / 2)
-    ov = mesh_overlaps(y, r, x, cells)
-    eps, overshoot = void_fraction(x, cells, ov, eps_min=1e-8)
-    M = lumped_mass(x, cells)
+    m = 2500 * np.pi * r**2
+    zero = np.zeros_like(y)
+    ex = grain_exchange(y, r, m, zero, zero, x, cells, np.zeros_like(x), 1e3, 1e-3, 1e-3,
+                        [0.0, -9.81], eps_min=1e-8)  # fmt: skip
+    eps, M = ex.fields["eps"], ex.mass
     total = np.pi * (r**2).sum()
-    solid = project_solid_fraction(x, cells, ov)
-    assert solid.sum() == pytest.approx(total, rel=1e-12)
+    assert ex.volume.sum() == pytest.approx(total, rel=1e-12)  # every piece found
     # the bound eps >= eps_min takes eps_min of the mass of fully covered nodes (h < d)
     covered = M[eps <= 1e-8].sum()
     assert ((1 - eps) * M).sum() == pytest.approx(total, rel=1e-12, abs=1e-8 * covered * 1.01)
-    assert overshoot == 0 and eps.min() >= 1e-8 and eps.max() <= 1.0
+    assert ex.overshoot == 0 and eps.min() >= 1e-8 and eps.max() <= 1.0
     if h_over_d < 1:
         assert covered > 0  # the fine mesh does have nodes inside grains
 
 
-def test_drag_law_and_semi_implicit_prediction():
-    """Eq (15) at Re -> 0 is 5.88^2 eps^-2.8; eq (21) solves eq (20) exactly, and for a huge
-    drag factor the predicted grain velocity is the fluid's (no explicit blow-up)."""
-    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma, predict_grain_velocity
-
-    assert drag_gamma(0.5, 0.0, 1e-3, 1000.0, 1e-3) == pytest.approx(5.88**2 * 0.5**-2.8)
-    g = drag_gamma(np.array([1.0]), np.array([0.1]), np.array([1e-3]), 1000.0, 1e-3)
-    assert g[0] == pytest.approx((0.77 * np.sqrt(100.0) + 5.88) ** 2)
-    m, V, dt = np.array([2e-3]), np.array([1e-6]), 1e-3
-    v_n, u = np.array([[0.1, -0.2]]), np.array([[0.3, 0.05]])
-    grad_p, Fc, grav = np.array([[5.0, -9810.0]]), np.array([[1e-4, 2e-4]]), [0.0, -9.81]
-    beta = drag_factor(g, V, np.array([1e-3]), 1e-3)
-    vs = predict_grain_velocity(m, v_n, dt, grav, Fc, V, grad_p, beta, u)
-    lhs = m[:, None] * (vs - v_n) / dt
-    rhs = m[:, None] * np.array(grav) + Fc + V[:, None] * (-grad_p) + beta[:, None] * (u - vs)
-    assert np.allclose(lhs, rhs, rtol=1e-12, atol=1e-15)
-    stiff = predict_grain_velocity(m, v_n, dt, grav, Fc, V, grad_p, np.array([1e12]), u)
-    assert np.allclose(stiff, u, atol=1e-6)
-
-
-def test_momentum_exchange_obeys_newtons_third_law():
-    """The nodal loads the fluid receives add up to minus the forces on the grains, to
-    round-off, on a mesh finer and coarser than the grains."""
-    from pfemdem_fenicsx.coupling import grain_averages, reaction_on_fluid
-
+def test_grain_averages_are_exact_for_linear_fields():
+    """A P1 field averaged over each grain's pieces is its value at the centre, on meshes
+    finer and coarser than the grains (measured to 1e-15; asserted 1e-12)."""
     rng = np.random.default_rng(2)
     for n in (8, 80):
         x, cells = structured_mesh(n)
         y = rng.uniform(0.2, 0.8, (40, 2))
         r = rng.uniform(0.01, 0.05, 40)
         ov = mesh_overlaps(y, r, x, cells)
-        F = rng.normal(size=(40, 2))
-        loads = reaction_on_fluid(ov, x, cells, F, len(x))
-        assert np.allclose(loads.sum(axis=0), -F.sum(axis=0), rtol=1e-12, atol=1e-13)
-        # a linear field is averaged over each grain exactly: its value at the centre
         lin = np.column_stack([1 + 2 * x[:, 0] - x[:, 1], 3 * x[:, 1]])
         avg = grain_averages(ov, x, cells, lin, 40)
-        assert np.allclose(avg, np.column_stack([1 + 2 * y[:, 0] - y[:, 1], 3 * y[:, 1]]))
+        exact = np.column_stack([1 + 2 * y[:, 0] - y[:, 1], 3 * y[:, 1]])
+        assert np.abs(avg - exact).max() < 1e-12 * np.abs(exact).max()
+
+
+def test_drag_law_values():
+    """Eq (15) at Re -> 0 is 5.88^2 eps^-2.8, and at eps = 1 (0.77 sqrt(Re) + 5.88)^2."""
+    assert drag_gamma(0.5, 0.0, 1e-3, 1000.0, 1e-3) == pytest.approx(5.88**2 * 0.5**-2.8)
+    g = drag_gamma(np.array([1.0]), np.array([0.1]), np.array([1e-3]), 1000.0, 1e-3)
+    assert g[0] == pytest.approx((0.77 * np.sqrt(100.0) + 5.88) ** 2)
+
+
+@pytest.mark.parametrize("density", [2500.0, 0.1])
+def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density):
+    """The force the runs give each grain, K_p (u - v_hat) - c_p V grad p from
+    ``grain_exchange``, is eq (20)'s beta (u - v*) - V grad p with v* the grain velocity of
+    eq (21), solved here from the equation itself (uniform u, linear p: the grain averages
+    are exact), to round-off (measured 1e-16; asserted 1e-10); for light grains (the drag
+    dominates, beta dt / m of 40-90)
+    the coefficient stays below m / dt and v* tends to the fluid's velocity."""
+    rng = np.random.default_rng(4)
+    x, cells = structured_mesh(20)
+    k = 6
+    y = rng.uniform(0.3, 0.7, (k, 2))
+    y[:, 0] = 0.15 + 0.13 * np.arange(k)  # apart: no overlaps
+    r = np.full(k, 0.02)
+    m = density * np.pi * r**2
+    dt, rho, eta, grav = 1e-3, 1000.0, 1e-3, np.array([0.0, -9.81])
+    v_n, Fc = rng.normal(size=(k, 2)) * 0.1, rng.normal(size=(k, 2)) * m[:, None]
+    U0, U1, gp = np.array([0.2, -0.1]), np.array([0.3, 0.05]), np.array([5.0, -9810.0])
+    u_n = np.tile(U0, (len(x), 1))
+    ex = grain_exchange(y, r, m, v_n, Fc, x, cells, u_n, rho, eta, dt, grav)
+    p = x @ gp
+    F = fluid_force_on_grains(ex, x, cells, np.tile(U1, (len(x), 1)), p)
+    V, d = np.pi * r**2, 2 * r
+    beta = drag_factor(drag_gamma(grain_void_fraction(y, r), np.linalg.norm(U0 - v_n, axis=1),
+                                  d, rho, eta), V, d, eta)  # fmt: skip
+    a = m / dt
+    rhs = a[:, None] * v_n + m[:, None] * grav + Fc - V[:, None] * gp + beta[:, None] * U1
+    v_star = rhs / (a + beta)[:, None]  # eq (21)
+    expected = beta[:, None] * (U1 - v_star) - V[:, None] * gp  # eq (20)'s fluid force
+    assert np.abs(F - expected).max() < 1e-10 * np.abs(expected).max()
+    assert (ex.K_p <= a * (1 + 1e-12)).all() and ((ex.c_p > 0) & (ex.c_p <= 1)).all()
+    if density < 10:
+        assert (beta * dt / m > 10).all()
+        # the velocity the grains reach with this force and their other loads is v*
+        v_new = v_n + dt * (grav + (Fc + F) / m[:, None])
+        assert np.allclose(v_new, v_star, rtol=0, atol=1e-9)
 
 
 def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
-    """Issue 5, item 5: water driven by a body force G along a free-slip channel through a
-    square lattice of fixed grains (d = 2 mm, spacing 3 mm). In the bed the averaged momentum
-    balance is eps dp/dx = eps rho G - (1 - eps) gamma(eps, Re) eta U / (eps d^2) with U the
-    superficial velocity; the pressure drop measured between two sections inside the bed
-    matches it within 3%, with gamma from eq (15) at the measured void fraction."""
+    """Issue 5, item 5, through the runs' own exchange: water driven by a body force G along
+    a free-slip channel through a square lattice of grains (d = 2 mm, spacing 3 mm) held by
+    their contacts (F_c = -m g, heavy enough that the semi-implicit share c_p is 1 to 1e-9).
+    The fields the fluid receives come from ``grain_exchange`` at every step, as in a run,
+    with the drag's void fraction measured on the grains (``grains.drag_eps_scale``). In
+    the bed the averaged momentum balance of each grain's row is eps dp/dx = eps rho G -
+    (1 - eps) gamma(eps_p, Re_p) eta u_p / d^2 (u_p: the velocity the grain sees); the
+    pressure drop between two sections inside the bed matches its mean over the grains
+    there within 3% (measured +1.7%: the P1 velocity between grain rows)."""
     from mpi4py import MPI
 
-    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma, exchange_fields, grain_averages
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.mesh import rectangle_mesh
     from pfemdem_fenicsx.tags import Boundary as B
 
     rho, eta, G, d, s = 1000.0, 1e-3, 0.01, 2e-3, 3e-3
-    Lx, Hy, h = 0.12, 0.024, 6e-3
+    Lx, Hy, h, dt = 0.12, 0.024, 6e-3, 0.005
     gx, gy = np.meshgrid(0.04 + s / 2 + s * np.arange(13), s / 2 + s * np.arange(8))
     y = np.column_stack([gx.ravel(), gy.ravel()])
     r = np.full(len(y), d / 2)
-    V_p = np.pi * r**2
+    m = 1e12 * np.pi * r**2  # fixed: the fluid cannot move them within a step
+    gravity = np.array([G, 0.0])
+    f_contact = -m[:, None] * gravity  # the contacts carry their weight, as after settling
     msh, ft = rectangle_mesh(
         MPI.COMM_SELF, [0, 0], [Lx, Hy], [round(Lx / h), round(Hy / h)],
         [B.WALL, B.OPEN, B.WALL, B.OPEN], diagonal="right",
     )  # fmt: skip
     solver = FluidSolver(
         MPI.COMM_SELF,
-        FluidProperties(rho, eta, (G, 0.0)),
+        FluidProperties(rho, eta, tuple(gravity)),
         SolverSettings(kind="mumps", grain_exchange=True),
     )
     solver.set_mesh(msh, ft)
@@ -235,36 +270,31 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
     x = Q.tabulate_dof_coordinates()[:, :2]
     cells = Q.dofmap.list
     assert np.array_equal(solver.V.dofmap.list, cells)  # one node numbering for both
-    ov = mesh_overlaps(y, r, x, cells)
-    M = lumped_mass(x, cells)
-    eps, _ = void_fraction(x, cells, ov)
-    solver.fields["eps"].x.array[:] = eps
-    solver.fields["phi"].x.array[:] = 1 - eps  # fixed grains take the whole grad p share
-    for _ in range(160):  # implicit Euler to the steady state, drag coefficient lagged
-        u = solver.u.x.array.reshape(-1, 2)
-        ub = grain_averages(ov, x, cells, u, len(y))
-        eb = grain_averages(ov, x, cells, eps[:, None], len(y))[:, 0]
-        gam = drag_gamma(eb, np.linalg.norm(ub, axis=1), 2 * r, rho, eta)
-        K, vh = exchange_fields(ov, x, cells, drag_factor(gam, V_p, 2 * r, eta), 0 * ub, M)
-        solver.fields["K"].x.array[:] = K
-        solver.fields["v_hat"].x.array[:] = vh.ravel()
-        solver.assemble(0.005)
+    for _ in range(160):  # implicit Euler to the steady state
+        u_n = solver.fields["u_n"].x.array.reshape(-1, 2)
+        ex = grain_exchange(y, r, m, np.zeros_like(y), f_contact, x, cells, u_n, rho, eta,
+                            dt, gravity)  # fmt: skip
+        for name, arr in ex.fields.items():
+            solver.fields[name].x.array[:] = np.ravel(arr)
+        solver.assemble(dt)
         solver.solve_linear()
         solver.fields["u_n"].x.array[:] = solver.u.x.array
+    assert np.abs(ex.c_p - 1).max() < 1e-9
     p = solver.p.x.array
     u = solver.u.x.array.reshape(-1, 2)
     a, b = 0.048, 0.072  # mesh sections inside the bed, 8 mm from its ends
     at_a, at_b = np.isclose(x[:, 0], a), np.isclose(x[:, 0], b)
     inside = (x[:, 0] > a - 1e-9) & (x[:, 0] < b + 1e-9)
     e = 1 - np.pi * (d / 2) ** 2 / s**2  # the lattice's void fraction
-    assert np.allclose(eps[inside], e, rtol=1e-10)  # and the projection's, node by node
-    ui = u[inside, 0].mean()  # interstitial velocity in the bed
-    U = e * ui
-    gam = drag_gamma(e, ui, d, rho, eta)
-    dpdx = rho * G - (1 - e) * gam * eta * U / (e**2 * d**2)
+    assert np.allclose(ex.fields["eps"][inside], e, rtol=1e-10)  # the projection's, per node
+    ub = grain_averages(ex.ov, x, cells, u, len(y))[:, 0]  # what each grain's drag sees
+    eps_p = grain_void_fraction(y, r, 4.0)
+    between = (y[:, 0] > a) & (y[:, 0] < b)
+    gam = drag_gamma(eps_p[between], ub[between], d, rho, eta)
+    dpdx = rho * G - (1 - e) * gam * eta * ub[between] / (e * d**2)
     measured = p[at_a].mean() - p[at_b].mean()
-    predicted = -dpdx * (b - a)
-    assert measured > 0 and ui > 0
+    predicted = -dpdx.mean() * (b - a)
+    assert measured > 0 and (ub[between] > 0).all()
     dev = measured / predicted - 1
     print(f"fixed bed: measured {measured:.5g} Pa, predicted {predicted:.5g} Pa, {dev:+.2%}")
     assert measured == pytest.approx(predicted, rel=0.03)

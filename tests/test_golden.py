@@ -1,11 +1,14 @@
 """Behaviour kept: three short runs reproduce their stored metrics.csv (tests/golden.py) to
 1e-12 of each column's scale, on one rank and on two (each against its own golden file: the
-two-rank runs differ from the serial ones at round-off, which the remeshing amplifies)."""
+two-rank runs differ from the serial ones at round-off, which the remeshing amplifies; and
+two-rank PFEM runs are compared up to ``golden.HORIZON``, the time up to which repeated
+two-rank runs of the same code agree)."""
 
 from mpi4py import MPI
 
+import numpy as np
 import pytest
-from golden import RUNS, compare, golden_path, run
+from golden import HORIZON, RUNS, compare, golden_path, run
 
 from pfemdem_fenicsx.io import read_csv
 
@@ -19,6 +22,7 @@ def test_golden_output_is_reproduced(tmp_path, name):
         pytest.skip(f"no golden output for {comm.size} ranks")
     out = comm.bcast(tmp_path / name, root=0)
     got = run(name, out, comm)
-    problems = compare(read_csv(got), read_csv(want)) if comm.rank == 0 else None
+    until = HORIZON.get(comm.size, {}).get(name, np.inf)
+    problems = compare(read_csv(got), read_csv(want), until=until) if comm.rank == 0 else None
     problems = comm.bcast(problems, root=0)
     assert not problems, "\n".join(problems)

@@ -72,10 +72,13 @@ def test_disc_on_a_moving_belt_is_carried_by_friction():
     walls = WallSet([Wall("belt", [[-10.0, 0.0], [10.0, 0.0]], velocity=[U, 0.0])])
     g = Grains.discs([[0.0, R]], R, 2500.0)
     t_star = U / (3 * mu * G)
-    for _ in range(round(0.5 * t_star / dt)):
+    n = round(0.5 * t_star / dt)
+    for k in range(n):
+        walls.move_to(k * dt)
         step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-12 * dt))
     assert g.v[0, 0] == pytest.approx(mu * G * 0.5 * t_star, rel=1e-2)  # still slipping
-    for _ in range(round(1.5 * t_star / dt)):
+    for k in range(n, n + round(1.5 * t_star / dt)):
+        walls.move_to(k * dt)
         step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-12 * dt))
     assert g.v[0, 0] == pytest.approx(U / 3, rel=1e-2)
     assert g.w[0] * R == pytest.approx(2 * U / 3, rel=1e-2)
@@ -118,7 +121,7 @@ def test_column_at_rest_carries_its_weight():
 
 
 def test_contact_colours_share_no_body():
-    from pfemdem_fenicsx.grains import colour_contacts
+    from pfemdem_fenicsx.contacts import colour_contacts
 
     rng = np.random.default_rng(5)
     i = rng.integers(0, 200, 2000)
@@ -203,7 +206,7 @@ def test_substeps_limit_motion_to_a_fraction_of_the_smallest_diameter():
     dt = 1e-3
     n = substeps(dt, g, fraction=0.1)
     assert n == int(np.ceil(3.0 * dt / (0.1 * 2e-3)))  # 15: 0.2 mm per sub-step
-    info = advance(g, dt, [0.0, 0.0], None, ContactLaw(), fraction=0.1)
+    info = advance(g, 0.0, dt, [0.0, 0.0], None, ContactLaw(), fraction=0.1)
     assert info.substeps == n
     assert g.y[1, 0] == pytest.approx(1.0 + 3.0 * dt, rel=1e-12)
 
@@ -256,7 +259,8 @@ def test_removed_gate_releases_the_column(packed_column):
     assert walls.n_segments == 3
     law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * 1e-3)
     h0 = (g.y[:, 1] + g.r).max()
-    for _ in range(1000):
+    for k in range(1000):
+        walls.move_to(k * 2e-4)  # the caller's clock places the walls (the gate goes at 0)
         step(g, 2e-4, [0.0, -G], walls, law)
     assert walls.n_segments == 2  # the gate is gone
     assert (g.y[:, 0] + g.r).max() > 0.045  # grains spread past it
@@ -337,11 +341,13 @@ def test_warm_start_survives_a_wall_removal_and_a_step_change():
         ]
     )
     g = Grains.discs(y, R, 2500.0)
-    for _ in range(100):  # to rest, converged
+    for k in range(100):  # to rest, converged
+        walls.move_to(k * 1e-3)
         step(g, 1e-3, [0.0, -G], walls, ContactLaw(tol=1e-12 * 1e-3))
     one = ContactLaw(tol=1e-12 * 1e-3, max_iter=1)  # from here on: the warm start alone
-    for _ in range(100):
-        step(g, 1e-3, [0.0, -G], walls, one)  # the gate goes at t = 0.15 s
+    for k in range(100, 200):
+        walls.move_to(k * 1e-3)  # the gate goes at t = 0.15 s
+        step(g, 1e-3, [0.0, -G], walls, one)
     assert walls.n_segments == 1
     assert g.max_speed() < 1e-2 * G * 1e-3  # 1% of what one step of gravity adds
     for _ in range(10):

@@ -14,8 +14,8 @@ from pfemdem_fenicsx import alpha_shape
 from pfemdem_fenicsx.case import apply_overrides, case_from_dict, load_case
 from pfemdem_fenicsx.io import read_csv
 from pfemdem_fenicsx.remesh import RemeshSettings
-from pfemdem_fenicsx.stepper import run_case, wall_velocity
-from pfemdem_fenicsx.walls import Wall, WallSet
+from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.walls import Wall, WallSet, wall_velocity
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
@@ -168,7 +168,7 @@ def test_wall_velocity_is_the_normal_motion_of_the_wall():
     tank = Wall("tank", [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0]])
     walls = WallSet([tank, gate])
     x = np.array([[1.0, 0.0], [1.0, 0.5], [0.5, 0.0], [0.5, 0.5]])  # foot, face, floor, inside
-    w = wall_velocity(x, walls, s)
+    w = wall_velocity(x, walls, s.wall_tol * s.h_max)
     # the gate's left normal is (-1, 0): w.n n = (0.3, 0) at its foot and on its face
     np.testing.assert_allclose(w[1], [0.3, 0.0], atol=1e-15)
     assert w[0, 1] == 0.0  # never the gate's vertical speed at the foot
@@ -273,7 +273,7 @@ def test_dam_break_front_converges(tmp_path):
 def test_block_splits_on_a_wedge(tmp_path):
     """A block falling on a wedge tip separates into two pieces, one each side, and no node
     ever gets inside the wedge or under the floor (walls exist only as geometry)."""
-    from pfemdem_fenicsx.stepper import walls_for
+    from pfemdem_fenicsx.build import walls_for
     from pfemdem_fenicsx.walls import in_solid
 
     case, m, out = run(tmp_path, "wedge_split", "time.end=0.13", "output.png=false")

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from pfemdem_fenicsx import alpha_shape
+from pfemdem_fenicsx.alpha_shape import n_regions
 from pfemdem_fenicsx.remesh import (
     FluidMemory,
     RemeshSettings,
@@ -13,7 +14,6 @@ from pfemdem_fenicsx.remesh import (
     size_field,
     triangulate,
 )
-from pfemdem_fenicsx.stepper import n_regions
 from pfemdem_fenicsx.tags import Boundary as B
 from pfemdem_fenicsx.walls import Wall, WallSet
 

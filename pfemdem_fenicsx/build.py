@@ -1,0 +1,127 @@
+"""The objects of a run, built from its validated case: fluid solver, walls, remesher
+settings, grains and their contact law, the fixed mesh of a verification case.
+
+One place maps case keys to the library's own dataclasses, so that the drivers (``stepper``,
+``dry``, ``verification``) read as algorithms rather than as key look-ups.
+"""
+
+from __future__ import annotations
+
+from dataclasses import fields as dataclass_fields
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import grains as grains_mod
+from .case import Case
+from .errors import SimulationError
+from .fluid import FluidProperties, FluidSolver, SolverSettings
+from .mesh import disc_vertices, polygon_mesh
+from .remesh import RemeshSettings
+from .tags import Boundary
+from .timing import StageTimer
+from .walls import Wall, WallSet
+
+
+def same_named(section, target: type) -> dict:
+    """The fields of a case section that ``target`` (a dataclass) has under the same name."""
+    names = {f.name for f in dataclass_fields(target)}
+    return {f.name: getattr(section, f.name) for f in dataclass_fields(section) if f.name in names}
+
+
+def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
+    """The case's fluid solver, its forms compiled (collective)."""
+    props = FluidProperties(
+        density=case.fluid.density,
+        viscosity=case.fluid.viscosity,
+        gravity=tuple(case.physics.gravity),
+        surface_tension=case.fluid.surface_tension,
+        p0=case.fluid.p0,
+    )
+    coupled = case.grains is not None
+    settings = SolverSettings(
+        **same_named(case.solver, SolverSettings),
+        petsc_options=dict(o.split("=", 1) for o in case.solver.petsc),
+        grain_exchange=coupled,
+        grain_fields=coupled,  # water alone: eps = 1 and v = 0 compiled into the forms
+        explicit_drag=coupled and case.grains.drag == "explicit",
+    )
+    return FluidSolver(comm, props, settings)
+
+
+def walls_for(case: Case) -> WallSet:
+    return WallSet(
+        [
+            Wall(
+                w.name,
+                np.asarray(w.points),
+                np.asarray(w.velocity),
+                w.start,
+                w.stop,
+                w.remove,
+                w.angular_velocity,
+                None if w.centre is None else np.asarray(w.centre),
+            )
+            for w in case.walls
+        ]
+    )
+
+
+def remesh_settings_for(case: Case) -> RemeshSettings:
+    return RemeshSettings(**same_named(case.pfem, RemeshSettings))
+
+
+def domain_mesh(case: Case, comm: MPI.Comm):
+    """Mesh and facet tags of a fixed-mesh case's domain."""
+    d, h = case.domain, case.mesh.h
+    if d.shape == "polygon":
+        verts = np.asarray(d.vertices, dtype=float)
+        tags = [int(Boundary.from_name(b)) for b in d.boundaries]
+    else:
+        verts = disc_vertices(d.center, d.radius, h)
+        tags = [int(Boundary.from_name(d.boundary))] * len(verts)
+    return polygon_mesh(comm, verts, tags, h)
+
+
+def grains_for(case: Case) -> grains_mod.Grains:
+    gs = case.grains
+    return grains_mod.fill_polygon(
+        gs.region,
+        gs.radius,
+        gs.density,
+        gs.polydispersity,
+        count=gs.count or None,
+        mass=gs.mass or None,
+        seed=gs.seed,
+    )
+
+
+def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw:
+    gs = case.grains
+    return grains_mod.ContactLaw(
+        mu=gs.friction,
+        mu_wall=gs.wall_friction,
+        tol=gs.tolerance * gs.radius,
+        max_iter=gs.settle_max_iter if settling else gs.max_iter,
+        method=gs.method,
+    )
+
+
+def settle_grains(case: Case, g: grains_mod.Grains, walls: WallSet, timer: StageTimer):
+    """Pack the case's grains under gravity with the walls held (``grains.settle`` with the
+    case's settling settings); returns the time and steps it took."""
+    gs = case.grains
+    with timer("settle"):
+        try:
+            return grains_mod.settle(
+                g,
+                walls,
+                np.asarray(case.physics.gravity, dtype=float),
+                contact_law_for(case, settling=True),
+                gs.settle_dt,
+                gs.settle_speed,
+                gs.settle_max_time,
+            )
+        except RuntimeError as e:
+            raise SimulationError(f"settling: {e}") from e

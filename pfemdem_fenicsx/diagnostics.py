@@ -1,0 +1,283 @@
+"""What a run reports: progress lines, the metrics.csv rows, the area budget, the volume
+target of the correction, ParaView files and PNGs, the cost table.
+
+Everything is collective unless its docstring says "rank 0": the arrays of the particles,
+the triangulation and the grains live on rank 0 (``None`` on the others), and the numbers
+made from them are broadcast so that every rank writes the same row.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TypeVar
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import alpha_shape, metrics
+from . import grains as grains_mod
+from .case import Case
+from .errors import SimulationError
+from .io import CSVWriter, PVDWriter, gather_p1, plot_front, plot_state, read_csv, read_reference
+from .timing import StageTimer
+
+T = TypeVar("T")
+
+
+def on_root(comm: MPI.Comm, f: Callable[..., T], *args, **kwargs) -> T | None:
+    """``f(*args, **kwargs)`` on rank 0, the rank that holds the particles and the grains;
+    None on the others. The one place the stepper branches on the rank."""
+    return f(*args, **kwargs) if comm.rank == 0 else None
+
+
+def say(comm: MPI.Comm, msg: str) -> None:
+    """Print on rank 0."""
+    if comm.rank == 0:
+        print(msg, flush=True)
+
+
+@dataclass
+class RunSummary:
+    steps: int
+    t: float
+    wall_s: float
+    out: Path
+
+
+def prepare_output(case: Case, out: str | Path, comm: MPI.Comm) -> Path:
+    """Create the output directory (rank 0) and write the case as run; every rank agrees."""
+    out = Path(out)
+    problem = None
+    if comm.rank == 0:
+        try:
+            if out.exists() and not out.is_dir():
+                raise OSError("exists and is not a directory")
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "case.json").write_text(json.dumps(asdict(case), indent=2))
+        except OSError as e:
+            problem = f"output path {out}: {e}"
+    problem = comm.bcast(problem, root=0)  # every rank stops, none waits for the others
+    if problem:
+        raise SimulationError(problem)
+    return out
+
+
+def finish(
+    case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, step: int, t: float, wall0: float
+) -> RunSummary:
+    """Report the run's cost (table on rank 0) and summarise it."""
+    wall = time.perf_counter() - wall0
+    say(comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table())
+    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
+
+
+class Progress:
+    """A progress line (rank 0) at most every ``every`` seconds of wall time: step, time,
+    time step, iterations, cost per step and the time left."""
+
+    def __init__(self, comm: MPI.Comm, every: float, t_end: float):
+        self.comm, self.every, self.t_end = comm, every, t_end
+        self.start = self.last = time.perf_counter()
+
+    def __call__(self, step: int, t: float, dt: float, its: int | str) -> None:
+        now = time.perf_counter()
+        if not self.every or now - self.last < self.every or step == 0:
+            return
+        self.last = now
+        el = now - self.start
+        eta = el / t * (self.t_end - t) if t > 0 else float("nan")
+        say(
+            self.comm,
+            f"  step {step}  t = {t:.4g} / {self.t_end:g} s  dt = {dt:.3g}  its = {its}"
+            f"  {1e3 * el / step:.0f} ms/step  ETA {eta:.0f} s",
+        )
+
+
+# -- the fluid area of a PFEM run ----------------------------------------------------------------
+BUDGET_TERMS = ("advection", "walls", "alpha", "adaptation", "correction")
+
+
+@dataclass
+class AreaBudget:
+    """Where the fluid area goes, summed over the run (m^2, signed; negative = lost):
+    the flow itself (discrete divergence, advection), particles put back on walls, the alpha
+    shape (triangles it cuts or adds when a new cloud is triangulated), the adaptation and
+    the volume correction (``pfem.volume_correction``), which gives back what the others lost.
+    Rank 0."""
+
+    advection: float = 0.0
+    walls: float = 0.0
+    alpha: float = 0.0
+    adaptation: float = 0.0
+    correction: float = 0.0
+    last_area: float | None = None  # area of the old cells at the advected positions
+    mesh_area: float | None = None  # area of this step's mesh, before its advection
+
+    def add(self, **kw: float) -> None:
+        for k, v in kw.items():
+            setattr(self, k, getattr(self, k) + float(v))
+
+
+@dataclass
+class VolumeTarget:
+    """The mesh area ``pfem.volume_correction`` keeps (rank 0): the first step's, plus, with
+    grains, the change of the grains' immersed area, so that the fluid volume (mesh area
+    less immersed grain area) is what is kept."""
+
+    fluid: float | None = None  # the first step's mesh area less its immersed grain area
+
+    def area(self, mesh_area: float, immersed: float) -> float:
+        """The target for a step whose mesh has ``mesh_area`` and ``immersed`` grain area."""
+        if self.fluid is None:
+            self.fluid = mesh_area - immersed
+        return self.fluid + immersed
+
+
+# -- rows of metrics.csv -------------------------------------------------------------------------
+def pfem_metrics(case: Case, t: float, msh, solver, parts, tri, counts, comm: MPI.Comm) -> dict:
+    """Diagnostics of the step's mesh and the velocities at its start; ``parts``, ``tri`` and
+    ``counts`` (inserted, removed) are rank 0's."""
+
+    def of_cloud():
+        xs = parts.x[tri.used]
+        up = -np.asarray(case.physics.gravity, dtype=float)
+        up = up / max(float(np.linalg.norm(up)), 1e-300)
+        return dict(
+            front_x=float(xs[:, 0].max()),
+            top_height=float((xs @ up).max()),  # the fluid's highest point against gravity
+            n_regions=alpha_shape.n_regions(tri.cells, parts.n),
+            min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
+            n_free=len(tri.free),
+            inserted=counts[0],
+            removed=counts[1],
+        )
+
+    local = comm.bcast(on_root(comm, of_cloud), root=0)
+    n_nodes, n_cells = metrics.sizes(msh)
+    ke = metrics.kinetic_energy(solver.fields["u_n"], case.fluid.density)
+    pe = metrics.potential_energy(msh, case.fluid.density, case.physics.gravity)
+    row = {
+        "n_nodes": n_nodes,
+        "n_cells": n_cells,
+        "fluid_area": metrics.fluid_area(msh),
+        "kinetic_energy": ke,
+        "potential_energy": pe,
+        "mechanical_energy": ke + pe,
+        "max_speed": metrics.max_abs(solver.fields["u_n"]),
+        **local,
+    }
+    a = case.metrics.front_length
+    if a > 0:
+        gmag = float(np.linalg.norm(case.physics.gravity))
+        row["T"] = t * np.sqrt(2 * gmag / a)
+        row["Z"] = (local["front_x"] - case.metrics.front_origin) / a
+    return row
+
+
+def grain_metrics(case: Case, g: grains_mod.Grains, walls) -> dict:
+    """Kinetic energy, overlap, and the deposit's front and height measured on the main body
+    of the contact network (grains within ``metrics.main_body_gap`` mean radii of one
+    another; grains that rolled away from the pile do not count)."""
+    body = grains_mod.main_body(g, case.metrics.main_body_gap * case.grains.radius)
+    yb, rb = g.y[body], g.r[body]
+    front = float((yb[:, 0] + rb).max())
+    height = float((yb[:, 1] + rb).max() - (yb[:, 1] - rb).min())
+    row = {
+        "kinetic_energy": g.kinetic_energy(),
+        "max_speed": g.max_speed(),
+        "max_overlap": grains_mod.max_overlap(g, walls),
+        "front_grain_x": front,
+        "grain_height": height,
+        "main_body": int(body.sum()),
+    }
+    L0 = case.metrics.column_width
+    if L0 > 0:
+        row["runout"] = (front - case.metrics.front_origin - L0) / L0
+        row["height"] = height / L0
+    return row
+
+
+# -- the outputs of a PFEM run -------------------------------------------------------------------
+class PFEMOutput:
+    """metrics.csv, fluid.pvd and the PNGs of a PFEM run (collective; rank 0 writes)."""
+
+    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer):
+        self.case, self.out, self.comm, self.timer = case, out, comm, timer
+        self.csv = CSVWriter(out / "metrics.csv", comm)
+        self.pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
+        self.area0: float | None = None
+
+    def due(self, step: int, done: bool) -> bool:
+        return step % self.case.output.every == 0 or done
+
+    def write(self, t, dt, step, its, msh, ft, solver, parts, tri, counts, budget, grains, walls):
+        """One row of metrics.csv and, as the case asks, a VTU and a PNG of the step's mesh
+        (the velocity at the start of the step), with the grains and walls drawn."""
+        comm = self.comm
+        with self.timer("output"):
+            area = metrics.fluid_area(msh)
+            self.area0 = area if self.area0 is None else self.area0
+            row = pfem_metrics(self.case, t, msh, solver, parts, tri, counts, comm)
+            shares = on_root(comm, lambda: {f"area_{k}": getattr(budget, k) / self.area0
+                                            for k in BUDGET_TERMS})  # fmt: skip
+            row = {
+                "t": t,
+                "dt": dt,
+                "step": step,
+                **row,
+                "area_change": area / self.area0 - 1,
+                **comm.bcast(shares, root=0),
+                "iterations": its,
+                "fallbacks": solver.fallbacks,
+            }
+            discs = None
+            if grains is not None:
+                row.update(grains.metrics(parts, tri, area, walls))
+                discs = on_root(comm, grains.write, t)
+            self.csv.write(row)
+            write_state(self.case, self.out, self.pvd, msh, solver, ft, t, step, comm, discs, walls)
+
+    def close(self) -> None:
+        self.csv.close()
+
+    def front_plot(self) -> None:
+        """Rank 0: front.png, Z(T) of this run against the case's reference data, if any."""
+        case, out = self.case, self.out
+        if not (case.metrics.front_length > 0 and case.output.png):
+            return
+        m = read_csv(out / "metrics.csv")
+        ref = None
+        if case.metrics.front_reference:
+            ref = read_reference(Path(case.source).parent / case.metrics.front_reference)
+        more = {"grain front": m["Z_grain"]} if "Z_grain" in m else None
+        plot_front(out / "front.png", m["T"], m["Z"], ref, case.case.name, more=more)
+
+
+def write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs=None, walls=None) -> None:
+    """VTU (velocity at the start of the step, pressure) and PNG of the current mesh, with
+    ``discs`` (centres, radii) and the ``walls`` (a WallSet, where they are now) drawn over
+    it."""
+    if pvd is None and not case.output.png:
+        return
+    u = solver.fields["u_n"]
+    name = u.name
+    u.name = "velocity"
+    try:
+        fields = [u, solver.p]
+        g = pvd.write(t, msh, fields, ft) if pvd is not None else gather_p1(msh, fields, ft)
+    finally:
+        u.name = name
+    if case.output.png and comm.rank == 0:
+        segments = np.stack([walls.a, walls.b], axis=1) if walls is not None else None
+        plot_state(
+            out / f"snapshot_{step:06d}.png",
+            g,
+            f"{case.case.name}, t = {t:.4g} s",
+            discs=discs,
+            segments=segments,
+        )

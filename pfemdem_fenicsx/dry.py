@@ -1,0 +1,137 @@
+"""The dry granular run: grains filled into their region, settled, then stepped with NSCD
+(sub-stepped as the grains' speed requires) while the walls move or are removed.
+
+Every rank computes the same (deterministic) grains; rank 0 writes metrics.csv, timings.csv,
+grains.pvd with one VTP per output, PNGs and grains_final.npz.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import grains as grains_mod
+from .build import contact_law_for, grains_for, settle_grains, walls_for
+from .case import Case
+from .diagnostics import Progress, RunSummary, finish, grain_metrics, prepare_output, say
+from .errors import SimulationError
+from .io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
+from .timing import StageTimer
+
+
+class RestDetector:
+    """Whether the pile has come to rest: every ``grains.rest_check_every`` steps the rms
+    speed of the main body (``metrics.main_body_gap``; not the grains that rolled away) is
+    compared with ``grains.rest_speed``, and the pile is at rest once it has stayed below
+    it for ``grains.rest_hold`` seconds. Off when rest_speed is 0."""
+
+    def __init__(self, case: Case):
+        gs = case.grains
+        self.speed, self.every, self.hold = gs.rest_speed, gs.rest_check_every, gs.rest_hold
+        self.gap = case.metrics.main_body_gap * gs.radius
+        self.quiet = 0.0
+
+    def __call__(self, g: grains_mod.Grains, step: int, dt: float) -> bool:
+        if not (self.speed > 0 and step % self.every == 0):
+            return False
+        body = grains_mod.main_body(g, self.gap)
+        slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body]).mean())  # rms
+        self.quiet = self.quiet + self.every * dt if slow < self.speed else 0.0
+        return self.quiet >= self.hold
+
+
+class DiscOutput:
+    """metrics.csv, the grains' VTP series and PNGs of a dry run (rank 0 writes)."""
+
+    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, walls):
+        self.case, self.out, self.comm, self.timer, self.walls = case, out, comm, timer, walls
+        self.csv = CSVWriter(out / "metrics.csv", comm)
+        vtk = case.output.vtk and comm.rank == 0
+        self.series = SeriesWriter(out, "grains", "vtp") if vtk else None
+        self.extent = None
+
+    def write(self, step: int, t: float, dt: float, g: grains_mod.Grains, info) -> None:
+        with self.timer("output"):
+            row = {"t": t, "dt": dt, "step": step, "n_grains": g.count}
+            row.update(
+                substeps=info.substeps if info else 0,
+                iterations=info.iterations if info else 0,
+                residual=info.residual if info else 0.0,
+                converged=int(info.converged) if info else 1,
+                contacts=info.contacts.count if info and info.contacts else 0,
+                active_contacts=info.contacts.active if info and info.contacts else 0,
+            )
+            row.update(grain_metrics(self.case, g, self.walls))
+            self.csv.write(row)
+            if self.comm.rank == 0:
+                self._files(step, t, g)
+
+    def _files(self, step: int, t: float, g: grains_mod.Grains) -> None:
+        walls, speed = self.walls, np.linalg.norm(g.v, axis=1)
+        if self.series is not None:
+            write_disc_frame(self.series, self.out, t, g, speed=speed)
+        if not self.case.output.png:
+            return
+        if self.extent is None:  # the whole box the walls span, fixed for all frames
+            pts = np.concatenate([walls.a, walls.b, g.y])
+            lo, hi = pts.min(axis=0), pts.max(axis=0)
+            hi[1] = min(hi[1], lo[1] + 1.3 * float((g.y[:, 1] + g.r).max() - lo[1]))
+            self.extent = (lo[0], hi[0], lo[1], hi[1])
+        plot_discs(self.out / f"snapshot_{step:06d}.png", g.y, g.r, speed, (walls.a, walls.b),
+                   f"{self.case.case.name}, t = {t:.4g} s", extent=self.extent)  # fmt: skip
+
+
+def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+    """A dry granular run to ``time.end`` (or until the pile is at rest)."""
+    out = prepare_output(case, out, comm)
+    timer = StageTimer()
+    wall0 = time.perf_counter()
+    gs = case.grains
+    gravity = np.asarray(case.physics.gravity, dtype=float)
+    walls = walls_for(case)
+    with timer("dem"):
+        g = grains_for(case)
+    say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
+    if gs.settle:
+        ts, ns = settle_grains(case, g, walls, timer)
+        say(comm, f"  settled in {ts:.3g} s ({ns} steps, {timer.totals['settle']:.1f} s wall)")
+    law = contact_law_for(case)
+    output = DiscOutput(case, out, comm, timer, walls)
+    at_rest = RestDetector(case)
+    dt, t_end = case.time.dt, case.time.end
+    n_steps = math.ceil(t_end / dt - 1e-9)
+    t, step, info = 0.0, 0, None
+    progress = Progress(comm, case.output.progress_every, t_end)
+    try:
+        output.write(0, t, dt, g, None)
+        while step < n_steps:
+            step_dt = min(dt, t_end - t)
+            with timer("dem"):
+                info = grains_mod.advance(g, t, step_dt, gravity, walls, law,
+                                          fraction=gs.substep_fraction, timer=timer)  # fmt: skip
+            t += step_dt
+            step += 1
+            if not np.isfinite(g.y).all():
+                raise SimulationError(f"step {step} (t = {t:.6g} s): non-finite grain state")
+            rest = at_rest(g, step, step_dt)
+            if step % case.output.every == 0 or step == n_steps or rest:
+                output.write(step, t, dt, g, info)
+            progress(step, t, step_dt, f"{info.iterations} ({info.substeps} sub-steps)")
+            if rest:
+                say(comm, f"  at rest at t = {t:.4g} s (pile rms speed < {gs.rest_speed} m/s)")
+                break
+    finally:
+        output.csv.close()
+        if comm.rank == 0:
+            timer.write_csv(out / "timings.csv")
+            np.savez(out / "grains_final.npz", y=g.y, v=g.v, w=g.w, r=g.r, m=g.m, t=t)
+    summary = finish(case, out, comm, timer, step, t, wall0)
+    if case.metrics.column_width > 0:
+        last = grain_metrics(case, g, walls)
+        say(comm, f"  deposit: runout {last['runout']:.3f}, height {last['height']:.3f} (/ L0)")
+    return summary

@@ -1,0 +1,248 @@
+"""Grains on the fluid mesh: exact disc-triangle overlaps and the P1 kernels built on them.
+
+Leysens et al. (2025), sections 3.3 and 4.5 (eqs 16-18, Figures 3 and 8). Each grain is cut
+into its intersections with the mesh elements it touches; every piece has an exact area and
+centroid, and the grain's fields are integrated with one point per piece, at its centroid.
+For P1 shape functions this is exact: a linear function integrates over any region to the
+region's area times its value at the centroid. Hence the projected void fraction conserves
+the grain area to round-off, and a grain spread over several elements loads all of them.
+
+Disc-triangle intersection (after Strobl et al. 2016, the paper's [36]): the triangle is the
+signed sum of the three triangles (centre, P, Q) over its edges PQ. The disc's intersection
+with one of them is the part of PQ inside the circle (a triangle from the centre) flanked by
+two circular sectors, so area and first moment are closed-form: no case analysis, and all of
+it vectorised over disc-triangle pairs.
+
+Pure geometry over numpy arrays (discs, triangles, P1 weights); ``coupling`` builds the
+exchange with the fluid from it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.spatial import cKDTree
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+
+
+def _edge_pieces(px, py, qx, qy, R):
+    """Signed area and first moment (about the centre) of disc(0, R) cut by the triangles
+    (0, p, q), for 1D arrays of the components of p and q relative to the disc centre.
+
+    The edge PQ enters the disc at u and leaves it at v (u = v = p when it misses it); the
+    piece is the triangle (0, u, v) between the sectors p -> u and v -> q. The first moment
+    of the sector from angle a0 to a1 is R^3 / 3 (sin a1 - sin a0, cos a0 - cos a1), and
+    (cos, sin) of a0 and a1 are the unit directions of its end points: no trigonometry but
+    the angle the area needs. A zero vector (a vertex on the centre) spans no sector.
+    Everything is on contiguous component arrays: at a few thousand pairs the cost is the
+    number of numpy passes, and this is about 60% of the (k, 2) form."""
+    dx, dy = qx - px, qy - py
+    a = dx * dx + dy * dy
+    b = px * dx + py * dy
+    R2 = R * R
+    disc = b * b - a * (px * px + py * py - R2)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        inv_a = 1.0 / np.where(a > 0, a, 1.0)
+        s1 = np.clip((-b - sq) * inv_a, 0.0, 1.0)
+        s2 = np.clip((-b + sq) * inv_a, 0.0, 1.0)
+    chord = (disc > 0) & (a > 0) & (s2 > s1)
+    s1 = s1 * chord
+    s2 = s2 * chord
+    ux, uy = px + s1 * dx, py + s1 * dy
+    vx, vy = px + s2 * dx, py + s2 * dy
+    tri = 0.5 * (ux * vy - uy * vx)
+    theta = np.arctan2(px * uy - py * ux, px * ux + py * uy)
+    theta += np.arctan2(vx * qy - vy * qx, vx * qx + vy * qy)
+    area = tri + 0.5 * R2 * theta
+
+    def inv_len(x, y):
+        n = np.sqrt(x * x + y * y)
+        return 1.0 / np.where(n > 0, n, 1.0)
+
+    ip, iq, iu, iv = inv_len(px, py), inv_len(qx, qy), inv_len(ux, uy), inv_len(vx, vy)
+    k = R2 * R / 3.0
+    mx = tri * (ux + vx) / 3.0 + k * (uy * iu - py * ip + qy * iq - vy * iv)
+    my = tri * (uy + vy) / 3.0 + k * (px * ip - ux * iu + vx * iv - qx * iq)
+    return area, mx, my
+
+
+def disc_triangle_overlap(
+    centre: np.ndarray, radius: np.ndarray, tri: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Area and centroid of the intersection of discs (centre (k, 2), radius (k,)) with
+    triangles (k, 3, 2), pair by pair. Where the area is zero the centroid is the disc centre.
+    Either orientation of the triangle is accepted."""
+    centre = np.asarray(centre, dtype=float)
+    k = len(centre)
+    R = np.broadcast_to(np.asarray(radius, dtype=float), (k,))
+    rel = np.asarray(tri, dtype=float)[:, :, :2] - centre[:, None, :]
+    X = np.ascontiguousarray(rel[:, :, 0].T)  # (3, k): the vertices' coordinates
+    Y = np.ascontiguousarray(rel[:, :, 1].T)
+    nxt = [1, 2, 0]
+    # the three edges (P, Q) = (vertex e, vertex e + 1) of every pair in one pass
+    a, mx, my = _edge_pieces(X.ravel(), Y.ravel(), X[nxt].ravel(), Y[nxt].ravel(), np.tile(R, 3))
+    area = a.reshape(3, k).sum(axis=0)
+    mx = mx.reshape(3, k).sum(axis=0)
+    my = my.reshape(3, k).sum(axis=0)
+    sign = np.sign((X[1] - X[0]) * (Y[2] - Y[0]) - (Y[1] - Y[0]) * (X[2] - X[0]))
+    area *= sign
+    pos = area > 0
+    inv = np.where(pos, sign / np.where(pos, area, 1.0), 0.0)
+    centroid = centre + np.column_stack([mx * inv, my * inv])
+    return np.maximum(area, 0.0), centroid
+
+
+@dataclass
+class Overlaps:
+    """Every non-empty piece of a grain in a mesh element: grain, cell, area, centroid."""
+
+    grain: np.ndarray
+    cell: np.ndarray
+    area: np.ndarray
+    centroid: np.ndarray
+    n_grains: int | None = None  # grains searched (default: the largest index + 1)
+    _lam: np.ndarray | None = None
+    _P: sparse.csr_matrix | None = None
+
+    def grain_area(self, n_grains: int | None = None) -> np.ndarray:
+        return np.bincount(self.grain, self.area, minlength=n_grains or self.count)
+
+    @property
+    def count(self) -> int:
+        """Number of grains (columns of ``matrix``)."""
+        if self.n_grains is not None:
+            return self.n_grains
+        return int(self.grain.max()) + 1 if len(self.grain) else 0
+
+    def weights(self, x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+        """P1 shape functions (pieces, 3) at the pieces' centroids, computed once: the
+        overlaps belong to the mesh (x, cells) they were found on."""
+        if self._lam is None:
+            self._lam = p1_weights(x, cells, self.cell, self.centroid)
+        return self._lam
+
+    def matrix(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
+        """The projection matrix P (nodes, grains), P_ig = int_{grain g} phi_i with one
+        point per piece at its centroid (exact for P1), computed once per mesh. Every
+        projection of eqs (16)-(18) is P times per-grain values, and every grain average
+        of a P1 field f is (P^T f)_g / (grain area)_g: one sparse product each instead of a
+        pass per piece and component."""
+        n_grains = max(n_grains or 0, self.count)
+        if self._P is None or self._P.shape != (len(x), n_grains):
+            w = self.weights(x, cells) * self.area[:, None]
+            self._P = sparse.csr_matrix(
+                (w.ravel(), (cells[self.cell].ravel(), np.repeat(self.grain, w.shape[1]))),
+                shape=(len(x), n_grains),
+            )
+        return self._P
+
+
+def mesh_overlaps(
+    y: np.ndarray, r: np.ndarray, x: np.ndarray, cells: np.ndarray, tol: float = 0.0
+) -> Overlaps:
+    """The pieces of discs (y, r) in triangles (x[cells]): candidates from a k-d tree of the
+    cell centroids searched within r + the largest centroid-to-vertex distance, then the
+    exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped."""
+    tri = x[cells][:, :, :2]
+    cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+    off = tri - cen[:, None, :]
+    own = np.sqrt(np.einsum("cvd,cvd->cv", off, off).max(axis=1))  # each cell's reach
+    reach = float(own.max()) if len(own) else 0.0
+    if len(y) == 0 or len(cells) == 0:
+        e = np.empty(0, dtype=np.int64)
+        return Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y))
+    pairs = cKDTree(y).sparse_distance_matrix(
+        cKDTree(cen), float(r.max()) + reach, output_type="ndarray"
+    )
+    grain, cell = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    near = pairs["v"] < r[grain] + own[cell]
+    grain, cell = grain[near], cell[near]
+    area, centroid = disc_triangle_overlap(y[grain], r[grain], tri[cell])
+    keep = area > tol * np.pi * r[grain] ** 2
+    return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
+
+
+def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):
+    """Barycentric coordinates (k, 3) of points ``pts`` in triangles ``cells[cell]``: the P1
+    shape functions of the three nodes there (Cramer's rule, component by component)."""
+    c = cells[cell]
+    x0, x1, x2 = x[c[:, 0], :2], x[c[:, 1], :2], x[c[:, 2], :2]
+    ax, ay = x1[:, 0] - x0[:, 0], x1[:, 1] - x0[:, 1]
+    bx, by = x2[:, 0] - x0[:, 0], x2[:, 1] - x0[:, 1]
+    wx, wy = pts[:, 0] - x0[:, 0], pts[:, 1] - x0[:, 1]
+    inv = 1.0 / (ax * by - ay * bx)
+    l1 = (wx * by - wy * bx) * inv
+    l2 = (ax * wy - ay * wx) * inv
+    return np.column_stack([1.0 - l1 - l2, l1, l2])
+
+
+def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Row sums of the P1 mass matrix: a third of each triangle's area to each node."""
+    t = x[cells][:, :, :2]
+    area = 0.5 * np.abs(_cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+    return np.bincount(cells.ravel(), np.repeat(area / 3.0, 3), minlength=len(x))
+
+
+def project_solid_fraction(
+    x: np.ndarray, cells: np.ndarray, ov: Overlaps, values: np.ndarray | None = None
+) -> np.ndarray:
+    """Nodal sums of sum_p int_{V_p} phi_i v_p, one centroid point per piece: the right-hand
+    sides of eqs (16)-(18). ``values`` per grain (n, ...) or None for v = 1 (eq 16)."""
+    if values is None:
+        return np.asarray(ov.matrix(x, cells).sum(axis=1)).ravel()
+    values = np.asarray(values, dtype=float)
+    return ov.matrix(x, cells, len(values)) @ values
+
+
+def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
+    """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
+    centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""
+    out = ov.matrix(x, cells, n_grains).T @ np.asarray(nodal, dtype=float)
+    area = ov.grain_area(n_grains)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(area[:, None] > 0, out / area[:, None], 0.0)
+
+
+def per_area(ov: Overlaps, values: np.ndarray) -> np.ndarray:
+    """Per-grain values divided by the grain's area on the mesh (zero for grains off it)."""
+    area = ov.grain_area(len(values))
+    scale = np.divide(1.0, area, out=np.zeros_like(area), where=area > 0)
+    return values * scale.reshape((-1,) + (1,) * (values.ndim - 1))
+
+
+def lens_area(d: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """Area of the intersection of two discs of radii r1, r2 whose centres are d apart."""
+    d, r1, r2 = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (d, r1, r2)))
+    out = np.zeros(d.shape)
+    inside = d <= np.abs(r1 - r2)
+    out[inside] = np.pi * np.minimum(r1, r2)[inside] ** 2
+    part = (d < r1 + r2) & ~inside
+    dd, a, b = d[part], r1[part], r2[part]
+    c1 = np.clip((dd**2 + a**2 - b**2) / (2 * dd * a), -1, 1)
+    c2 = np.clip((dd**2 + b**2 - a**2) / (2 * dd * b), -1, 1)
+    k = (-dd + a + b) * (dd + a - b) * (dd - a + b) * (dd + a + b)
+    out[part] = a**2 * np.arccos(c1) + b**2 * np.arccos(c2) - 0.5 * np.sqrt(np.maximum(k, 0))
+    return out
+
+
+def nodal_gradient(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.ndarray):
+    """Lumped L2 projection of the gradient of a P1 field: G_i / M_ii with
+    G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells."""
+    x0, x1, x2 = x[cells[:, 0], :2], x[cells[:, 1], :2], x[cells[:, 2], :2]
+    ax, ay = x1[:, 0] - x0[:, 0], x1[:, 1] - x0[:, 1]
+    bx, by = x2[:, 0] - x0[:, 0], x2[:, 1] - x0[:, 1]
+    d1, d2 = p[cells[:, 1]] - p[cells[:, 0]], p[cells[:, 2]] - p[cells[:, 0]]
+    # area * grad p / 3 per cell: area = |det| / 2 and grad p = (d1 b_y - d2 a_y,
+    # a_x d2 - b_x d1) / det
+    s = np.sign(ax * by - ay * bx) / 6.0
+    per_cell = (s * (d1 * by - d2 * ay), s * (ax * d2 - bx * d1))
+    nodes = cells.ravel()
+    out = np.column_stack([np.bincount(nodes, np.repeat(g, 3), minlength=len(x)) for g in per_cell])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mass[:, None] > 0, out / mass[:, None], 0.0)

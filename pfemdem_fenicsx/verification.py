@@ -1,0 +1,165 @@
+"""Verification runs on a fixed mesh: the fluid alone on a case's domain (the hydrostatic
+tank, Poiseuille flow, the static droplet), and grains coupled to the fluid without
+remeshing (``march_fixed_mesh``: the settling grain, the drag's stability).
+
+Both are the PFEM-DEM step without its Lagrangian parts, so that the fluid solver and the
+coupling can be checked against analytic solutions on a mesh that does not move.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from . import coupling, metrics, overlaps
+from . import grains as grains_mod
+from .build import domain_mesh, fluid_solver_for
+from .case import Case
+from .diagnostics import Progress, RunSummary, finish, prepare_output, say
+from .errors import SimulationError
+from .fluid import FluidSolver, SolverError
+from .io import CSVWriter, PVDWriter, gather_p1, plot_state
+from .timing import StageTimer
+from .walls import WallSet
+
+
+def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+    """The fluid alone on the case's fixed domain (implicit Euler, no advection), writing
+    metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
+    out = prepare_output(case, out, comm)
+    timer = StageTimer()
+    wall0 = time.perf_counter()
+    with timer("remesh"):
+        msh, ft = domain_mesh(case, comm)
+    with timer("assembly"):
+        solver = fluid_solver_for(case, comm)
+        solver.set_mesh(msh, ft)
+    n_nodes, n_cells = metrics.sizes(msh)
+    say(comm, f"[{case.case.name}] mesh: {n_nodes} nodes, {n_cells} cells, {comm.size} rank(s)")
+
+    metrics_csv = CSVWriter(out / "metrics.csv", comm)
+    pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
+    dt, t_end = case.time.dt, case.time.end
+    n_steps = math.ceil(t_end / dt - 1e-9)
+    area0 = metrics.fluid_area(msh)
+
+    def output(step: int, t: float, its: int) -> None:
+        with timer("output"):
+            pmin, pmax = metrics.extrema(solver.p)
+            area = metrics.fluid_area(msh)
+            metrics_csv.write(
+                {
+                    "t": t,
+                    "dt": dt,
+                    "step": step,
+                    "n_nodes": n_nodes,
+                    "n_cells": n_cells,
+                    "fluid_area": area,
+                    "area_change": area / area0 - 1.0,
+                    "kinetic_energy": metrics.kinetic_energy(solver.u, case.fluid.density),
+                    "max_speed": metrics.max_abs(solver.u),
+                    "p_min": pmin,
+                    "p_max": pmax,
+                    "p_mean": metrics.integral(solver.p) / area,
+                    "iterations": its,
+                }
+            )
+            if pvd is not None or case.output.png:
+                fields = [solver.u, solver.p]
+                if pvd is not None:
+                    g = pvd.write(t, msh, fields, ft)
+                else:
+                    g = gather_p1(msh, fields, ft)
+                if case.output.png and comm.rank == 0:
+                    plot_state(
+                        out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s"
+                    )
+
+    t, step, its = 0.0, 0, 0
+    progress = Progress(comm, case.output.progress_every, t_end)
+    try:
+        output(0, t, 0)
+        while step < n_steps:
+            step_dt = min(dt, t_end - t) if step == n_steps - 1 else dt
+            with timer("assembly"):
+                solver.assemble(step_dt)
+            with timer("solve"):
+                its = solver.solve_linear()
+            solver.fields["u_n"].x.array[:] = solver.u.x.array
+            t += step_dt
+            step += 1
+            if step % case.output.every == 0 or step == n_steps:
+                output(step, t, its)
+            progress(step, t, step_dt, its)
+    except SolverError as e:
+        raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
+    finally:
+        metrics_csv.close()
+        if comm.rank == 0:
+            timer.write_csv(out / "timings.csv")
+        solver.destroy()
+    return finish(case, out, comm, timer, step, t, wall0)
+
+
+def march_fixed_mesh(
+    solver: FluidSolver,
+    g: grains_mod.Grains,
+    dt: float,
+    n_steps: int,
+    gravity,
+    walls: WallSet | None = None,
+    law: grains_mod.ContactLaw | None = None,
+    scheme: str = "semi-implicit",
+    blow_up: float = 1e3,
+) -> list[dict]:
+    """Grains coupled to the fluid on the solver's present (fixed) mesh, serial: the
+    exchange, fluid solve and NSCD step of ``GrainPhase`` without remeshing or advection
+    of the fluid. Returns one row per step (largest fluid and grain speeds, the fluid force
+    on the grains); stops early, with ``blown_up`` set in the last row, once a speed
+    exceeds ``blow_up`` or the solve fails. For verification and stability studies."""
+    x = solver.Q.tabulate_dof_coordinates()[:, : solver.gdim]
+    cells = solver.Q.dofmap.list
+    if not np.array_equal(solver.V.dofmap.list, cells):
+        raise ValueError("velocity and pressure spaces must share one node numbering")
+    pr = solver.properties
+    f_contact = np.zeros_like(g.v)
+    rows = []
+    for n in range(n_steps):
+        u_n = solver.fields["u_n"].x.array.reshape(-1, solver.gdim).copy()
+        ex = coupling.grain_exchange(
+            g.y, g.r, g.m, g.v, f_contact, x, cells, u_n, pr.density, pr.viscosity, dt, gravity,
+            scheme=scheme,
+        )  # fmt: skip
+        for name, arr in ex.fields.items():
+            solver.fields[name].x.array[:] = np.ravel(arr)
+        try:
+            solver.assemble(dt)
+            solver.solve_linear()
+        except SolverError:
+            rows.append({"step": n + 1, "blown_up": True})
+            break
+        u = solver.u.x.array.reshape(-1, solver.gdim)
+        F, _, f_contact, _ = coupling.step_grains_in_fluid(
+            g, ex, x, cells, u_n, u, solver.p.x.array, n * dt, dt, gravity, walls,
+            law or grains_mod.ContactLaw(),
+        )  # fmt: skip
+        solver.fields["u_n"].x.array[:] = solver.u.x.array
+        umax = float(np.abs(u).max())
+        row = {
+            "step": n + 1,
+            "fluid_max_speed": umax,
+            "grain_max_speed": g.max_speed(),
+            "force": F.sum(axis=0),
+            "grain_velocity": g.v.copy(),
+            "fluid_at_grains": overlaps.grain_averages(ex.ov, x, cells, u, g.count),
+            "blown_up": not (umax < blow_up and g.max_speed() < blow_up),
+        }
+        rows.append(row)
+        if row["blown_up"]:
+            break
+    return rows
