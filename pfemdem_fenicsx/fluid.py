@@ -71,7 +71,7 @@ class SolverSettings:
     fallback_to_direct: bool = True  # retry a failed GMRES solve with MUMPS
     warm_start: bool = True  # GMRES starts from (u_n, p), not from zero
     # the Functions eps, v and f of the grain fields; False: the fluid alone, with eps = 1
-    # and v = f = 0 folded into the compiled forms (60 ms less assembly at 1e5 nodes)
+    # and v = 0 folded into the compiled forms (60 ms less assembly at 1e5 nodes)
     grain_fields: bool = True
     schur: str = "selfp"  # what GAMG works on: PETSc's selfp, or schur_laplacian_form
     # None: 2 for the fluid alone, where every integrand is a product of two P1 functions
@@ -119,9 +119,11 @@ def fluid_residual(
 ):
     """The whole residual of one implicit-Euler step: volume (eqs 7-8) and boundary terms.
 
-    ``c`` maps names to UFL objects: u_n, eps, v, f, w (wall velocity), rho, eta, dt, g, p0,
+    ``c`` maps names to UFL objects: u_n, eps, v, w (wall velocity), rho, eta, dt, g, p0,
     gamma, and with the grain reaction K, v_hat, phi, q and kappa (then ``dx_lumped`` is the
-    vertex-quadrature measure); ``explicit_drag`` lags its drag to u_n. ``ds`` is a measure
+    vertex-quadrature measure); ``explicit_drag`` lags its drag to u_n. An explicit
+    fluid-grain force density f of eq (8) may be given too; without it (the solver's case:
+    its grains' force is the implicit exchange) f = 0. ``ds`` is a measure
     whose subdomain ids are the ``Boundary`` tags.
     """
     vol = forms.vans_form(
@@ -132,7 +134,7 @@ def fluid_residual(
         u_n=c["u_n"],
         eps=c["eps"],
         v=c["v"],
-        f=c["f"],
+        f=c["f"] if "f" in c else ufl.as_vector([0.0] * ufl.shape(u)[0]),
         rho=c["rho"],
         eta=c["eta"],
         dt=c["dt"],
@@ -212,12 +214,15 @@ class FluidSolver:
     """One implicit-Euler step of the VANS equations on whatever mesh it is given.
 
     Build it once per run; call ``set_mesh`` with each new mesh and its facet tags, set the
-    Functions (``u_n``, ``eps``, ``v``, ``f``, ``w``) and call ``solve(dt)``.
+    Functions (``u_n``, ``eps``, ``v``, ``w``; with the grain exchange ``K``, ``v_hat``,
+    ``phi``, ``q``, ``kappa``) and call ``solve(dt)``.
 
-    The Functions ``eps`` (void fraction, 1 by default), ``v`` (grain velocity) and ``f``
-    (fluid-grain force density) are how the coupling hands the grain fields to the fluid;
-    with ``SolverSettings(grain_fields=False)`` (the fluid alone) they do not exist and the
-    forms are compiled with eps = 1, v = f = 0.
+    The Functions ``eps`` (void fraction, 1 by default) and ``v`` (grain velocity) are how
+    the coupling hands the grain fields to the fluid, with the exchange fields of
+    ``coupling.grain_exchange``; with ``SolverSettings(grain_fields=False)`` (the fluid
+    alone) they do not exist and the forms are compiled with eps = 1, v = 0. The explicit
+    force density f of eq (8) is compiled as zero: the grains' force is the implicit
+    exchange.
     """
 
     def __init__(
@@ -259,7 +264,7 @@ class FluidSolver:
         u_t, p_t = ufl.as_vector([w_t[i] for i in range(self.gdim)]), w_t[self.gdim]
         self._coeff_spaces = {"u_n": "V", "w": "V"}
         if self.settings.grain_fields:
-            self._coeff_spaces.update(eps="Q", v="V", f="V")
+            self._coeff_spaces.update(eps="Q", v="V")
         extra = {}
         if self.settings.grain_exchange:
             self._coeff_spaces.update(K="Q", v_hat="V", phi="Q", q="V", kappa="Q")
@@ -281,8 +286,7 @@ class FluidSolver:
         }
         c = {**self._ufl_coeffs, **self._ufl_consts}
         if not self.settings.grain_fields:  # UFL drops the terms these zeros and ones cancel
-            zero = ufl.as_vector([0.0] * self.gdim)
-            c.update(eps=1.0, v=zero, f=zero)
+            c.update(eps=1.0, v=ufl.as_vector([0.0] * self.gdim))
         qd = self.settings.quadrature_degree
         md = {"quadrature_degree": qd} if qd > 0 else {}  # <= 0: UFL's estimate per term
         dx = ufl.Measure("dx", domain=domain, metadata=md)
