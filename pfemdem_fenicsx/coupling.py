@@ -32,6 +32,7 @@ from .overlaps import (
     per_area,
     project_solid_fraction,
 )
+from .tags import Boundary
 from .timing import StageTimer
 from .walls import WallSet
 
@@ -380,7 +381,7 @@ class GrainPhase:
         """Rank 0: the fluid force on each grain from the solved u, p, Newton's third law
         checked against what the fluid received, then the NSCD step from t to t + dt."""
         g = self.g
-        surface = None
+        surface = tri.edges[tri.colours == Boundary.FREE_SURFACE]
         F, imbalance, self.f_contact, self.info = step_grains_in_fluid(
             g, self.ex, parts.x, tri.cells, parts.u, u_new, p_new, t, dt, self.gravity, walls,
             self.law, self.gs.substep_fraction, self.timer, self.force_scale, surface,

@@ -126,6 +126,7 @@ def march_fixed_mesh(
     cells = solver.Q.dofmap.list
     if not np.array_equal(solver.V.dofmap.list, cells):
         raise ValueError("velocity and pressure spaces must share one node numbering")
+    surface = outflow_edges(solver, x, cells)
     pr = solver.properties
     f_contact = np.zeros_like(g.v)
     rows = []
@@ -146,7 +147,7 @@ def march_fixed_mesh(
         u = solver.u.x.array.reshape(-1, solver.gdim)
         F, _, f_contact, _ = coupling.step_grains_in_fluid(
             g, ex, x, cells, u_n, u, solver.p.x.array, n * dt, dt, gravity, walls,
-            law or grains_mod.ContactLaw(),
+            law or grains_mod.ContactLaw(), surface=surface,
         )  # fmt: skip
         solver.fields["u_n"].x.array[:] = solver.u.x.array
         umax = float(np.abs(u).max())
@@ -163,3 +164,25 @@ def march_fixed_mesh(
         if row["blown_up"]:
             break
     return rows
+
+
+def outflow_edges(solver: FluidSolver, x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """The solver's free-surface and open boundary facets (the forms' ``ds_outflow``) as
+    edges in its dof numbering, fluid on their left (one rank, triangles)."""
+    from .alpha_shape import boundary_edges, orient
+    from .fluid import FREE_TAGS, OPEN_TAGS
+    from .metrics import node_to_dof
+
+    ft = solver.facet_tags
+    if ft is None:
+        return np.empty((0, 2), dtype=np.int64)
+    facets = ft.indices[np.isin(ft.values, FREE_TAGS + OPEN_TAGS)]
+    import dolfinx
+
+    nodes = dolfinx.mesh.entities_to_geometry(solver.msh, 1, facets)
+    tagged = np.sort(node_to_dof(solver.Q)[nodes], axis=1)
+    edges, _ = boundary_edges(orient(x, np.asarray(cells, dtype=np.int64)))
+    key = np.sort(edges, axis=1)
+    n = len(x)
+    keep = np.isin(key[:, 0] * n + key[:, 1], tagged[:, 0] * n + tagged[:, 1])
+    return edges[keep]

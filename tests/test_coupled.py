@@ -8,6 +8,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
+from pfemdem_fenicsx import alpha_shape
 from pfemdem_fenicsx.case import CaseError, case_from_dict, load_case
 from pfemdem_fenicsx.coupling import fluid_force_on_grains, force_on_fluid, grain_exchange
 from pfemdem_fenicsx.io import read_csv
@@ -30,18 +31,86 @@ def unstructured_mesh(n: int, seed: int = 0):
     return x, Delaunay(x).simplices
 
 
+def assembled_exchange(solver, u, p, drop_surface_term=False):
+    """The grains' part of the momentum residual the solver assembles at the state (u, p):
+    the residual A x - b with the exchange fields as set, less the same with K = phi = 0
+    (the only momentum terms they enter), summed over the velocity rows of each component:
+    minus the force the fluid receives from the grains. ``drop_surface_term``: also take
+    away int_free phi p n (a test-local form), to show the check would miss it."""
+    import dolfinx
+    import ufl
+
+    from pfemdem_fenicsx.tags import Boundary as B
+
+    def residual():
+        solver.assemble(1e-3)
+        system = solver.system
+        w = system.x.array.reshape(-1, 3)
+        w[:, :2], w[:, 2] = u, p
+        r = system.b.duplicate()
+        system.A.mult(system.x, r)
+        r.axpy(-1.0, system.b)
+        out = r.array.reshape(-1, 3)[:, :2].sum(axis=0)
+        r.destroy()
+        return out
+
+    full = residual()
+    saved = {k: solver.fields[k].x.array.copy() for k in ("K", "phi")}
+    for k in saved:
+        solver.fields[k].x.array[:] = 0.0
+    without = residual()
+    for k, v in saved.items():
+        solver.fields[k].x.array[:] = v
+    exchange = full - without
+    if drop_surface_term:
+        msh, ft = solver.msh, solver.facet_tags
+        ds = ufl.Measure("ds", domain=msh, subdomain_data=ft)
+        pf, phi = dolfinx.fem.Function(solver.Q), solver.fields["phi"]
+        pf.x.array[:] = p
+        n = ufl.FacetNormal(msh)
+        free = ds(int(B.FREE_SURFACE))
+        term = [
+            dolfinx.fem.assemble_scalar(dolfinx.fem.form(phi * pf * n[k] * free)) for k in (0, 1)
+        ]
+        exchange = exchange - np.array(term)
+    return exchange
+
+
 @pytest.mark.parametrize("scheme", ["semi-implicit", "explicit"])
 @pytest.mark.parametrize("n", [6, 60])
-def test_exchange_obeys_newtons_third_law_over_a_step(scheme, n):
-    """Issue 5, item 3: the force the fluid's momentum equation receives from the grains
-    (drag with vertex quadrature, pressure share integrated as the form does) is minus the
-    sum of the forces on the grains, to 1e-10 relative, on meshes coarser (n = 6) and finer
-    (n = 60) than the grains, for any fluid state."""
+def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n):
+    """Newton's third law between the phases, against the vector dolfinx assembles: the
+    force the fluid's momentum equation receives from the grains (drag with vertex
+    quadrature, the pressure share, and the free-surface term phi p n of ``forms.vans_form``)
+    is minus the sum of the forces ``coupling.fluid_force_on_grains`` gives the grains, to
+    round-off (measured 0.6-2.8e-14 of sum |F|; asserted 1e-12), for any fluid state, on meshes
+    coarser (n = 6) and finer (n = 60) than the grains, with grains cut by the free surface.
+    Leaving the free-surface term out of either side breaks it by far more than the bound
+    (the grains' side without it; the fluid's with a test-local copy of the term removed)."""
+    from pfemdem_fenicsx.coupling import surface_loads
+    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
+    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.tags import Boundary as B
+
+    comm = MPI.COMM_SELF
+    msh, ft = rectangle_mesh(comm, [0, 0], [1, 0.5], [2 * n, n],
+                             [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL])  # fmt: skip
+    settings = SolverSettings(kind="mumps", grain_exchange=True, explicit_drag=scheme == "explicit")
+    solver = FluidSolver(comm, FluidProperties(1000.0, 1e-3, (0.0, -9.81)), settings)
+    solver.set_mesh(msh, ft)
+    x = solver.Q.tabulate_dof_coordinates()[:, :2]
+    cells = alpha_shape.orient(x, solver.Q.dofmap.list.astype(np.int64))
+    edges, _ = alpha_shape.boundary_edges(cells)
+    surface = edges[np.isclose(x[edges, 1], 0.5).all(axis=1)]  # fluid on their left
     rng = np.random.default_rng(n)
-    x, cells = unstructured_mesh(n)
-    k = 40
-    y = rng.uniform(0.1, 0.9, (k, 2))
-    r = rng.uniform(0.01, 0.06, k)
+    y, r = [], []
+    while len(y) < 40:  # test set-up: non-overlapping discs, some cut by the surface y = 0.5
+        c, rc = np.array([rng.uniform(0.1, 0.9), rng.uniform(0.05, 0.55)]), rng.uniform(0.01, 0.05)
+        if all(np.hypot(*(c - q)) > rc + rq for q, rq in zip(y, r)):
+            y.append(c)
+            r.append(rc)
+    y, r = np.array(y), np.array(r)
+    k = len(y)
     m = 2500 * np.pi * r**2
     u_n, u = rng.normal(size=(2, len(x), 2))
     p = rng.normal(size=len(x)) * 100
@@ -49,15 +118,34 @@ def test_exchange_obeys_newtons_third_law_over_a_step(scheme, n):
         y, r, m, rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), x, cells, u_n,
         1000.0, 1e-3, 1e-3, [0.0, -9.81], scheme=scheme,
     )  # fmt: skip
+    for name, arr in ex.fields.items():
+        solver.fields[name].x.array[:] = np.ravel(arr)
+    solver.fields["u_n"].x.array[:] = u_n.ravel()
     u_drag = u_n if scheme == "explicit" else u
-    F = fluid_force_on_grains(ex, x, cells, u_drag, p)
-    back = force_on_fluid(ex, x, cells, u_drag, p)
-    assert np.abs(F).sum() > 1.0  # a real exchange
-    assert np.abs(back + F.sum(axis=0)).max() < 1e-10 * np.abs(F).sum()
+    F = fluid_force_on_grains(ex, x, cells, u_drag, p, surface=surface)
+    scale = np.abs(F).sum()
+    assert scale > 1.0 and (ex.fields["phi"][np.unique(surface)] > 0).any()  # a real exchange
+    gap = np.abs(assembled_exchange(solver, u, p) - F.sum(axis=0)).max()
+    print(f"{scheme}, n = {n}: third-law mismatch {gap / scale:.2e} of sum |F|")
+    assert gap < 1e-12 * scale
+    # the free-surface term counts: without it on either side the balance is off by far
+    # more than the bound (measured 6e-4 to 1.4e-3 of sum |F|)
+    missing = np.abs(surface_loads(x, surface, p) * ex.fields["phi"][:, None]).sum()
+    assert missing > 1e-6 * scale
+    F_without = fluid_force_on_grains(ex, x, cells, u_drag, p)  # the grains' side without it
+    off = np.abs(assembled_exchange(solver, u, p) - F_without.sum(axis=0)).max()
+    fluid_without = assembled_exchange(solver, u, p, drop_surface_term=True)
+    off_fluid = np.abs(fluid_without - F.sum(axis=0)).max()
+    print(f"  without the surface term: grains {off / scale:.1e}, fluid {off_fluid / scale:.1e}")
+    assert off > 1e-6 * scale and off_fluid > 1e-6 * scale
+    # the run's own diagnostic (numpy) agrees with the assembled vector
+    diagnostic = force_on_fluid(ex, x, cells, u_drag, p, surface=surface)
+    assert np.abs(diagnostic + F.sum(axis=0)).max() < 1e-12 * scale
     # the semi-implicit coefficient never exceeds the grain's m / dt, however strong the drag
     if scheme == "semi-implicit":
         assert (ex.K_p <= m / 1e-3 * (1 + 1e-12)).all()
         assert ((ex.c_p > 0) & (ex.c_p <= 1)).all()
+    solver.destroy()
 
 
 def settling_grains(h: float, dt: float, scheme: str):
