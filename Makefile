@@ -13,7 +13,7 @@ MPIEXEC ?= $(if $(wildcard $(VENV)/bin/mpiexec),$(VENV)/bin/mpiexec,mpiexec)
 PYTEST_ARGS ?=
 DEMO_OUT ?= demo_output
 
-.PHONY: all setup test test-fast test-serial test-mpi demo lint format bench clean
+.PHONY: all setup test test-fast test-serial test-mpi demo lint format bench figures verification-table clean
 
 all: test
 
@@ -51,6 +51,14 @@ format: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/fluid_solver.py
+
+# every PNG of README.md and docs/ from the commands that make it (scripts/figures.py)
+figures: $(STAMP)
+	$(PY) scripts/figures.py
+
+# README's verification table: run the tests and write what each measured
+verification-table: $(STAMP)
+	$(PY) scripts/verification_table.py
 
 clean:
 	rm -rf $(VENV) build dist *.egg-info $(DEMO_OUT)

@@ -78,7 +78,7 @@ def assembled_exchange(solver, u, p, drop_surface_term=False):
 
 @pytest.mark.parametrize("scheme", ["semi-implicit", "explicit"])
 @pytest.mark.parametrize("n", [6, 60])
-def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n):
+def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n, record_property):
     """Newton's third law between the phases, against the vector dolfinx assembles: the
     force the fluid's momentum equation receives from the grains (drag with vertex
     quadrature, the pressure share, and the free-surface term phi p n of ``forms.vans_form``)
@@ -127,6 +127,7 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n):
     assert scale > 1.0 and (ex.fields["phi"][np.unique(surface)] > 0).any()  # a real exchange
     gap = np.abs(assembled_exchange(solver, u, p) - F.sum(axis=0)).max()
     print(f"{scheme}, n = {n}: third-law mismatch {gap / scale:.2e} of sum |F|")
+    record_property("measured", f"{gap / scale:.0e}")
     assert gap < 1e-12 * scale
     # the free-surface term counts: without it on either side the balance is off by far
     # more than the bound (measured 6e-4 to 1.4e-3 of sum |F|)
@@ -173,7 +174,7 @@ def settling_grains(h: float, dt: float, scheme: str):
     return rows
 
 
-def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges():
+def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges(record_property):
     """Issue 5, item 6: five glass grains settling in water on a mesh with h = d/4, so that
     elements are fully covered (eps = eps_min). At the fluid's time step (1 ms) the
     semi-implicit scheme of eqs (20)-(21) runs 30 steps with speeds bounded by free fall
@@ -186,6 +187,11 @@ def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges():
     assert max(r["fluid_max_speed"] for r in semi) < 0.3
     assert max(r["grain_max_speed"] for r in semi) < 0.3
     expl = settling_grains(fine, 1e-3, "explicit")
+    record_property(
+        "measured",
+        f"semi-implicit {max(r['grain_max_speed'] for r in semi):.2f} m/s; "
+        f"explicit blew up at step {len(expl)}",
+    )
     assert expl[-1]["blown_up"] and len(expl) < 30
     coarse = settling_grains(4 * D, 1e-3, "explicit")
     assert len(coarse) == 30 and not coarse[-1]["blown_up"]
@@ -214,21 +220,21 @@ def test_coupled_case_sections_are_checked():
 
 @pytest.mark.slow
 @pytest.mark.mpi
-def test_dam_break_with_grains_until_the_far_wall(tmp_path):
-    """Issue 5, item 7 (shortened): the dam break with 279 grains to t = 0.25 s. The fluid
-    front leads the grain front along the floor at every output once the gate is open
-    (T > 1), both advance, the water reaches the far wall (Z = 4) and the grains have left
-    the column. The case drops elements in what was air (``pfem.fill_air = false``) and
-    gives back what the remeshing removes (``pfem.volume_correction``), so the fluid volume
-    (mesh area minus immersed grain area, whose changes the correction follows) stays
-    within the issue's 1% (measured: 0.08%; without the correction it loses 2.2% by the
-    far wall), on one rank and on two. The fluid-grain exchange obeys Newton's third
-    law to 1e-10 relative at every step; no grain leaves the tank and overlaps stay below
-    1% of the radius."""
+def test_dam_break_with_grains_until_the_far_wall(tmp_path, record_property):
+    """Issue 5, item 7 (shortened): the dam break with 279 grains to t = 0.25 s, with the
+    volume measured, not steered (``pfem.volume_correction = false``). The fluid front
+    leads the grain front along the floor at every output once the gate is open (T > 1),
+    both advance, the water reaches the far wall (Z = 4) and the grains have left the
+    column. Until the water reaches the far wall the fluid volume (mesh area minus immersed
+    grain area) loses less than the paper's 2.5% (its section 5.1; measured 1.1% on one
+    rank, and 1.5% by 0.25 s). The exchange obeys Newton's third law at every step (round-
+    off: measured 9e-16, asserted 1e-13); no grain leaves the tank and overlaps stay below
+    1% of the radius (measured 1e-3)."""
     case = load_case(
         ROOT / "cases" / "dam_break_grains.toml",
-        ["time.end=0.25", "output.png=false", "output.vtk=false", "output.every=10"],
-    )
+        ["time.end=0.25", "output.png=false", "output.vtk=false", "output.every=10",
+         "pfem.volume_correction=false"],
+    )  # fmt: skip
     out = MPI.COMM_WORLD.bcast(tmp_path / "db", root=0)
     run_case(case, out, MPI.COMM_WORLD)
     MPI.COMM_WORLD.barrier()
@@ -236,9 +242,12 @@ def test_dam_break_with_grains_until_the_far_wall(tmp_path):
     open_ = m["T"] > 1.0
     assert (m["Z"][open_] >= m["Z_grain"][open_]).all()
     assert m["Z"].max() > 3.9 and m["Z_grain"][-1] > 2.0
-    assert np.abs(m["fluid_volume_change"]).max() < 0.01
-    assert m["area_correction"][-1] > 0  # it does give back area: the remeshing loses some
-    assert m["third_law_error"].max() < 1e-10
+    far = int(np.argmax(m["Z"] > 3.9))  # the first output with the water at the far wall
+    loss = -m["fluid_volume_change"][: far + 1].min()
+    record_property("measured", f"volume lost by the far wall {loss:.2%}")
+    assert loss < 0.025
+    assert (m["area_correction"] == 0).all()  # nothing given back
+    assert m["third_law_error"].max() < 1e-13
     assert m["max_overlap"].max() < 0.01 * case.grains.radius
     if MPI.COMM_WORLD.rank == 0:
         g = np.load(out / "grains_final.npz")
@@ -248,16 +257,16 @@ def test_dam_break_with_grains_until_the_far_wall(tmp_path):
 
 
 @pytest.mark.slow
-def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
+def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path, record_property):
     """Issue 5, item 7: the dam break with 279 grains to t = 1 s, through the impact on the far
-    wall and the splash, with ``pfem.fill_air = false`` (with the plain alpha shape the fluid
-    area grows without bound from about 0.5 s). The fluid front leads the grain front until
-    the water reaches the far wall, Newton's third law holds at every step and no grain
-    leaves the tank. The fluid volume stays within the issue's 1% (measured: 0.08%) because
-    ``pfem.volume_correction`` gives back, each step, what the alpha shape's cuts and the
-    wall projection removed: without it the run loses 7.4% by 1 s. What it gives back is
-    that loss, so it stays below 10% of the area (measured: 6.1%); the area budget of
-    metrics.csv closes with it."""
+    wall and the splash, as the case runs it: ``pfem.fill_air = false`` (with the plain alpha
+    shape the fluid area grows without bound from about 0.5 s) and ``pfem.volume_correction``,
+    which gives back each step what the alpha shape's cuts and the wall projection removed.
+    Tested on what the correction gives back: the area budget of metrics.csv closes with it
+    (round-off, 1e-9), it is a gain of a few percent of the area (measured 5.8%; bounds
+    3-12%), and the fluid volume it aims at is held (measured within 0.08%; asserted
+    0.2%). The fluid front leads the grain front until the water reaches the far wall,
+    Newton's third law holds at every step and no grain leaves the tank."""
     case = load_case(
         ROOT / "cases" / "dam_break_grains.toml",
         ["output.png=false", "output.vtk=false"],  # the case: fill_air = false, to 1 s
@@ -269,11 +278,13 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
     assert m["t"][-1] == pytest.approx(1.0)
     before = (m["T"] > 1.0) & (m["Z"] < 3.9)
     assert before.sum() > 5 and (m["Z"][before] >= m["Z_grain"][before]).all()
-    assert np.abs(m["fluid_volume_change"]).max() < 0.01
-    assert 0 < m["area_correction"][-1] < 0.10
     budget = sum(m[f"area_{k}"] for k in ("advection", "walls", "alpha", "adaptation"))
     assert np.allclose(budget + m["area_correction"], m["area_change"], rtol=0, atol=1e-9)
-    assert m["third_law_error"].max() < 1e-10
+    given, held = m["area_correction"][-1], np.abs(m["fluid_volume_change"]).max()
+    record_property("measured", f"given back {given:.2%}, volume held to {held:.3%}")
+    assert 0.03 < given < 0.12
+    assert held < 0.002
+    assert m["third_law_error"].max() < 1e-13
     g = np.load(out / "grains_final.npz")
     lo, hi = g["y"] - g["r"][:, None], g["y"] + g["r"][:, None]
     tol = 0.01 * case.grains.radius
@@ -281,24 +292,34 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path):
 
 
 @pytest.mark.slow
-def test_landslide_into_water_raises_a_wave(tmp_path):
+def test_landslide_into_water_raises_a_wave(tmp_path, record_property):
     """A dry granular column collapses into a 4 cm water bed (cases/landslide_water.toml,
-    to 0.3 s). Newton's third law holds to 1e-10 at every step, also while the grains only
-    graze the water (their forces are then 1e-16 N; measured against the buoyancy of all
-    grains, not against those forces); the fluid volume stays within 1%; the grains enter
+    to 0.3 s), its volume measured, not steered (``pfem.volume_correction = false``).
+    Newton's third law holds at every step to round-off (measured 7e-16, asserted 1e-13),
+    also while the grains only graze the water (their forces are then 1e-16 N; measured
+    against the buoyancy of all grains, not against those forces); the fluid loses less
+    than 0.5% of its volume (measured 0.20%); the grains enter
     the water and stay in the tank; the water they push rises into a wave more than half
     as high as the bed is deep (the full run: A / h0 = 0.79, crest speed within 2% of
     sqrt(g (h0 + A)), cases/landslide_study.py)."""
     case = load_case(
         ROOT / "cases" / "landslide_water.toml",
-        ["time.end=0.3", "output.png=false", "output.vtk=false", "output.every=10"],
+        [
+            "time.end=0.3",
+            "output.png=false",
+            "output.vtk=false",
+            "output.every=10",
+            "pfem.volume_correction=false",
+        ],
     )
     out = tmp_path / "ls"
     run_case(case, out, MPI.COMM_WORLD)
     m = read_csv(out / "metrics.csv")
     h0 = 0.04
-    assert m["third_law_error"].max() < 1e-10
-    assert np.abs(m["fluid_volume_change"]).max() < 0.01
+    loss = -m["fluid_volume_change"].min()
+    record_property("measured", f"volume lost {loss:.2%}, wave {m['top_height'][-1] / h0:.2f} h0")
+    assert m["third_law_error"].max() < 1e-13
+    assert loss < 0.005 and m["fluid_volume_change"].max() < 1e-3
     assert m["top_height"][0] == pytest.approx(h0, abs=1e-9)
     assert m["top_height"][-1] > 1.5 * h0
     g = np.load(out / "grains_final.npz")

@@ -87,7 +87,7 @@ def test_special_configurations_match_quadrature(case):
         assert np.allclose(cen[0], cref, rtol=0, atol=1e-10 * np.sqrt(Aref))
 
 
-def test_random_configurations_match_quadrature():
+def test_random_configurations_match_quadrature(record_property):
     """2000 random pairs, from no contact to a triangle inside the disc. Areas agree to 1e-10
     relative (pieces under 1e-6 of the disc, to 1e-10 of that); centroids to 1e-10 of the
     radius for pieces of at least 1e-6 of the disc (a sliver's centroid is a ratio of two
@@ -107,6 +107,7 @@ def test_random_configurations_match_quadrature():
         if Aref >= 1e-6 * disc:
             worst_c = max(worst_c, np.linalg.norm(cen[k] - cref) / R[k])
         kinds.add("none" if Aref == 0 else "whole" if Aref > disc * (1 - 1e-12) else "part")
+    record_property("measured", f"area {worst_a:.0e}, centroid {worst_c:.0e} r")
     assert worst_a < 1e-10
     assert worst_c < 1e-10
     assert {"none", "part"} <= kinds  # the special cases cover the rest
@@ -139,7 +140,7 @@ def test_pieces_of_a_disc_add_up_to_its_area():
 
 
 @pytest.mark.parametrize("h_over_d", [0.25, 1.0, 4.0])
-def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
+def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d, record_property):
     """Eq (16), lumped, as the runs project it (``grain_exchange``): int (1 - eps) = total
     grain area to round-off (measured 1e-15 relative; asserted 1e-12), eps in [eps_min, 1],
     on meshes finer than, as fine as and coarser than the grains."""
@@ -166,6 +167,7 @@ def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d):
     assert ex.volume.sum() == pytest.approx(total, rel=1e-12)  # every piece found
     # the bound eps >= eps_min takes eps_min of the mass of fully covered nodes (h < d)
     covered = M[eps <= 1e-8].sum()
+    record_property("measured", f"{abs(((1 - eps) * M).sum() / total - 1):.0e}")
     assert ((1 - eps) * M).sum() == pytest.approx(total, rel=1e-12, abs=1e-8 * covered * 1.01)
     assert ex.overshoot == 0 and eps.min() >= 1e-8 and eps.max() <= 1.0
     if h_over_d < 1:
@@ -195,7 +197,7 @@ def test_drag_law_values():
 
 
 @pytest.mark.parametrize("density", [2500.0, 0.1])
-def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density):
+def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density, record_property):
     """The force the runs give each grain, K_p (u - v_hat) - c_p V grad p from
     ``grain_exchange``, is eq (20)'s beta (u - v*) - V grad p with v* the grain velocity of
     eq (21), solved here from the equation itself (uniform u, linear p: the grain averages
@@ -223,7 +225,9 @@ def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density):
     rhs = a[:, None] * v_n + m[:, None] * grav + Fc - V[:, None] * gp + beta[:, None] * U1
     v_star = rhs / (a + beta)[:, None]  # eq (21)
     expected = beta[:, None] * (U1 - v_star) - V[:, None] * gp  # eq (20)'s fluid force
-    assert np.abs(F - expected).max() < 1e-10 * np.abs(expected).max()
+    err = np.abs(F - expected).max() / np.abs(expected).max()
+    record_property("measured", f"{err:.0e}")
+    assert err < 1e-10
     assert (ex.K_p <= a * (1 + 1e-12)).all() and ((ex.c_p > 0) & (ex.c_p <= 1)).all()
     if density < 10:
         assert (beta * dt / m > 10).all()
@@ -232,7 +236,7 @@ def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density):
         assert np.allclose(v_new, v_star, rtol=0, atol=1e-9)
 
 
-def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
+def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(record_property):
     """Issue 5, item 5, through the runs' own exchange: water driven by a body force G along
     a free-slip channel through a square lattice of grains (d = 2 mm, spacing 3 mm) held by
     their contacts (F_c = -m g, heavy enough that the semi-implicit share c_p is 1 to 1e-9).
@@ -297,6 +301,7 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law():
     assert measured > 0 and (ub[between] > 0).all()
     dev = measured / predicted - 1
     print(f"fixed bed: measured {measured:.5g} Pa, predicted {predicted:.5g} Pa, {dev:+.2%}")
+    record_property("measured", f"{dev:+.2%}")
     assert measured == pytest.approx(predicted, rel=0.03)
 
 

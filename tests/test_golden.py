@@ -15,7 +15,7 @@ from pfemdem_fenicsx.io import read_csv
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("name", list(RUNS))
-def test_golden_output_is_reproduced(tmp_path, name):
+def test_golden_output_is_reproduced(tmp_path, name, record_property):
     comm = MPI.COMM_WORLD
     want = golden_path(name, comm.size)
     if not want.exists():
@@ -25,4 +25,5 @@ def test_golden_output_is_reproduced(tmp_path, name):
     until = HORIZON.get(comm.size, {}).get(name, np.inf)
     problems = compare(read_csv(got), read_csv(want), until=until) if comm.rank == 0 else None
     problems = comm.bcast(problems, root=0)
+    record_property("measured", "reproduced" if not problems else f"{len(problems)} columns off")
     assert not problems, "\n".join(problems)

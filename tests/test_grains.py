@@ -25,20 +25,22 @@ def on_slope(theta_deg, mu, T=0.3, dt=1e-3):
 
 
 @pytest.mark.parametrize("theta,mu", [(20, 0.3), (10, 0.1)])
-def test_disc_rolls_without_slipping(theta, mu):
+def test_disc_rolls_without_slipping(theta, mu, record_property):
     assert np.tan(np.radians(theta)) < 3 * mu
     g, down, _, T, _ = on_slope(theta, mu)
     a = g.v[0] @ down / T
+    record_property("measured", f"{a / (2 / 3 * G * np.sin(np.radians(theta))) - 1:+.1e}")
     assert a == pytest.approx(2 / 3 * G * np.sin(np.radians(theta)), rel=1e-2)
     assert -g.w[0] * R == pytest.approx(g.v[0] @ down, rel=1e-2)  # omega r = v
 
 
 @pytest.mark.parametrize("theta,mu", [(30, 0.1), (45, 0.2)])
-def test_disc_slides_and_spins(theta, mu):
+def test_disc_slides_and_spins(theta, mu, record_property):
     th = np.radians(theta)
     assert np.tan(th) > 3 * mu
     g, down, _, T, _ = on_slope(theta, mu)
     a = g.v[0] @ down / T
+    record_property("measured", f"{a / (G * (np.sin(th) - mu * np.cos(th))) - 1:+.1e}")
     assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=1e-2)
     # the friction torque spins it up at 2 mu g cos(theta) / r
     assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=1e-2)
@@ -226,7 +228,9 @@ def packed_column():
     return g, walls
 
 
-def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(packed_column):
+def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(
+    packed_column, record_property
+):
     """Section 3.2: at rest for 1 s, overlaps below 1e-3 r_min, no drift above 1e-4 r_min,
     and the floor's normal impulses per step add up to the column's weight times dt."""
     g0, walls = packed_column
@@ -238,6 +242,11 @@ def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(packed_col
     y0 = g.y.copy()
     for _ in range(1000):
         info = step(g, dt, [0.0, -G], walls, law)
+    record_property(
+        "measured",
+        f"overlap {max_overlap(g, walls) / rmin:.0e} r_min, "
+        f"drift {np.abs(g.y - y0).max() / rmin:.0e} r_min",
+    )
     assert max_overlap(g, walls) < 1e-3 * rmin
     assert np.abs(g.y - y0).max() < 1e-4 * rmin
     c = info.contacts

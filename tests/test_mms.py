@@ -79,13 +79,17 @@ def solve_mms(comm, n, kind):
 
 
 @pytest.mark.mpi
-def test_mms_convergence_rates(solver_kind):
+def test_mms_convergence_rates(solver_kind, record_property):
+    """L2 rates on h = 1/32 -> 1/64 of a manufactured VANS solution with non-constant eps
+    and v: measured 1.99 (velocity) and 1.58 (pressure; P1/P1 PSPG is 3/2 in pressure);
+    asserted 1.9 and 1.45, the errors falling on every refinement."""
     ns = [8, 16, 32, 64]
     errs = np.array([solve_mms(MPI.COMM_WORLD, n, solver_kind) for n in ns])
     rates = np.log2(errs[:-1] / errs[1:])
     print("errors (u, p):", errs.tolist(), "rates:", rates.tolist())
+    record_property("measured", f"rates u {rates[-1, 0]:.2f}, p {rates[-1, 1]:.2f}")
     # finest pair of meshes: asymptotic orders
-    assert rates[-1, 0] >= 1.8
-    assert rates[-1, 1] >= 0.9
+    assert rates[-1, 0] >= 1.9
+    assert rates[-1, 1] >= 1.45
     # and the errors decrease monotonically on the whole sequence
     assert (np.diff(errs, axis=0) < 0).all()

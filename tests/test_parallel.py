@@ -37,7 +37,7 @@ CASES = {
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("name", list(CASES))
-def test_serial_equals_parallel(name, solver_kind):
+def test_serial_equals_parallel(name, solver_kind, record_property):
     world = MPI.COMM_WORLD
     if world.size == 1:
         pytest.skip("needs mpiexec -n 2 or more")
@@ -49,4 +49,7 @@ def test_serial_equals_parallel(name, solver_kind):
         scale[4] = (G * 1.0) ** 0.5
     rel = np.abs(par - serial) / scale
     print(name, solver_kind, "relative differences:", rel)
-    assert (rel < 1e-8).all()
+    record_property("measured", f"{rel.max():.0e}")
+    # round-off of each solve, two orders above the measured (2 ranks): MUMPS 6e-14, GMRES
+    # 1.5e-9 (its rtol of 1e-12 on a partition-dependent preconditioner)
+    assert (rel < (1e-11 if solver_kind == "mumps" else 1e-7)).all()

@@ -21,6 +21,13 @@ ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
 
 
+@pytest.fixture
+def pv():
+    """pyvista, to read the VTU output back: a test that needs it asks for it, so that it is
+    skipped before its run, not after."""
+    return pytest.importorskip("pyvista")
+
+
 def run(tmp_path, name, *overrides):
     case = load_case(ROOT / "cases" / f"{name}.toml", list(overrides))
     out = MPI.COMM_WORLD.bcast(tmp_path / name, root=0)
@@ -43,12 +50,11 @@ def test_water_at_rest_stays_at_rest_1s(tmp_path):
 
 
 @pytest.mark.slow
-def test_water_at_rest_stays_at_rest_5s(tmp_path):
+def test_water_at_rest_stays_at_rest_5s(tmp_path, pv):
     case, m, out = run(tmp_path, "tank_at_rest", "output.vtk=true")
     assert m["t"][-1] == pytest.approx(5.0)
     check_rest(case, m)
     # the free surface stays flat to h_min / 10: the highest mesh nodes of the last output
-    pv = pytest.importorskip("pyvista")
     grid = pv.read(sorted(out.glob("fluid_*.vtu"))[-1])
     top = grid.points[grid.points[:, 1] > 0.1 - 0.5 * case.pfem.h_min, 1]
     assert np.abs(top - 0.1).max() < case.pfem.h_min / 10
@@ -59,7 +65,7 @@ TRIANGULATORS = ["qhull", "gmsh", *(["triangle"] if alpha_shape.HAVE_TRIANGLE el
 
 @pytest.mark.mpi
 @pytest.mark.parametrize("triangulator", TRIANGULATORS)
-def test_dam_break_short(tmp_path, triangulator):
+def test_dam_break_short(tmp_path, triangulator, pv):
     """Every triangulator runs the early dam break ("auto" is Triangle when installed, else
     gmsh / Qhull), with the same checks."""
     case, m, out = run(
@@ -78,7 +84,6 @@ def test_dam_break_short(tmp_path, triangulator):
     assert np.allclose(parts, m["area_change"], rtol=0, atol=1e-9)
     assert abs(m["area_change"][-1]) < 0.05  # and is a few percent at most at T ~ 1.1
     # mesh nodes never leave the tank (0 <= x <= 5a, y >= 0)
-    pv = pytest.importorskip("pyvista")
     L = 5 * case.metrics.front_length
     for f in sorted(out.glob("fluid_*.vtu")):
         p = pv.read(f).points
@@ -88,7 +93,8 @@ def test_dam_break_short(tmp_path, triangulator):
 def vtu_frames(out, fields=False):
     """(times, frames) of a run's VTU output; a frame is (points, triangles, boundary lines,
     their tags), and the nodal velocity too with ``fields``."""
-    pv = pytest.importorskip("pyvista")
+    import pyvista as pv
+
     frames = []
     for f in sorted(out.glob("fluid_*.vtu")):
         g = pv.read(f)
@@ -124,7 +130,7 @@ def check_valid_mesh(points, tri, lines, tags):
 
 
 @pytest.mark.parametrize("fill_air", ["true", "false"])
-def test_drop_merges_with_pool(tmp_path, fill_air):
+def test_drop_merges_with_pool(tmp_path, fill_air, pv):
     """The drop joins the pool, also when air may not be filled (the two meet particle to
     particle instead of across a gap of alpha h)."""
     _, m, out = run(
@@ -141,7 +147,7 @@ def test_drop_merges_with_pool(tmp_path, fill_air):
         assert E.max() <= E[0] * (1 + 1e-3)
 
 
-def test_gate_lifted_releases_the_column(tmp_path):
+def test_gate_lifted_releases_the_column(tmp_path, pv):
     case, m, out = run(tmp_path, "gate_release", "time.end=0.05")
     a, speed = 0.05715, 0.68
     tol = case.pfem.wall_tol * case.pfem.h_max
@@ -176,7 +182,7 @@ def test_wall_velocity_is_the_normal_motion_of_the_wall():
 
 
 @pytest.mark.mpi
-def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
+def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path, record_property):
     """The first step of a column behind a gate lifted at 8 m/s is the step behind the same
     gate at rest, which holds the column (free slip: a wall's tangential motion does
     nothing). With the whole wall velocity at the nodes, the gate's foot threw the water
@@ -201,13 +207,14 @@ def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path):
     # 1e-4 of the g dt that one step of gravity would give a free fluid (before the fix
     # the 8 m/s gate gave 0.57 J/m of kinetic energy after a step of 1 ms)
     scale = 1e-4 * G * dt
+    record_property("measured", f"max |u| {energy[8.0][1]:.0e} m/s (bound {scale:.0e})")
     for v in (0.0, 8.0):
         assert energy[v][1] < scale
         assert energy[v][0] < 1e3 * 0.0065 * scale**2  # rho * column area * speed^2
 
 
 @pytest.mark.mpi
-def test_turning_flap_pushes_the_water_with_its_normal_velocity(tmp_path):
+def test_turning_flap_pushes_the_water_with_its_normal_velocity(tmp_path, pv, record_property):
     """A flap hinged at the floor turning at omega = -1 rad/s (cases/flap_wavemaker.toml):
     at every output its moving-wall edges lie on it at its angle, the water's normal
     velocity there is the flap's, -omega s at distance s from the hinge (the free-slip
@@ -244,11 +251,13 @@ def test_turning_flap_pushes_the_water_with_its_normal_velocity(tmp_path):
     # weak (Nitsche) imposition: 0.2-0.65% on 1, 2 and 3 ranks once the flap's impulsive
     # start has passed; in the first 50 ms up to 1.9% (one 2-rank run on a fresh clone),
     # round-off deciding the contact point's first elements (asserted 3% there)
+    late = [e for t, e in err if t >= 0.05]
+    record_property("measured", f"u.n miss {min(late):.2%}-{max(late):.2%} after 50 ms")
     assert all(e < (0.01 if t >= 0.05 else 0.03) for t, e in err), err
 
 
 @pytest.mark.slow
-def test_dam_break_front_converges(tmp_path):
+def test_dam_break_front_converges(tmp_path, record_property):
     """Halving h_min moves the front Z(T) by less than 2% (T in [1, 3.3])."""
     runs = []
     for h_min, h_max in ((0.0015, 0.004), (0.00075, 0.002)):
@@ -267,10 +276,11 @@ def test_dam_break_front_converges(tmp_path):
     T = np.linspace(1.0, 3.3, 24)
     z0 = np.interp(T, runs[0]["T"], runs[0]["Z"])
     z1 = np.interp(T, runs[1]["T"], runs[1]["Z"])
+    record_property("measured", f"front moves {(np.abs(z0 - z1) / z1).max():.2%}")
     assert (np.abs(z0 - z1) / z1).max() < 0.02
 
 
-def test_block_splits_on_a_wedge(tmp_path):
+def test_block_splits_on_a_wedge(tmp_path, pv):
     """A block falling on a wedge tip separates into two pieces, one each side, and no node
     ever gets inside the wedge or under the floor (walls exist only as geometry)."""
     from pfemdem_fenicsx.build import walls_for
@@ -291,7 +301,7 @@ def test_block_splits_on_a_wedge(tmp_path):
     assert (points[:, 0] < -0.01).any() and (points[:, 0] > 0.01).any()
 
 
-def test_stretched_ligament_breaks_up(tmp_path):
+def test_stretched_ligament_breaks_up(tmp_path, pv):
     """A strip stretched by a straining flow (a jet's ligament) thins and tears into pieces;
     every piece is a valid mesh region."""
     _, m, out = run(
