@@ -204,10 +204,13 @@ def grain_metrics(case: Case, g: grains_mod.Grains, walls) -> dict:
 
 # -- the outputs of a PFEM run -------------------------------------------------------------------
 class PFEMOutput:
-    """metrics.csv, fluid.pvd and the PNGs of a PFEM run (collective; rank 0 writes)."""
+    """metrics.csv, fluid.pvd and the PNGs of a PFEM run (collective; rank 0 writes), for the
+    run's fluid solver, area budget, grains (or None) and walls."""
 
-    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer):
+    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, solver,
+                 budget: AreaBudget, grains, walls):  # fmt: skip
         self.case, self.out, self.comm, self.timer = case, out, comm, timer
+        self.solver, self.budget, self.grains, self.walls = solver, budget, grains, walls
         self.csv = CSVWriter(out / "metrics.csv", comm)
         self.pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
         self.area0: float | None = None
@@ -215,32 +218,36 @@ class PFEMOutput:
     def due(self, step: int, done: bool) -> bool:
         return step % self.case.output.every == 0 or done
 
-    def write(self, t, dt, step, its, msh, ft, solver, parts, tri, counts, budget, grains, walls):
+    def write(self, s, fe) -> None:
         """One row of metrics.csv and, as the case asks, a VTU and a PNG of the step's mesh
-        (the velocity at the start of the step), with the grains and walls drawn."""
-        comm = self.comm
+        (the velocity at the start of the step), with the grains and walls drawn. ``s`` is
+        the loop's state (t, dt, step, iterations; rank 0: the particles, the
+        triangulation and the adaptation's counts), ``fe`` the step's mesh (msh, ft)."""
+        comm, solver, budget, grains = self.comm, self.solver, self.budget, self.grains
         with self.timer("output"):
-            area = metrics.fluid_area(msh)
+            area = metrics.fluid_area(fe.msh)
             self.area0 = area if self.area0 is None else self.area0
-            row = pfem_metrics(self.case, t, msh, solver, parts, tri, counts, comm)
+            counts = (s.inserted, s.removed)
+            row = pfem_metrics(self.case, s.t, fe.msh, solver, s.parts, s.tri, counts, comm)
             shares = on_root(comm, lambda: {f"area_{k}": getattr(budget, k) / self.area0
                                             for k in BUDGET_TERMS})  # fmt: skip
             row = {
-                "t": t,
-                "dt": dt,
-                "step": step,
+                "t": s.t,
+                "dt": s.dt,
+                "step": s.step,
                 **row,
                 "area_change": area / self.area0 - 1,
                 **comm.bcast(shares, root=0),
-                "iterations": its,
+                "iterations": s.iterations,
                 "fallbacks": solver.fallbacks,
             }
             discs = None
             if grains is not None:
-                row.update(grains.metrics(parts, tri, area, walls))
-                discs = on_root(comm, grains.write, t)
+                row.update(grains.metrics(s.parts, s.tri, area, self.walls))
+                discs = on_root(comm, grains.write, s.t)
             self.csv.write(row)
-            write_state(self.case, self.out, self.pvd, msh, solver, ft, t, step, comm, discs, walls)
+            write_state(self.case, self.out, self.pvd, fe.msh, solver, fe.ft, s.t, s.step, comm,
+                        discs, self.walls)  # fmt: skip
 
     def close(self) -> None:
         self.csv.close()

@@ -121,7 +121,6 @@ class PFEMRun:
             parts = on_root(comm, initial_particles, case, self.walls, self.settings)
         with self.timer("compile"):
             self.solver = fluid_solver_for(case, comm)
-        self.output = PFEMOutput(case, self.out, comm, self.timer)
         self.budget = AreaBudget()
         self.volume_target = VolumeTarget()
         self.memory = None if self.settings.fill_air else FluidMemory(self.settings.air_memory)
@@ -131,6 +130,8 @@ class PFEMRun:
         self.grains = GrainPhase(case, comm, self.timer, self.out) if case.grains else None
         if self.grains is not None:
             self.grains.settle(self.walls)
+        self.output = PFEMOutput(case, self.out, comm, self.timer, self.solver, self.budget,
+                                 self.grains, self.walls)  # fmt: skip
         self.state = StepState(t=0.0, dt=case.pfem.dt_max, parts=parts)
 
     def close(self) -> None:
@@ -163,9 +164,7 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             fe = finite_elements(run, s)
             done = s.t >= run.t_end * (1 - 1e-12)
             if run.output.due(s.step, done):
-                run.output.write(s.t, s.dt, s.step, s.iterations, fe.msh, fe.ft, run.solver,
-                                 s.parts, s.tri, (s.inserted, s.removed), run.budget,
-                                 run.grains, walls)  # fmt: skip
+                run.output.write(s, fe)
             if done:
                 break
             s.dt = time_step(run, s.t)
