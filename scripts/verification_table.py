@@ -57,17 +57,17 @@ ROWS = [
     (
         "test_grains.py::test_disc_rolls_without_slipping",
         "disc rolling down a slope: a = (2/3) g sin(theta)",
-        "1%",
+        "1e-12",
     ),
     (
         "test_grains.py::test_disc_slides_and_spins",
         "disc sliding down a slope: a = g (sin - mu cos)",
-        "1%",
+        "1e-12",
     ),
     (
         "test_grains.py::test_packed_column_stays_at_rest_and_the_floor_carries_its_weight",
         "packed column (80 discs) at rest for 1 s; the floor carries its weight",
-        "overlap < 1e-3 r_min, drift < 1e-4 r_min, weight 1%",
+        "overlap < 5e-9 r_min, drift < 1e-7 r_min, weight 1%",
     ),
     (
         "test_coupling.py::test_random_configurations_match_quadrature",
@@ -107,7 +107,7 @@ ROWS = [
     (
         "test_coupled.py::test_dam_break_with_grains_to_one_second_without_filling_air",
         "grains dam break to 1 s with the volume correction: what it gives back",
-        "3-12% given back, volume held to 0.2%",
+        "1.7-7% given back, volume held to 0.12%",
     ),
     (
         "test_coupled.py::test_landslide_into_water_raises_a_wave",
@@ -122,7 +122,7 @@ ROWS = [
     (
         "test_pfem.py::test_gate_sliding_along_itself_does_not_push_the_water",
         "first step behind a gate lifted at 8 m/s: the column stays at rest",
-        "1e-4 g dt",
+        "1e-5 g dt",
     ),
     (
         "test_pfem.py::test_turning_flap_pushes_the_water_with_its_normal_velocity",

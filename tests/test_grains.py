@@ -30,8 +30,10 @@ def test_disc_rolls_without_slipping(theta, mu, record_property):
     g, down, _, T, _ = on_slope(theta, mu)
     a = g.v[0] @ down / T
     record_property("measured", f"{a / (2 / 3 * G * np.sin(np.radians(theta))) - 1:+.1e}")
-    assert a == pytest.approx(2 / 3 * G * np.sin(np.radians(theta)), rel=1e-2)
-    assert -g.w[0] * R == pytest.approx(g.v[0] @ down, rel=1e-2)  # omega r = v
+    # implicit Euler with exact contact impulses gives the constant acceleration exactly:
+    # measured 2.4e-15 relative, bound 1e-12 (the contact solver's tolerance is 1e-10 dt)
+    assert a == pytest.approx(2 / 3 * G * np.sin(np.radians(theta)), rel=1e-12)
+    assert -g.w[0] * R == pytest.approx(g.v[0] @ down, rel=1e-12)  # omega r = v
 
 
 @pytest.mark.parametrize("theta,mu", [(30, 0.1), (45, 0.2)])
@@ -41,9 +43,9 @@ def test_disc_slides_and_spins(theta, mu, record_property):
     g, down, _, T, _ = on_slope(theta, mu)
     a = g.v[0] @ down / T
     record_property("measured", f"{a / (G * (np.sin(th) - mu * np.cos(th))) - 1:+.1e}")
-    assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=1e-2)
+    assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=1e-12)  # 4e-16 measured
     # the friction torque spins it up at 2 mu g cos(theta) / r
-    assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=1e-2)
+    assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=1e-12)
 
 
 def test_disc_at_rest_on_a_floor_stays_at_rest():
@@ -247,8 +249,10 @@ def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(
         f"overlap {max_overlap(g, walls) / rmin:.0e} r_min, "
         f"drift {np.abs(g.y - y0).max() / rmin:.0e} r_min",
     )
-    assert max_overlap(g, walls) < 1e-3 * rmin
-    assert np.abs(g.y - y0).max() < 1e-4 * rmin
+    # measured: overlap 5e-11 r_min and drift 1e-9 r_min (the tight contact tolerance,
+    # 1e-10 r_min); bounds two orders above
+    assert max_overlap(g, walls) < 5e-9 * rmin
+    assert np.abs(g.y - y0).max() < 1e-7 * rmin
     c = info.contacts
     floor = (c.j < 0) & (np.abs(c.n[:, 1] + 1) < 1e-9)  # normal pointing down: the floor
     assert c.p_n[floor].sum() == pytest.approx(g.m.sum() * G * dt, rel=1e-2)

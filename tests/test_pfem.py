@@ -204,9 +204,9 @@ def test_gate_sliding_along_itself_does_not_push_the_water(tmp_path, record_prop
         assert m["step"][-1] == 1 and m["dt"][-1] == pytest.approx(dt, rel=1e-12)
         energy[v] = (m["kinetic_energy"][-1], m["max_speed"][-1])
     # behind the closed gate the column is at rest: both runs leave it so to round-off,
-    # 1e-4 of the g dt that one step of gravity would give a free fluid (before the fix
+    # 1e-5 of the g dt that one step of gravity would give a free fluid (before the fix
     # the 8 m/s gate gave 0.57 J/m of kinetic energy after a step of 1 ms)
-    scale = 1e-4 * G * dt
+    scale = 1e-5 * G * dt  # measured 1-2e-10 m/s, 2e-7 of g dt (GMRES at rtol 1e-10)
     record_property("measured", f"max |u| {energy[8.0][1]:.0e} m/s (bound {scale:.0e})")
     for v in (0.0, 8.0):
         assert energy[v][1] < scale
