@@ -127,7 +127,7 @@ ROWS = [
     (
         "test_pfem.py::test_turning_flap_pushes_the_water_with_its_normal_velocity",
         "turning flap: u.n = omega s on the flap (L2)",
-        "1% after 50 ms, 3% before",
+        "median 1% after 50 ms, every output 3%",
     ),
     (
         "test_golden.py::test_golden_output_is_reproduced",
