@@ -45,6 +45,7 @@ from .diagnostics import (
 from .errors import SimulationError
 from .fluid import SolverError
 from .mesh import ParticleMap, create_mesh_with_facet_tags, polygon_points_cells
+from .metrics import max_abs
 from .particles import FluidParticles, advect
 from .remesh import (
     FluidMemory,
@@ -231,8 +232,6 @@ def finite_elements(run: PFEMRun, s: StepState) -> FEMesh:
 def time_step(run: PFEMRun, t: float) -> float:
     """Section 4.7 from the velocities at the start of the step, the walls' among them (a
     wall must not pass more than C h_min in a step either), and no step past the end."""
-    from .metrics import max_abs
-
     pf = run.case.pfem
     umax = max(max_abs(run.solver.fields["u_n"]), run.walls.max_speed())
     dt = float(np.clip(pf.cfl * pf.h_min / max(umax, 1e-300), pf.dt_min, pf.dt_max))

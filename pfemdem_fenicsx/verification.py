@@ -14,15 +14,17 @@ from pathlib import Path
 
 from mpi4py import MPI
 
+import dolfinx
 import numpy as np
 
 from . import coupling, metrics, overlaps
 from . import grains as grains_mod
+from .alpha_shape import boundary_edges, orient
 from .build import domain_mesh, fluid_solver_for
 from .case import Case
 from .diagnostics import Progress, RunSummary, finish, prepare_output, say
 from .errors import SimulationError
-from .fluid import FluidSolver, SolverError
+from .fluid import FREE_TAGS, OPEN_TAGS, FluidSolver, SolverError
 from .io import CSVWriter, PVDWriter, gather_p1, plot_state
 from .timing import StageTimer
 from .walls import WallSet
@@ -169,18 +171,12 @@ def march_fixed_mesh(
 def outflow_edges(solver: FluidSolver, x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """The solver's free-surface and open boundary facets (the forms' ``ds_outflow``) as
     edges in its dof numbering, fluid on their left (one rank, triangles)."""
-    from .alpha_shape import boundary_edges, orient
-    from .fluid import FREE_TAGS, OPEN_TAGS
-    from .metrics import node_to_dof
-
     ft = solver.facet_tags
     if ft is None:
         return np.empty((0, 2), dtype=np.int64)
     facets = ft.indices[np.isin(ft.values, FREE_TAGS + OPEN_TAGS)]
-    import dolfinx
-
     nodes = dolfinx.mesh.entities_to_geometry(solver.msh, 1, facets)
-    tagged = np.sort(node_to_dof(solver.Q)[nodes], axis=1)
+    tagged = np.sort(metrics.node_to_dof(solver.Q)[nodes], axis=1)
     edges, _ = boundary_edges(orient(x, np.asarray(cells, dtype=np.int64)))
     key = np.sort(edges, axis=1)
     n = len(x)
