@@ -1,70 +1,79 @@
-"""Cost of an NSCD step on the dry collapse at several grain counts, against a C peer.
+"""Cost of an NSCD step on the dry collapse at several grain counts, side by side with a C peer.
 
-The column of cases/granular_collapse_dry.toml (mean diameter 5 mm, polydispersity 1.2,
-friction 0.9, a = 2), resized to about 2k, 8k and 30k grains, released by removing its gate,
-stepped at dt = 1e-4 s with the contact tolerance 1e-3 r: the set-up the peer figures were
-measured with (an established NSCD code written in C, on this machine: 4.2 ms per step at 2k
-grains, 24 ms at 8k, 67 ms at 30k; see ../shared/notes). Prints milliseconds per step (and
-its detection and solver parts), sweeps per step, active contacts, microseconds per active
-contact and sweep, the ratio to the peer, the exponent b of cost ~ N^b, and writes
-benchmarks/results/grains_step.csv.
-
-With --settle N the columns of up to N grains are settled first (as the case does; the
-settled column is cached in benchmarks/results/column_<n>.npz for the next run); larger ones
-start from the geometric deposit of ``fill_polygon``, which leaves them loose, so that their
-steps measure grains falling into the packing as much as the collapse, with far fewer active
-contacts. The ``settled`` column says which. The first --skip steps are left out.
+The column of cases/granular_collapse_dry.toml (mean radius 2.5 mm, polydispersity 1.2,
+friction 0.9, a = 2), resized to about 2k, 8k and 30k grains: packed by the ballistic
+deposit, relaxed under gravity with its gate for --relax seconds, then released (the gate
+removed) and stepped at dt = 1e-4 s with the contact tolerance 1e-3 r. The packed column is
+written to benchmarks/results/column_<n>.npz, and the peer (the paper group's NSCD code,
+MigFlow's scontact, in C; ../shared/notes/peer-nscd.md) steps the same column in the same run
+(benchmarks/peer_collapse.py, with the peer's Python, --peer-python). Prints per grain count
+our milliseconds per step (detection and solver parts), sweeps per step, listed and active
+contacts, the peer's figures and the ratio, the exponent b of cost ~ N^b, and writes
+benchmarks/results/grains_step.csv. Without the peer installed the ratio is taken to the
+figures last measured in ../shared/notes, labelled "notes" in the peer_source column: those
+come from another day, and timings here drift by 2x from day to day.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
-        [--settle 2000]   (settling 8000 grains takes over 25 min)
+        [--method gauss-seidel] [--backend auto] [--peer-python ~/peer-venv/bin/python]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
 
-from pfemdem_fenicsx.grains import ContactLaw, Grains, fill_polygon, settle, step
+from pfemdem_fenicsx.contacts import BACKENDS, METHODS
+from pfemdem_fenicsx.grains import ContactLaw, Grains, fill_polygon, step
 from pfemdem_fenicsx.io import write_table
 from pfemdem_fenicsx.timing import StageTimer
 from pfemdem_fenicsx.walls import Wall, WallSet
 
 ROOT = Path(__file__).resolve().parents[1]
-PEER_MS = {2000: 4.2, 8000: 24.0, 30000: 67.0}
+NOTES_PEER_MS = {2000: 4.24, 8000: 23.6, 30000: 66.6}  # ../shared/notes/peer-nscd.md
 R, K, RHO, MU = 2.5e-3, 1.2, 2500.0, 0.9
+GRAVITY = np.array([0.0, -9.81])
 
 
-def settled(g: Grains, walls: WallSet, n: int) -> Grains:
-    cache = ROOT / "benchmarks" / "results" / f"column_{n}.npz"
-    if cache.exists():
-        d = np.load(cache)
-        return Grains(y=d["y"], v=0 * d["v"], w=0 * d["w"], r=d["r"], m=d["m"])
-    t0 = time.perf_counter()
-    law = ContactLaw(mu=MU, mu_wall=MU, tol=1e-3 * R, max_iter=200)
-    ts, ns = settle(g, walls, [0.0, -9.81], law, 5e-4, 0.02, 10.0)  # rms, as the case
-    print(f"  settled {n} grains in {ts:.2f} s ({ns} steps, {time.perf_counter() - t0:.0f} s)")
-    cache.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(cache, y=g.y, v=g.v, w=g.w, r=g.r, m=g.m)
-    return g
-
-
-def column(n: int, a: float = 2.0):
-    area = n * math.pi * R**2 * (K**2 + 1 + K**-2) / 3 / 0.8
+def column(n: int, a: float = 2.0) -> tuple[Grains, WallSet, WallSet]:
+    """n grains deposited in a column of aspect ratio a, its walls with the gate and without."""
+    area = n * math.pi * R**2 * (K**2 + 1 + K**-2) / 3 / 0.78
     L0 = math.sqrt(area / a)
-    H = 1.6 * a * L0 + 10 * R
+    H = 1.5 * a * L0 + 10 * R
     g = fill_polygon([[0, 0], [L0, 0], [L0, H], [0, H]], R, RHO, K, count=n, seed=1)
-    walls = WallSet(
-        [
-            Wall("floor", [[L0 * (3 + 3 * a), 0.0], [-0.01, 0.0]]),
-            Wall("back", [[0.0, 0.0], [0.0, 2 * H]]),
-            Wall("gate", [[L0, 2 * H], [L0, 0.0]], remove=0.0),
-        ]
-    )
-    return g, walls
+    floor = Wall("floor", [[L0 * (3 + 3 * a), 0.0], [-0.01, 0.0]])
+    back = Wall("back", [[0.0, 0.0], [0.0, 2 * H]])
+    gate = Wall("gate", [[L0, 2 * H], [L0, 0.0]])
+    return g, WallSet([floor, back, gate]), WallSet([floor, back])
+
+
+def relax(g: Grains, walls: WallSet, law: ContactLaw, dt: float, duration: float) -> float:
+    """Step the column with its gate for ``duration`` s, then set it at rest; the wall time."""
+    t0 = time.perf_counter()
+    for _ in range(round(duration / dt)):
+        step(g, dt, GRAVITY, walls, law)
+    g.v[:] = 0.0
+    g.w[:] = 0.0
+    g.last_contacts = None
+    return time.perf_counter() - t0
+
+
+def run_peer(python: str, path: Path, args) -> dict | None:
+    if not python or not Path(python).exists():
+        return None
+    cmd = [python, str(ROOT / "benchmarks" / "peer_collapse.py"), str(path),
+           "--steps", str(args.steps), "--skip", str(args.skip), "--dt", str(args.dt),
+           "--tol", str(args.tol * R), "--mu", str(MU)]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        print(f"  the peer failed: {done.stderr.strip().splitlines()[-1:]}")
+        return None
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -74,31 +83,40 @@ def main() -> None:
     ap.add_argument("--skip", type=int, default=20)
     ap.add_argument("--dt", type=float, default=1e-4)
     ap.add_argument("--tol", type=float, default=1e-3, help="tolerance, in units of r")
-    ap.add_argument("--method", default="gauss-seidel", choices=["gauss-seidel", "jacobi"])
-    ap.add_argument("--settle", type=int, default=2000, help="settle columns up to this size")
+    ap.add_argument("--relax", type=float, default=0.02, help="relaxation with the gate (s)")
+    ap.add_argument("--method", default="gauss-seidel", choices=list(METHODS))
+    ap.add_argument("--backend", default="auto", choices=["auto", *BACKENDS])
+    ap.add_argument("--peer-python", default=str(Path.home() / "peer-venv" / "bin" / "python"))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "grains_step.csv"))
     args = ap.parse_args()
-    law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method)
+    law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method, backend=args.backend)
     rows = []
     for n in args.grains:
-        g, walls = column(n)
-        if n <= args.settle:  # the gate, present at t = 0, holds the column while it settles
-            g = settled(g, walls, n)
+        t0 = time.perf_counter()
+        g, held, free = column(n)
+        t_deposit = time.perf_counter() - t0
+        t_relax = relax(g, held, law, args.dt, args.relax)
+        path = ROOT / "benchmarks" / "results" / f"column_{n}.npz"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, y=g.y, r=g.r, m=g.m, wall_a=free.a, wall_b=free.b)
         for _ in range(args.skip):
-            step(g, args.dt, [0.0, -9.81], walls, law)
+            step(g, args.dt, GRAVITY, free, law)
         timer = StageTimer()
         its, active, cand = [], [], []
         t0 = time.perf_counter()
         for _ in range(args.steps):
-            info = step(g, args.dt, [0.0, -9.81], walls, law, timer=timer)
+            info = step(g, args.dt, GRAVITY, free, law, timer=timer)
             its.append(info.iterations)
             active.append(info.contacts.active)
             cand.append(info.contacts.count)
         ms = 1e3 * (time.perf_counter() - t0) / args.steps
+        peer = run_peer(args.peer_python, path, args)
         row = {
-            "grains": n,
-            "settled": int(n <= args.settle),
+            "grains": g.count,
             "method": args.method,
+            "backend": law.kernel,
+            "deposit_s": t_deposit,
+            "relax_s": t_relax,
             "ms_per_step": ms,
             "detect_ms": 1e3 * timer.totals["dem-detect"] / args.steps,
             "solve_ms": 1e3 * timer.totals["dem-solve"] / args.steps,
@@ -106,20 +124,23 @@ def main() -> None:
             "max_sweeps": int(np.max(its)),
             "candidates": float(np.mean(cand)),
             "active": float(np.mean(active)),
-            "us_per_active_contact": 1e3 * ms / max(np.mean(active), 1),
-            "us_per_contact_sweep": 1e6
-            * timer.totals["dem-solve"]
-            / max(np.sum(np.array(cand) * np.array(its)), 1),
-            "peer_ms": PEER_MS.get(n, float("nan")),
+            "verlet_builds": g.neighbours.builds,
+            "runout": float((g.y[:, 0] + g.r).max()),
+            "peer_source": "same run" if peer else "notes",
+            "peer_ms": peer["ms_per_step"] if peer else NOTES_PEER_MS.get(n, float("nan")),
+            "peer_sweeps": peer["sweeps"] if peer else float("nan"),
+            "peer_listed": peer["listed"] if peer else float("nan"),
+            "peer_runout": peer["runout"] if peer else float("nan"),
         }
         row["ratio_to_peer"] = ms / row["peer_ms"]
         rows.append(row)
         print(
-            f"{n:>6} grains: {ms:7.2f} ms/step (detect {row['detect_ms']:.2f}, solve "
-            f"{row['solve_ms']:.2f}), {row['sweeps']:.1f} sweeps (max {row['max_sweeps']}), "
-            f"{row['active']:.0f} active / {row['candidates']:.0f} candidate contacts, "
-            f"{row['us_per_active_contact']:.2f} us per active contact, "
-            f"x{row['ratio_to_peer']:.2f} the peer" + ("" if row["settled"] else " (loose column)"),
+            f"{g.count:>6} grains (deposit {t_deposit:.2f} s, relax {t_relax:.1f} s): "
+            f"{ms:7.2f} ms/step (detect {row['detect_ms']:.2f}, solve {row['solve_ms']:.2f}), "
+            f"{row['sweeps']:.1f} sweeps (max {row['max_sweeps']}), {row['active']:.0f} active / "
+            f"{row['candidates']:.0f} listed contacts; peer ({row['peer_source']}) "
+            f"{row['peer_ms']:.2f} ms/step, {row['peer_sweeps']:.1f} sweeps: "
+            f"x{row['ratio_to_peer']:.2f} the peer",
             flush=True,
         )
     if len(rows) > 1:

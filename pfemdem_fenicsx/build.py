@@ -7,6 +7,7 @@ One place maps case keys to the library's own dataclasses, so that the drivers (
 
 from __future__ import annotations
 
+import time
 from dataclasses import fields as dataclass_fields
 
 from mpi4py import MPI
@@ -15,6 +16,7 @@ import numpy as np
 
 from . import grains as grains_mod
 from .case import Case
+from .diagnostics import say
 from .errors import SimulationError
 from .fluid import FluidProperties, FluidSolver, SolverSettings
 from .mesh import disc_vertices, polygon_mesh
@@ -94,6 +96,7 @@ def grains_for(case: Case) -> grains_mod.Grains:
         count=gs.count or None,
         mass=gs.mass or None,
         seed=gs.seed,
+        packing=gs.packing,
     )
 
 
@@ -105,13 +108,32 @@ def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw
         tol=gs.tolerance * gs.radius,
         max_iter=gs.settle_max_iter if settling else gs.max_iter,
         method=gs.method,
+        backend=gs.backend,
+        skin=gs.verlet_skin,
     )
 
 
-def settle_grains(case: Case, g: grains_mod.Grains, walls: WallSet, timer: StageTimer):
+def settle_grains(
+    case: Case, g: grains_mod.Grains, walls: WallSet, timer: StageTimer, comm: MPI.Comm
+):
     """Pack the case's grains under gravity with the walls held (``grains.settle`` with the
-    case's settling settings); returns the time and steps it took."""
+    case's settling settings), printing a progress line (rank 0) every
+    ``output.progress_every`` seconds; returns the time and steps it took."""
     gs = case.grains
+    every = case.output.progress_every
+    last = [time.perf_counter()]
+    start = last[0]
+
+    def progress(info: grains_mod.SettleInfo) -> None:
+        now = time.perf_counter()
+        if every and now - last[0] >= every:
+            last[0] = now
+            ms = 1e3 * (now - start) / info.steps
+            say(comm, f"  settling: t = {info.time:.3g} / {gs.settle_max_time:g} s, rms speed "
+                      f"{info.rms_speed:.3g} m/s (rest below {gs.settle_speed:g} for "
+                      f"{gs.settle_hold:g} s; longest so far {info.longest_quiet:.3g} s), "
+                      f"{ms:.0f} ms/step")  # fmt: skip
+
     with timer("settle"):
         try:
             return grains_mod.settle(
@@ -122,6 +144,8 @@ def settle_grains(case: Case, g: grains_mod.Grains, walls: WallSet, timer: Stage
                 gs.settle_dt,
                 gs.settle_speed,
                 gs.settle_max_time,
+                hold=gs.settle_hold,
+                progress=progress,
             )
-        except RuntimeError as e:
+        except grains_mod.SettlingError as e:
             raise SimulationError(f"settling: {e}") from e

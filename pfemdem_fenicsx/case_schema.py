@@ -228,12 +228,30 @@ class GrainsSection:
     )
     max_iter: int = spec(1000, positive, "contact solver: most sweeps per step")
     method: str = spec("gauss-seidel", one_of("gauss-seidel", "jacobi"), "contact solver")
+    backend: str = spec(
+        "auto",
+        one_of("auto", "numpy", "compiled"),
+        "contact solver's kernel: compiled (numba, the fast extra) or the numpy reference; "
+        "auto: compiled where numba is installed (docs/grains.md)",
+    )
+    verlet_skin: float = spec(
+        0.5, in_range(1e-3, 10.0), "skin of the neighbour list, in units of the smallest radius"
+    )
+    packing: str = spec(
+        "ballistic",
+        one_of("ballistic", "lattice"),
+        "how the region is filled: each grain dropped to rest on two others, or a loose "
+        "hexagonal lattice dropped straight down",
+    )
     substep_fraction: float = spec(
         0.1, in_range(1e-3, 1.0), "sub-steps: a grain moves at most this fraction of d_min"
     )
     settle: bool = spec(True, doc="pack the grains under gravity before t = 0")
     settle_dt: float = spec(5e-4, positive, "time step of the settling phase", "s")
     settle_speed: float = spec(0.01, positive, "settled when the rms grain speed is lower", "m/s")
+    settle_hold: float = spec(
+        0.05, positive, "settled once the rms speed has stayed below settle_speed this long", "s"
+    )
     settle_max_time: float = spec(5.0, positive, "give up settling after this long", "s")
     settle_max_iter: int = spec(200, positive, "contact sweeps per settling step")
     rest_speed: float = spec(
@@ -258,6 +276,16 @@ class GrainsSection:
 
     def problems(self) -> list[str]:
         out = _polygon_problems("grains.region", self.region)
+        if self.backend == "compiled":
+            from . import contact_kernels
+
+            if not contact_kernels.HAVE_NUMBA:
+                out.append(
+                    "grains.backend: 'compiled' needs numba (pip install numba, or the fast "
+                    "extra); 'auto' falls back to numpy"
+                )
+            if self.method != "gauss-seidel":
+                out.append(f"grains.backend: 'compiled' has gauss-seidel only, not {self.method!r}")
         if (self.count > 0) == (self.mass > 0):
             out.append("grains: give exactly one of grains.count and grains.mass")
         return out

@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from .grains import Grains
 
 METHODS = ("gauss-seidel", "jacobi")
+BACKENDS = ("numpy", "compiled")
 
 
 # -- contacts ----------------------------------------------------------------------------------
@@ -70,15 +71,66 @@ class Contacts:
         return int(np.count_nonzero(self.p_n > 0))
 
 
-def detect(g: Grains, walls: WallSet | None, margin: float, mu: float, mu_wall: float) -> Contacts:
+class NeighbourList:
+    """Disc pairs within 2 r_max + ``skin`` of one another when the list was built (a Verlet
+    list), reused until some disc has moved more than (skin - margin) / 2 since: until then
+    every pair with a gap below ``margin`` is on it (a pair off it was farther apart than
+    2 r_max + skin, and each of its discs has moved less than half the difference)."""
+
+    def __init__(self, skin: float):
+        if not skin > 0:
+            raise ValueError(f"the Verlet skin must be positive, got {skin}")
+        self.skin = skin
+        self.pairs = np.empty((0, 2), dtype=np.int64)
+        self.y0 = None
+        self.r0 = None
+        self.builds = 0
+        self.uses = 0
+
+    def pairs_for(self, y: np.ndarray, r: np.ndarray, margin: float) -> np.ndarray:
+        """The listed pairs, rebuilt first if the discs moved too far (or changed)."""
+        if margin >= self.skin:
+            raise ValueError(
+                f"detection margin {margin:.3g} m exceeds the Verlet skin {self.skin:.3g} m"
+            )
+        stale = self.y0 is None or len(y) != len(self.y0) or not np.array_equal(r, self.r0)
+        if not stale:
+            d = y - self.y0
+            stale = (
+                float(np.einsum("nd,nd->n", d, d).max(initial=0.0))
+                > (0.5 * (self.skin - margin)) ** 2
+            )
+        if stale:
+            self.pairs = _pairs_within(y, 2 * float(r.max(initial=0.0)) + self.skin)
+            self.y0, self.r0 = y.copy(), r.copy()
+            self.builds += 1
+        self.uses += 1
+        return self.pairs
+
+
+def _pairs_within(y: np.ndarray, reach: float) -> np.ndarray:
+    if len(y) < 2:
+        return np.empty((0, 2), dtype=np.int64)
+    return cKDTree(y).query_pairs(reach, output_type="ndarray")
+
+
+def detect(
+    g: Grains,
+    walls: WallSet | None,
+    margin: float,
+    mu: float,
+    mu_wall: float,
+    neighbours: NeighbourList | None = None,
+) -> Contacts:
     """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
-    step's motion), with their normals and gaps."""
+    step's motion), with their normals and gaps; disc pairs come from ``neighbours`` (a
+    Verlet list) if given, else from a fresh k-d tree."""
     nb = g.count
     rmax = float(g.r.max()) if nb else 0.0
-    if nb > 1:
-        pairs = cKDTree(g.y).query_pairs(2 * rmax + margin, output_type="ndarray")
+    if neighbours is not None:
+        pairs = neighbours.pairs_for(g.y, g.r, margin)
     else:
-        pairs = np.empty((0, 2), dtype=np.int64)
+        pairs = _pairs_within(g.y, 2 * rmax + margin)
     i, j = pairs[:, 0], pairs[:, 1]
     d = g.y[j] - g.y[i]
     dist = np.sqrt(np.einsum("kd,kd->k", d, d))
@@ -233,6 +285,8 @@ def solve_contacts(
     max_iter: int = 1000,
     relax: float = 1.0,
     method: str = "gauss-seidel",
+    backend: str = "numpy",
+    order: np.ndarray | None = None,
 ) -> SolveInfo:
     """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
 
@@ -244,12 +298,20 @@ def solve_contacts(
     for discs (W_nt = 0), so the local problem is solved exactly: Signorini on the end-of-step
     gap, u_n >= -gap / dt, then the Coulomb cone. Convergence: the largest change of a
     contact's relative velocity in a sweep is below ``tol`` (m/s).
+
+    ``backend="compiled"`` (Gauss-Seidel only; needs numba) runs the same sweep as one
+    compiled loop over the contacts (``contact_kernels``), in ``order`` if given (e.g. the
+    colour order, to reproduce the numpy iterates) or else from the lowest contact point up.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
     if c.count == 0:
         return SolveInfo(0, 0.0, c)
     V, inv, a, b, ra, rb = _body_arrays(g, c)
+    if backend == "compiled":
+        return _solve_compiled(g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order)
     Ga, Gb = contact_operators(c.n, ra, rb)
     Ra = inv[a][:, None, :] * Ga  # velocity change of a per unit impulse (before the minus)
     Rb = inv[b][:, None, :] * Gb
@@ -309,6 +371,27 @@ def solve_contacts(
     g.v[:] = V[:nb, :2]
     g.w[:] = V[:nb, 2]
     return SolveInfo(it, res, c, converged=res < tol)
+
+
+def _solve_compiled(g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order):
+    from . import contact_kernels
+
+    if method != "gauss-seidel":
+        raise ValueError(f"the compiled backend has Gauss-Seidel only, not {method!r}")
+    if not contact_kernels.HAVE_NUMBA:
+        raise ValueError("the compiled backend needs numba (pip install numba, or the fast extra)")
+    if order is None:  # bottom-up: a pile's weight is carried from its base
+        order = np.argsort(-(g.y[c.i, 1] + g.r[c.i] * c.n[:, 1]), kind="stable")
+    P = np.column_stack([c.p_n, c.p_t])
+    it, res = contact_kernels.gauss_seidel(
+        np.ascontiguousarray(order, dtype=np.int64), a, b, np.ascontiguousarray(c.n),
+        ra, rb, inv[:, 0].copy(), inv[:, 2].copy(), V, P, -c.gap / dt, c.mu, tol, max_iter,
+    )  # fmt: skip
+    c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
+    nb = g.count
+    g.v[:] = V[:nb, :2]
+    g.w[:] = V[:nb, 2]
+    return SolveInfo(int(it), float(res), c, converged=res < tol)
 
 
 def _scatter(V: np.ndarray, a: np.ndarray, b: np.ndarray, dVa, dVb) -> None:

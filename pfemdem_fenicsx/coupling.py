@@ -343,7 +343,7 @@ class GrainPhase:
         """Pack the grains under gravity with the walls held, before t = 0 (dry)."""
         if not self.gs.settle or not self.root:
             return
-        ts, ns = settle_grains(self.case, self.g, walls, self.timer)
+        ts, ns = settle_grains(self.case, self.g, walls, self.timer, self.comm)
         print(f"  grains settled in {ts:.3g} s ({ns} steps)", flush=True)
         # at rest the contacts carry the grains' weight: F_c^0 of eq (20)
         self.f_contact = -self.g.m[:, None] * self.gravity

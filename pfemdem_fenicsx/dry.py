@@ -98,7 +98,7 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         g = grains_for(case)
     say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
     if gs.settle:
-        ts, ns = settle_grains(case, g, walls, timer)
+        ts, ns = settle_grains(case, g, walls, timer, comm)
         say(comm, f"  settled in {ts:.3g} s ({ns} steps, {timer.totals['settle']:.1f} s wall)")
     law = contact_law_for(case)
     output = DiscOutput(case, out, comm, timer, walls)

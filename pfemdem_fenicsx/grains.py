@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,7 +22,18 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .contacts import METHODS, Contacts, SolveInfo, detect, solve_contacts, warm_start
+from . import contact_kernels
+from .contacts import (
+    BACKENDS,
+    METHODS,
+    Contacts,
+    NeighbourList,
+    SolveInfo,
+    detect,
+    solve_contacts,
+    warm_start,
+)
+from .packing import ballistic_deposit
 from .walls import Wall, WallSet, closest_on_segments
 
 
@@ -37,6 +49,7 @@ class Grains:
     r: np.ndarray
     m: np.ndarray
     last_contacts: Contacts | None = None  # the previous step's impulses, for a warm start
+    neighbours: NeighbourList | None = None  # the Verlet list of disc pairs, kept by step
 
     @property
     def inertia(self) -> np.ndarray:
@@ -99,14 +112,18 @@ def fill_polygon(
     count: int | None = None,
     mass: float | None = None,
     seed: int = 0,
+    packing: str = "ballistic",
 ) -> Grains:
     """Discs of mean radius ``radius`` and polydispersity ``ratio`` in a polygon, bottom first.
 
-    The centres sit on a hexagonal lattice of spacing 2 r_max, at least r_max from the
-    polygon's edges, filled from the lowest row up; give ``count`` discs or a ``mass`` (per
-    unit depth: radii are drawn until their mass reaches it). Raises ``ValueError`` if the
-    polygon holds fewer. Radii come from a seeded generator: the same call gives the same
-    grains. Settle them (``settle``) to get a packed column.
+    Give ``count`` discs or a ``mass`` (per unit depth: radii are drawn until their mass
+    reaches it). ``packing="ballistic"``: each disc is dropped and rolls until it rests on
+    two others (``packing.ballistic_deposit``), a packing close to a settled one.
+    ``"lattice"``: the centres sit on a hexagonal lattice of spacing 2 r_max, at least r_max
+    from the polygon's edges, filled from the lowest row up and dropped straight down
+    (``deposit``), a loose packing. Raises ``ValueError`` if the polygon holds fewer.
+    Radii and drop points come from a seeded generator: the same call gives the same
+    grains. Settle them (``settle``) to bring the column to rest.
     """
     if (count is None) == (mass is None):
         raise ValueError("give exactly one of count and mass")
@@ -126,6 +143,10 @@ def fill_polygon(
             n -= 1
         r = r[: n + 1]
     poly = np.asarray(polygon, dtype=float)
+    if packing == "ballistic":
+        return Grains.discs(ballistic_deposit(poly, r, seed), r, density)
+    if packing != "lattice":
+        raise ValueError(f"packing must be 'ballistic' or 'lattice', not {packing!r}")
     rmax = radius * ratio
     s = 2 * rmax * (1 + 1e-6)
     lo, hi = poly.min(axis=0), poly.max(axis=0)
@@ -199,14 +220,33 @@ class ContactLaw:
     max_iter: int = 1000
     method: str = "gauss-seidel"
     relax: float = 1.0
+    backend: str = "auto"  # "numpy" (the reference), "compiled" (numba), "auto": compiled if any
+    skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
 
     def __post_init__(self):
         if self.mu < 0 or self.mu_wall < 0:
             raise ValueError("friction coefficients must be non-negative")
+        if not self.skin > 0:
+            raise ValueError(f"the Verlet skin must be positive, got {self.skin}")
         if not self.tol > 0 or self.max_iter < 1:
             raise ValueError("tol must be positive and max_iter at least 1")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.backend not in (*BACKENDS, "auto"):
+            raise ValueError(f"backend must be auto or one of {BACKENDS}, not {self.backend!r}")
+        if self.backend == "compiled" and not contact_kernels.HAVE_NUMBA:
+            raise ValueError("backend 'compiled' needs numba (the fast extra); 'auto' falls back")
+        if self.backend == "compiled" and self.method != "gauss-seidel":
+            raise ValueError(f"the compiled backend has Gauss-Seidel only, not {self.method!r}")
+
+    @property
+    def kernel(self) -> str:
+        """The backend the solver runs: ``auto`` is the compiled Gauss-Seidel where numba is
+        installed, numpy otherwise (and for the other methods)."""
+        if self.backend != "auto":
+            return self.backend
+        ok = contact_kernels.HAVE_NUMBA and self.method == "gauss-seidel"
+        return "compiled" if ok else "numpy"
 
 
 def step(
@@ -230,13 +270,18 @@ def step(
     margin = 2.0 * g.max_speed() * dt + 1e-3 * float(g.r.min())
     if walls is not None:
         margin += 2.0 * walls.max_speed() * dt
-    c = detect(g, walls, margin, law.mu, law.mu_wall)
+    if g.neighbours is None or g.neighbours.skin != law.skin * float(g.r.min()):
+        g.neighbours = NeighbourList(law.skin * float(g.r.min()))
+    # a step that moves the grains by more than the skin takes a fresh search
+    nl = g.neighbours if margin < g.neighbours.skin else None
+    c = detect(g, walls, margin, law.mu, law.mu_wall, nl)
     c.dt = dt
     warm_start(c, g.last_contacts)
     t1 = time.perf_counter()
     info = solve_contacts(
-        g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method
-    )
+        g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method,
+        backend=law.kernel,
+    )  # fmt: skip
     g.last_contacts = c
     g.y += dt * g.v
     if timer is not None:
@@ -296,6 +341,21 @@ def advance(
     return AdvanceInfo(n, its, res, info.contacts, ok)
 
 
+@dataclass
+class SettleInfo:
+    """How a settling went: simulated time and steps, the longest stretch (s) the rms speed
+    stayed below the rest speed, and the rms speed at the end."""
+
+    time: float
+    steps: int
+    longest_quiet: float
+    rms_speed: float
+
+
+class SettlingError(RuntimeError):
+    """The grains did not come to rest in the time allowed."""
+
+
 def settle(
     g: Grains,
     walls: WallSet,
@@ -306,34 +366,44 @@ def settle(
     max_time: float,
     hold: float = 0.05,
     damping: float = 0.0,
+    progress: Callable[[SettleInfo], None] | None = None,
 ) -> tuple[float, int]:
     """Let the grains fall and pack under gravity, with the walls held where they are, until
-    their root-mean-square speed has stayed below ``rest_speed`` for ``hold`` seconds; then
-    set them at rest. (Not the largest speed: with a loose contact tolerance single grains
-    jitter at about tol / dt, and a column of thousands always has one above any threshold.)
-    ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away before each
-    step, so that the grains compact gently instead of falling onto one another. Returns the
-    time and steps it took; raises ``RuntimeError`` if they still move after ``max_time``.
+    their root-mean-square speed has stayed below ``rest_speed`` for ``hold`` seconds in a
+    row; then set them at rest. (Not the largest speed: with a loose contact tolerance single
+    grains jitter at about tol / dt, and a column of thousands always has one above any
+    threshold.) ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away
+    before each step, so that the grains compact gently instead of falling onto one another.
+    ``progress`` is called after every step with a ``SettleInfo``. Returns the time and steps
+    it took; raises ``SettlingError`` if they are not at rest after ``max_time``, saying for
+    how long at most the speed stayed below the rest speed.
     """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
+    if not (rest_speed > 0 and hold > 0 and max_time > 0 and dt > 0):
+        raise ValueError("rest_speed, hold, max_time and dt must be positive")
     t0 = walls.t
     still = WallSet([Wall(w.name, w.points_at(t0)) for w in walls.walls if w.present(t0)])
     g.last_contacts = None
-    t, n, quiet = 0.0, 0, 0.0
-    while t < max_time:
+    t, n, quiet, longest, rms = 0.0, 0, 0.0, 0.0, g.rms_speed()
+    while t < max_time - 0.5 * dt:
         g.v *= 1.0 - damping
         g.w *= 1.0 - damping
         step(g, dt, gravity, still, law)
         t, n = t + dt, n + 1
-        quiet = quiet + dt if g.rms_speed() < rest_speed else 0.0
-        if quiet >= hold:
+        rms = g.rms_speed()
+        quiet = quiet + dt if rms < rest_speed else 0.0
+        longest = max(longest, quiet)
+        if progress is not None:
+            progress(SettleInfo(t, n, longest, rms))
+        if quiet >= hold - 0.5 * dt:
             g.v[:] = 0.0
             g.w[:] = 0.0
-            return t, n
-    raise RuntimeError(
-        f"grains still move at {g.rms_speed():.3g} m/s (rms) after settling for {max_time} s "
-        f"(rest speed {rest_speed} m/s)"
+            return t, n  # the last impulses, which hold the grains at rest, stay
+    raise SettlingError(
+        f"the grains did not come to rest in {max_time:g} s: their rms speed stayed below the "
+        f"rest speed {rest_speed:g} m/s for at most {longest:.3g} s in a row, and {hold:g} s "
+        f"are needed (rms speed at the end {rms:.3g} m/s)"
     )
 
 

@@ -1,0 +1,160 @@
+"""The compiled contact solver, the Verlet neighbour list and the ballistic deposit against
+their references: the numpy Gauss-Seidel, a fresh k-d tree search and the deposit's own
+geometric invariants."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx import contact_kernels
+from pfemdem_fenicsx.contacts import (
+    NeighbourList,
+    _body_arrays,
+    colour_contacts,
+    detect,
+    solve_contacts,
+)
+from pfemdem_fenicsx.grains import ContactLaw, fill_polygon, max_overlap, polydisperse_radii, step
+from pfemdem_fenicsx.packing import ballistic_deposit
+from pfemdem_fenicsx.walls import Wall, WallSet
+
+needs_numba = pytest.mark.skipif(not contact_kernels.HAVE_NUMBA, reason="numba not installed")
+G = 9.81
+R = 2.5e-3
+
+
+def column_walls(width: float, height: float) -> WallSet:
+    return WallSet(
+        [
+            Wall("floor", [[width, 0.0], [0.0, 0.0]]),
+            Wall("left", [[0.0, 0.0], [0.0, height]]),
+            Wall("right", [[width, height], [width, 0.0]]),
+        ]
+    )
+
+
+@pytest.fixture(scope="module")
+def loaded_pile():
+    """400 grains deposited and stepped for 20 ms (loaded contacts), then the free
+    velocities and the contacts of one more step."""
+    g = fill_polygon([[0, 0], [0.08, 0], [0.08, 0.2], [0, 0.2]], R, 2500.0, 1.2, count=400)
+    walls = column_walls(0.08, 0.3)
+    law = ContactLaw(mu=0.9, mu_wall=0.9, tol=1e-3 * R, backend="numpy")
+    for _ in range(40):
+        step(g, 5e-4, [0.0, -G], walls, law)
+    dt = 5e-4
+    g.v += dt * np.array([0.0, -G])
+    c = detect(g, walls, 2 * g.max_speed() * dt + 1e-3 * R, 0.9, 0.9)
+    return g, c, dt
+
+
+@needs_numba
+def test_compiled_gauss_seidel_computes_the_numpy_iterates(loaded_pile, record_property):
+    """Swept in the numpy solver's colour order, the compiled loop gives the same impulses
+    and velocities after every number of sweeps (round-off: the sums are taken in another
+    order)."""
+    g, c, dt = loaded_pile
+    _, _, a, b, _, _ = _body_arrays(g, c)
+    order = np.concatenate(colour_contacts(a, np.where(c.j < 0, -1, b), keep=c.colour))
+    worst = 0.0
+    for sweeps in (1, 7, 40):
+        out = []
+        for backend, o in (("numpy", None), ("compiled", order)):
+            gg, cc = copy.deepcopy(g), copy.deepcopy(c)
+            info = solve_contacts(gg, cc, dt, 1e-30, max_iter=sweeps, backend=backend, order=o)
+            assert info.iterations == sweeps
+            out.append((gg, cc, info))
+        (g1, c1, i1), (g2, c2, i2) = out
+        err = max(
+            np.abs(g1.v - g2.v).max() / np.abs(g1.v).max(),
+            np.abs(g1.w - g2.w).max() / np.abs(g1.w).max(),
+            np.abs(c1.p_n - c2.p_n).max() / c1.p_n.max(),
+            np.abs(c1.p_t - c2.p_t).max() / c1.p_n.max(),
+        )
+        worst = max(worst, err)
+        assert i2.residual == pytest.approx(i1.residual, rel=1e-9)
+    record_property("measured", f"largest relative difference {worst:.1e}")
+    # measured 1e-15 to 1e-14: the same arithmetic in another summation order
+    assert worst < 1e-11
+
+
+@needs_numba
+def test_compiled_solver_meets_the_contact_laws(loaded_pile):
+    """In its own order (bottom up) the compiled solver converges to a solution of the
+    contact problem: no approach beyond the gap, impulses in the Coulomb cone, complementarity."""
+    g, c, dt = loaded_pile
+    gg, cc = copy.deepcopy(g), copy.deepcopy(c)
+    tol = 1e-10
+    info = solve_contacts(gg, cc, dt, tol, max_iter=100_000, backend="compiled")
+    assert info.converged
+    V, _, a, b, ra, rb = _body_arrays(gg, cc)
+    t = np.column_stack([-cc.n[:, 1], cc.n[:, 0]])
+    dv = V[b, :2] - V[a, :2]
+    un = np.einsum("kd,kd->k", dv, cc.n)
+    ut = np.einsum("kd,kd->k", dv, t) - rb * V[b, 2] - ra * V[a, 2]
+    target = -cc.gap / dt
+    scale = np.abs(target).max() + g.max_speed()
+    assert (cc.p_n >= 0).all()
+    assert (np.abs(cc.p_t) <= cc.mu * cc.p_n * (1 + 1e-12) + 1e-300).all()
+    assert (un - target).min() > -1e-6 * scale  # Signorini
+    loaded = cc.p_n > 1e-6 * cc.p_n.max()
+    assert np.abs(un - target)[loaded].max() < 1e-6 * scale  # complementarity
+    sliding = loaded & (np.abs(cc.p_t) < cc.mu * cc.p_n * (1 - 1e-6))
+    assert np.abs(ut[sliding]).max() < 1e-6 * scale  # sticking where inside the cone
+
+
+def test_verlet_list_finds_every_contact_a_fresh_search_finds():
+    """Over 200 steps of a collapsing column the reused neighbour list gives the same
+    contacts as a fresh k-d tree each step, while rebuilding far less often than every step."""
+    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.1], [0, 0.1]], R, 2500.0, 1.2, count=150)
+    walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
+    nl = NeighbourList(0.5 * float(g.r.min()))
+    dt = 2e-4
+    for _ in range(200):
+        margin = 2 * g.max_speed() * dt + 1e-3 * float(g.r.min())
+        fresh = detect(g, walls, margin, 0.5, 0.5)
+        listed = detect(g, walls, margin, 0.5, 0.5, nl)
+        np.testing.assert_array_equal(np.sort(fresh.key), np.sort(listed.key))
+        step(g, dt, [0.0, -G], walls, law)
+    assert 1 <= nl.builds < nl.uses / 4
+
+
+def test_verlet_list_refuses_a_margin_beyond_its_skin():
+    nl = NeighbourList(1e-4)
+    with pytest.raises(ValueError, match="exceeds the Verlet skin"):
+        nl.pairs_for(np.zeros((2, 2)), np.ones(2), 2e-4)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
+    """Every disc rests inside the box without overlap, the packing is as dense as settled
+    discs (area fraction 0.78-0.85 below the ragged top), and the compiled kernel places
+    them where the Python one does."""
+    if compiled and not contact_kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
+    W, H = 0.1, 0.2
+    y = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=compiled)
+    assert ((y[:, 0] - r) >= 0).all() and ((y[:, 0] + r) <= W).all()
+    assert ((y[:, 1] - r) >= 0).all() and ((y[:, 1] + r) <= H).all()
+    from pfemdem_fenicsx.grains import Grains
+
+    g = Grains.discs(y, r, 2500.0)
+    assert max_overlap(g) < 1e-12 * R
+    top = float(np.quantile(y[:, 1] + r, 0.9))
+    below = y[:, 1] < 0.8 * top
+    phi = float((np.pi * r[below] ** 2).sum() / (0.8 * top * W))
+    assert 0.76 < phi < 0.86, phi
+    if compiled:
+        ref = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=False)
+        np.testing.assert_array_equal(y, ref)
+
+
+def test_ballistic_deposit_says_when_the_region_is_full():
+    r = np.full(500, R)
+    with pytest.raises(ValueError, match="the region holds"):
+        ballistic_deposit([[0, 0], [0.05, 0], [0.05, 0.05], [0, 0.05]], r)
