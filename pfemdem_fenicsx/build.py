@@ -110,6 +110,7 @@ def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw
         method=gs.method,
         backend=gs.backend,
         skin=gs.verlet_skin,
+        criterion=gs.convergence,
     )
 
 

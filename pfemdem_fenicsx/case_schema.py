@@ -224,10 +224,19 @@ class GrainsSection:
     wall_friction: float = spec(0.5, nonnegative, "Coulomb coefficient between grains and walls")
     seed: int = spec(0, nonnegative, "seed of the radii (same seed, same grains)")
     tolerance: float = spec(
-        1e-3, positive, "contact solver: largest correction of a sweep, times dt, below tol * r"
+        1e-3,
+        positive,
+        "contact solver: converged once its residual (grains.convergence) times dt is below "
+        "tolerance * r",
     )
     max_iter: int = spec(1000, positive, "contact solver: most sweeps per step")
     method: str = spec("gauss-seidel", one_of("gauss-seidel", "jacobi"), "contact solver")
+    convergence: str = spec(
+        "normal",
+        one_of("normal", "overlap", "change"),
+        "contact solver's stopping test, against tolerance * r / dt: normal complementarity "
+        "after a sweep, end-of-step overlap (the paper's), or the largest change in a sweep",
+    )
     backend: str = spec(
         "auto",
         one_of("auto", "numpy", "compiled"),

@@ -26,13 +26,20 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
     HAVE_NUMBA = False
 
 
-def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_iter):
+def _gauss_seidel(
+    order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_iter, symmetric, criterion
+):
     """Projected Gauss-Seidel on contact impulses P (k, 2) with the bodies' generalised
     velocities V (rows, 3), both updated in place. Contact c joins rows a[c] and b[c]
     (inverse mass and inertia inv_m, inv_i; zero for a wall's row) along the unit normal
     n[c] from a to b, with lever arms ra, rb. The warm-start impulses already in P are
-    applied first. Returns (sweeps, residual): the residual is the largest change of a
-    contact velocity in the last sweep, which is below ``tol`` on convergence."""
+    applied first. The sweeps go through ``order``; ``symmetric``: every other sweep goes
+    through it backwards. Returns (sweeps, residual), the residual below ``tol`` on
+    convergence. ``criterion`` 0 ("change"): the largest change of a contact velocity in the
+    last sweep; 1 ("overlap"): after the sweep, the largest approach beyond a contact's target
+    velocity (the end-of-step overlap over dt); 2 ("normal"): after the sweep, the largest
+    |min(p_n W_nn, u_n - target)|, the normal complementarity (no overlap, and no push where
+    the contact opens)."""
     k = len(order)
     iwn = np.empty(k)
     iwt = np.empty(k)
@@ -59,10 +66,11 @@ def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, m
         V[ib, 2] -= inv_i[ib] * rb[c] * pt
     res = np.inf
     it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007
+    for it in range(1, max_iter + 1):
         res = 0.0
+        back = symmetric and it % 2 == 0
         for q in range(k):
-            c = order[q]
+            c = order[k - 1 - q] if back else order[q]
             ia, ib = a[c], b[c]
             nx, ny = n[c, 0], n[c, 1]
             dvx = V[ib, 0] - V[ia, 0]
@@ -95,6 +103,16 @@ def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, m
             V[ib, 0] += inv_m[ib] * fx
             V[ib, 1] += inv_m[ib] * fy
             V[ib, 2] -= inv_i[ib] * rb[c] * dpt
+        if criterion > 0:
+            res = 0.0
+            for c in range(k):
+                ia, ib = a[c], b[c]
+                un = n[c, 0] * (V[ib, 0] - V[ia, 0]) + n[c, 1] * (V[ib, 1] - V[ia, 1])
+                e = target[c] - un
+                if criterion == 2:  # normal complementarity: min(p_n W_nn, u_n - target)
+                    e = abs(min(P[c, 0] * wn[c], un - target[c]))
+                if e > res:
+                    res = e
         if res < tol:
             break
     return it, res
@@ -104,3 +122,46 @@ if HAVE_NUMBA:
     gauss_seidel = numba.njit(cache=True, nogil=True)(_gauss_seidel)
 else:  # pragma: no cover
     gauss_seidel = None
+
+
+def _pair_gaps(pairs, y, r, margin, i, j, n, gap):
+    """The pairs of ``pairs`` whose gap is below ``margin``, in their order: fills i, j, the
+    unit normal n from i to j and the gap; returns how many."""
+    k = 0
+    for q in range(len(pairs)):
+        a, b = pairs[q, 0], pairs[q, 1]
+        dx, dy = y[b, 0] - y[a, 0], y[b, 1] - y[a, 1]
+        d = np.sqrt(dx * dx + dy * dy)
+        e = d - r[a] - r[b]
+        if e < margin:
+            i[k], j[k], gap[k] = a, b, e
+            n[k, 0], n[k, 1] = dx / d, dy / d
+            k += 1
+    return k
+
+
+def _wall_gaps(y, r, wa, wb, margin, pi, si, c, dw):
+    """Disc-segment pairs whose gap is below ``margin``, disc by disc and segment by segment:
+    fills the disc and segment, the closest point on the segment and the distance to it;
+    returns how many (``pi`` etc. must hold len(y) * len(wa))."""
+    k = 0
+    for p in range(len(y)):
+        for s in range(len(wa)):
+            ex, ey = wb[s, 0] - wa[s, 0], wb[s, 1] - wa[s, 1]
+            L2 = ex * ex + ey * ey
+            t = ((y[p, 0] - wa[s, 0]) * ex + (y[p, 1] - wa[s, 1]) * ey) / (L2 if L2 > 0 else 1.0)
+            t = min(max(t, 0.0), 1.0)
+            cx, cy = wa[s, 0] + t * ex, wa[s, 1] + t * ey
+            d = np.sqrt((y[p, 0] - cx) ** 2 + (y[p, 1] - cy) ** 2)
+            if d - r[p] < margin and d > 0:
+                pi[k], si[k], dw[k] = p, s, d
+                c[k, 0], c[k, 1] = cx, cy
+                k += 1
+    return k
+
+
+if HAVE_NUMBA:
+    pair_gaps = numba.njit(cache=True, nogil=True)(_pair_gaps)
+    wall_gaps = numba.njit(cache=True, nogil=True)(_wall_gaps)
+else:  # pragma: no cover
+    pair_gaps = wall_gaps = None

@@ -33,6 +33,7 @@ if TYPE_CHECKING:
 
 METHODS = ("gauss-seidel", "jacobi")
 BACKENDS = ("numpy", "compiled")
+CRITERIA = ("change", "overlap", "normal")
 
 
 # -- contacts ----------------------------------------------------------------------------------
@@ -101,7 +102,10 @@ class NeighbourList:
                 > (0.5 * (self.skin - margin)) ** 2
             )
         if stale:
-            self.pairs = _pairs_within(y, 2 * float(r.max(initial=0.0)) + self.skin)
+            pairs = _pairs_within(y, 2 * float(r.max(initial=0.0)) + self.skin)
+            # from the top down: the order the compiled Gauss-Seidel sweeps the contacts in
+            top = np.maximum(y[pairs[:, 0], 1], y[pairs[:, 1], 1])
+            self.pairs = np.ascontiguousarray(pairs[np.argsort(-top, kind="stable")])
             self.y0, self.r0 = y.copy(), r.copy()
             self.builds += 1
         self.uses += 1
@@ -121,33 +125,54 @@ def detect(
     mu: float,
     mu_wall: float,
     neighbours: NeighbourList | None = None,
+    compiled: bool = False,
 ) -> Contacts:
     """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
     step's motion), with their normals and gaps; disc pairs come from ``neighbours`` (a
-    Verlet list) if given, else from a fresh k-d tree."""
+    Verlet list, sorted from the top down) if given, else from a fresh k-d tree. The disc
+    contacts keep the order of the pairs, the wall contacts follow, disc by disc.
+    ``compiled``: the same with the loops of ``contact_kernels``."""
     nb = g.count
     rmax = float(g.r.max()) if nb else 0.0
     if neighbours is not None:
         pairs = neighbours.pairs_for(g.y, g.r, margin)
     else:
         pairs = _pairs_within(g.y, 2 * rmax + margin)
-    i, j = pairs[:, 0], pairs[:, 1]
-    d = g.y[j] - g.y[i]
-    dist = np.sqrt(np.einsum("kd,kd->k", d, d))
-    gap = dist - g.r[i] - g.r[j]
-    keep = gap < margin
-    i, j, d, dist, gap = i[keep], j[keep], d[keep], dist[keep], gap[keep]
-    n = d / dist[:, None]
+    if compiled:
+        from . import contact_kernels as ck
+
+        i, j = np.empty(len(pairs), np.int64), np.empty(len(pairs), np.int64)
+        n, gap = np.empty((len(pairs), 2)), np.empty(len(pairs))
+        k = ck.pair_gaps(pairs, g.y, g.r, margin, i, j, n, gap)
+        i, j, n, gap = i[:k], j[:k], n[:k], gap[:k]
+    else:
+        i, j = pairs[:, 0], pairs[:, 1]
+        d = g.y[j] - g.y[i]
+        dist = np.sqrt(np.einsum("kd,kd->k", d, d))
+        gap = dist - g.r[i] - g.r[j]
+        keep = gap < margin
+        i, j, d, dist, gap = i[keep], j[keep], d[keep], dist[keep], gap[keep]
+        n = d / dist[:, None]
     wv = np.zeros((len(i), 2))
     mus = np.full(len(i), mu)
     key = i * (nb + 1) + j
     seg = np.full(len(i), -1)
     if walls is not None and walls.n_segments and nb:
-        pi, si = walls.candidates(g.y, rmax + margin)
-        c, dw = closest_on_segments(g.y[pi], walls.a[si], walls.b[si])
-        gw = dw - g.r[pi]
-        ok = (gw < margin) & (dw > 0)
-        pi, si, c, dw, gw = pi[ok], si[ok], c[ok], dw[ok], gw[ok]
+        if compiled and walls.n_segments <= 16:
+            from . import contact_kernels as ck
+
+            m = nb * walls.n_segments
+            pi, si, dw = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m)
+            c = np.empty((m, 2))
+            k = ck.wall_gaps(g.y, g.r, walls.a, walls.b, margin, pi, si, c, dw)
+            pi, si, c, dw = pi[:k], si[:k], c[:k], dw[:k]
+            gw = dw - g.r[pi]
+        else:
+            pi, si = walls.candidates(g.y, rmax + margin)
+            c, dw = closest_on_segments(g.y[pi], walls.a[si], walls.b[si])
+            gw = dw - g.r[pi]
+            ok = (gw < margin) & (dw > 0)
+            pi, si, c, dw, gw = pi[ok], si[ok], c[ok], dw[ok], gw[ok]
         nw = (c - g.y[pi]) / dw[:, None]
         i = np.concatenate([i, pi])
         j = np.concatenate([j, np.full(len(pi), -1)])
@@ -287,6 +312,7 @@ def solve_contacts(
     method: str = "gauss-seidel",
     backend: str = "numpy",
     order: np.ndarray | None = None,
+    criterion: str = "change",
 ) -> SolveInfo:
     """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
 
@@ -296,22 +322,34 @@ def solve_contacts(
     ``"jacobi"``: all contacts at once, each body receiving its contacts' corrections divided
     by their number (times ``relax``). Per contact the normal and tangential parts decouple
     for discs (W_nt = 0), so the local problem is solved exactly: Signorini on the end-of-step
-    gap, u_n >= -gap / dt, then the Coulomb cone. Convergence: the largest change of a
-    contact's relative velocity in a sweep is below ``tol`` (m/s).
+    gap, u_n >= -gap / dt, then the Coulomb cone. Convergence (``criterion``): ``"change"``,
+    the largest change of a contact's relative velocity in a sweep is below ``tol`` (m/s);
+    ``"overlap"``, after a sweep no contact approaches faster than its target by ``tol``, so
+    that no overlap at the end of the step exceeds tol * dt (the paper's criterion, section
+    4.7: "no overlap occurs at the end of the time step"); ``"normal"``, after a sweep the
+    normal complementarity |min(p_n W_nn, u_n - target)| is below ``tol`` everywhere: no
+    overlap beyond tol * dt and no contact pushing while it opens. The tangential impulses
+    are not tested by the last two: with mu = 0.9 the frictional sweep stalls (docs/grains.md),
+    and "change" then takes most of the sweeps.
 
     ``backend="compiled"`` (Gauss-Seidel only; needs numba) runs the same sweep as one
     compiled loop over the contacts (``contact_kernels``), in ``order`` if given (e.g. the
-    colour order, to reproduce the numpy iterates) or else from the lowest contact point up.
+    colour order, to reproduce the numpy iterates) or else in the contacts' order (top down
+    from a Verlet list: ``detect``).
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
+    if criterion not in CRITERIA:
+        raise ValueError(f"criterion must be one of {CRITERIA}, not {criterion!r}")
     if c.count == 0:
         return SolveInfo(0, 0.0, c)
     V, inv, a, b, ra, rb = _body_arrays(g, c)
     if backend == "compiled":
-        return _solve_compiled(g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order)
+        return _solve_compiled(
+            g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, CRITERIA.index(criterion)
+        )
     Ga, Gb = contact_operators(c.n, ra, rb)
     Ra = inv[a][:, None, :] * Ga  # velocity change of a per unit impulse (before the minus)
     Rb = inv[b][:, None, :] * Gb
@@ -360,6 +398,12 @@ def solve_contacts(
                 dP *= share  # each contact takes a share of its correction
                 P += dP
                 _scatter(V, a, b, np.einsum("kc,kcd->kd", dP, Ra), np.einsum("kc,kcd->kd", dP, Rb))
+        if criterion != "change":  # measured after the sweep
+            Un = np.einsum("kd,kd->k", Gb[:, 0], V[b]) - np.einsum("kd,kd->k", Ga[:, 0], V[a])
+            if criterion == "overlap":  # the approach beyond the target
+                res = max(float((target - Un).max()), 0.0)
+            else:  # normal complementarity
+                res = float(np.abs(np.minimum(P[:, 0] * W[:, 0], Un - target)).max())
         if res < tol:
             break
     if order is not None:
@@ -373,19 +417,21 @@ def solve_contacts(
     return SolveInfo(it, res, c, converged=res < tol)
 
 
-def _solve_compiled(g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order):
+def _solve_compiled(
+    g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, symmetric=False
+):
     from . import contact_kernels
 
     if method != "gauss-seidel":
         raise ValueError(f"the compiled backend has Gauss-Seidel only, not {method!r}")
     if not contact_kernels.HAVE_NUMBA:
         raise ValueError("the compiled backend needs numba (pip install numba, or the fast extra)")
-    if order is None:  # bottom-up: a pile's weight is carried from its base
-        order = np.argsort(-(g.y[c.i, 1] + g.r[c.i] * c.n[:, 1]), kind="stable")
+    natural = order is None  # the detection's order (top down with a Verlet list)
+    o = np.arange(c.count) if natural else np.asarray(order, dtype=np.int64)
     P = np.column_stack([c.p_n, c.p_t])
     it, res = contact_kernels.gauss_seidel(
-        np.ascontiguousarray(order, dtype=np.int64), a, b, np.ascontiguousarray(c.n),
-        ra, rb, inv[:, 0].copy(), inv[:, 2].copy(), V, P, -c.gap / dt, c.mu, tol, max_iter,
+        o, a, b, np.ascontiguousarray(c.n), ra, rb, inv[:, 0].copy(), inv[:, 2].copy(),
+        V, P, -c.gap / dt, c.mu, tol, max_iter, symmetric, criterion,
     )  # fmt: skip
     c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
     nb = g.count

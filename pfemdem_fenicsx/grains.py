@@ -25,6 +25,7 @@ from scipy.spatial import cKDTree
 from . import contact_kernels
 from .contacts import (
     BACKENDS,
+    CRITERIA,
     METHODS,
     Contacts,
     NeighbourList,
@@ -211,8 +212,10 @@ def deposit(p: np.ndarray, r: np.ndarray, rmax: float) -> np.ndarray:
 @dataclass(frozen=True)
 class ContactLaw:
     """Coulomb friction between grains (mu) and with walls (mu_wall); the contact problem's
-    tolerance ``tol`` on a displacement (m): a sweep has converged when the largest change
-    of a contact's relative velocity times dt is below it."""
+    tolerance ``tol`` on a displacement (m): the solver has converged when its residual
+    (``criterion``, see ``contacts.solve_contacts``) times dt is below it. ``method`` and
+    ``backend`` choose the solver and its kernel, ``skin`` the neighbour list's skin (in
+    units of the smallest radius)."""
 
     mu: float = 0.5
     mu_wall: float = 0.5
@@ -222,10 +225,13 @@ class ContactLaw:
     relax: float = 1.0
     backend: str = "auto"  # "numpy" (the reference), "compiled" (numba), "auto": compiled if any
     skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
+    criterion: str = "normal"  # normal complementarity after a sweep; "overlap"; "change"
 
     def __post_init__(self):
         if self.mu < 0 or self.mu_wall < 0:
             raise ValueError("friction coefficients must be non-negative")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, not {self.criterion!r}")
         if not self.skin > 0:
             raise ValueError(f"the Verlet skin must be positive, got {self.skin}")
         if not self.tol > 0 or self.max_iter < 1:
@@ -274,13 +280,13 @@ def step(
         g.neighbours = NeighbourList(law.skin * float(g.r.min()))
     # a step that moves the grains by more than the skin takes a fresh search
     nl = g.neighbours if margin < g.neighbours.skin else None
-    c = detect(g, walls, margin, law.mu, law.mu_wall, nl)
+    c = detect(g, walls, margin, law.mu, law.mu_wall, nl, compiled=law.kernel == "compiled")
     c.dt = dt
     warm_start(c, g.last_contacts)
     t1 = time.perf_counter()
     info = solve_contacts(
         g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method,
-        backend=law.kernel,
+        backend=law.kernel, criterion=law.criterion,
     )  # fmt: skip
     g.last_contacts = c
     g.y += dt * g.v
