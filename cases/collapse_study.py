@@ -13,6 +13,7 @@ into --out; each run keeps its own directory (metrics.csv, PNGs, grains.pvd).
 
     python cases/collapse_study.py --aspect 0.5 1 2 4 8 --count 1000 --out results/collapse
     python cases/collapse_study.py --report --out results/collapse   # table and plot only
+    python cases/collapse_study.py --set grains.seed=2 --out results/collapse_seed2  # a replica
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.case import case_from_dict
+from pfemdem_fenicsx.case import apply_overrides, case_from_dict
 from pfemdem_fenicsx.io import read_csv
 from pfemdem_fenicsx.stepper import run_case
 
@@ -161,6 +162,10 @@ def main() -> None:
         "--friction", type=float, nargs="+", help="runs for the angle of repose: a{a}_mu{mu}"
     )
     p.add_argument("--report", action="store_true", help="only tabulate and plot the runs")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="case override for every run, e.g. grains.convergence=change (repeatable)",
+    )  # fmt: skip
     args = p.parse_args()
     if not args.report:
         with open(HERE / "granular_collapse_dry.toml", "rb") as fh:
@@ -173,6 +178,7 @@ def main() -> None:
                     d["grains"].update(friction=mu, wall_friction=mu)
                     name += f"_mu{mu:g}"
                 d.setdefault("output", {}).update(every=2000, progress_every=30.0)
+                d = apply_overrides(d, args.set)
                 run_case(case_from_dict(d, f"collapse {name}"), args.out / name, MPI.COMM_SELF)
     if any(p for p in args.out.glob("a*/metrics.csv") if "_mu" not in p.parent.name):
         report(args.out)

@@ -124,17 +124,17 @@ else:  # pragma: no cover
     gauss_seidel = None
 
 
-def _pair_gaps(pairs, y, r, margin, i, j, n, gap):
+def _pair_gaps(pairs, y, r, margin, i, j, n, gap, q):
     """The pairs of ``pairs`` whose gap is below ``margin``, in their order: fills i, j, the
-    unit normal n from i to j and the gap; returns how many."""
+    unit normal n from i to j, the gap and the index in ``pairs``; returns how many."""
     k = 0
-    for q in range(len(pairs)):
-        a, b = pairs[q, 0], pairs[q, 1]
+    for p in range(len(pairs)):
+        a, b = pairs[p, 0], pairs[p, 1]
         dx, dy = y[b, 0] - y[a, 0], y[b, 1] - y[a, 1]
         d = np.sqrt(dx * dx + dy * dy)
         e = d - r[a] - r[b]
         if e < margin:
-            i[k], j[k], gap[k] = a, b, e
+            i[k], j[k], gap[k], q[k] = a, b, e, p
             n[k, 0], n[k, 1] = dx / d, dy / d
             k += 1
     return k

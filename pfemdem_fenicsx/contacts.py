@@ -54,6 +54,8 @@ class Contacts:
     p_t: np.ndarray = field(default=None)
     colour: np.ndarray = field(default=None)  # Gauss-Seidel colour (-1: not coloured yet)
     dt: float = 0.0  # the step the impulses belong to
+    pair: np.ndarray | None = None  # disc contacts: index in the Verlet list (walls: -1)
+    listing: tuple | None = None  # which Verlet list and build the pair indices refer to
 
     def __post_init__(self):
         if self.p_n is None:
@@ -142,16 +144,16 @@ def detect(
         from . import contact_kernels as ck
 
         i, j = np.empty(len(pairs), np.int64), np.empty(len(pairs), np.int64)
-        n, gap = np.empty((len(pairs), 2)), np.empty(len(pairs))
-        k = ck.pair_gaps(pairs, g.y, g.r, margin, i, j, n, gap)
-        i, j, n, gap = i[:k], j[:k], n[:k], gap[:k]
+        n, gap, q = np.empty((len(pairs), 2)), np.empty(len(pairs)), np.empty(len(pairs), np.int64)
+        k = ck.pair_gaps(pairs, g.y, g.r, margin, i, j, n, gap, q)
+        i, j, n, gap, q = i[:k], j[:k], n[:k], gap[:k], q[:k]
     else:
         i, j = pairs[:, 0], pairs[:, 1]
         d = g.y[j] - g.y[i]
         dist = np.sqrt(np.einsum("kd,kd->k", d, d))
         gap = dist - g.r[i] - g.r[j]
-        keep = gap < margin
-        i, j, d, dist, gap = i[keep], j[keep], d[keep], dist[keep], gap[keep]
+        q = np.flatnonzero(gap < margin)
+        i, j, d, dist, gap = i[q], j[q], d[q], dist[q], gap[q]
         n = d / dist[:, None]
     wv = np.zeros((len(i), 2))
     mus = np.full(len(i), mu)
@@ -183,22 +185,46 @@ def detect(
         sid = walls.segment_id[si]  # stable across steps, even when a wall is removed
         key = np.concatenate([key, -(pi * (walls.n_all_segments + 1) + sid + 1)])
         seg = np.concatenate([seg, si])
-    return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg)
+    pair = np.concatenate([q, np.full(len(i) - len(q), -1, dtype=np.int64)])
+    listing = (id(neighbours), neighbours.builds) if neighbours is not None else None
+    return Contacts(i=i, j=j, n=n, gap=gap, wall_velocity=wv, mu=mus, key=key, wall_segment=seg,
+                    pair=pair, listing=listing)  # fmt: skip
 
 
 def warm_start(c: Contacts, previous: Contacts | None) -> None:
     """Start from the impulses the same pairs had at the previous step (zero for new ones)."""
     if previous is None or previous.count == 0 or c.count == 0:
         return
-    order = np.argsort(previous.key)
-    keys = previous.key[order]
-    pos = np.clip(np.searchsorted(keys, c.key), 0, len(keys) - 1)
-    same = keys[pos] == c.key
-    # impulses are forces times the step: scale them if the step changed (settling to run)
     scale = c.dt / previous.dt if c.dt and previous.dt else 1.0
-    c.p_n[same] = scale * previous.p_n[order][pos[same]]
-    c.p_t[same] = scale * previous.p_t[order][pos[same]]
-    c.colour[same] = previous.colour[order][pos[same]]
+    if c.listing is not None and c.listing == previous.listing:
+        # the same Verlet list: disc pairs match by their index in it, walls by key
+        npairs = int(max(c.pair.max(initial=-1), previous.pair.max(initial=-1))) + 1
+        at = np.full(npairs + 1, -1, dtype=np.int64)  # slot npairs: the walls
+        disc = previous.pair >= 0
+        at[previous.pair[disc]] = np.flatnonzero(disc)
+        src = at[np.where(c.pair >= 0, c.pair, npairs)]
+        same = src >= 0
+        c.p_n[same] = scale * previous.p_n[src[same]]
+        c.p_t[same] = scale * previous.p_t[src[same]]
+        c.colour[same] = previous.colour[src[same]]
+        walls, pwalls = np.flatnonzero(c.pair < 0), np.flatnonzero(~disc)
+        if len(walls) and len(pwalls):
+            _match_keys(c, walls, previous, pwalls, scale)
+        return
+    _match_keys(c, np.arange(c.count), previous, np.arange(previous.count), scale)
+
+
+def _match_keys(c: Contacts, rows, previous: Contacts, prows, scale: float) -> None:
+    """Warm start of c's contacts ``rows`` from previous's ``prows`` with the same key."""
+    order = prows[np.argsort(previous.key[prows])]
+    keys = previous.key[order]
+    pos = np.clip(np.searchsorted(keys, c.key[rows]), 0, len(keys) - 1)
+    same = keys[pos] == c.key[rows]
+    # impulses are forces times the step: scale them if the step changed (settling to run)
+    src, dst = order[pos[same]], rows[same]
+    c.p_n[dst] = scale * previous.p_n[src]
+    c.p_t[dst] = scale * previous.p_t[src]
+    c.colour[dst] = previous.colour[src]
 
 
 def colour_contacts(

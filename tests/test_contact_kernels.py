@@ -161,3 +161,34 @@ def test_ballistic_deposit_says_when_the_region_is_full():
     r = np.full(500, R)
     with pytest.raises(ValueError, match="the region holds"):
         ballistic_deposit([[0, 0], [0.05, 0], [0.05, 0.05], [0, 0.05]], r)
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
+    """Within one Verlet list the warm start matches pairs by their index in it; it must
+    give every contact the impulse the search by key gives (walls included)."""
+    if compiled and not contact_kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    from pfemdem_fenicsx.contacts import warm_start
+
+    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.1], [0, 0.1]], R, 2500.0, 1.2, count=150)
+    walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
+    nl = NeighbourList(0.5 * float(g.r.min()))
+    dt, matched, prev = 2e-4, 0, None
+    for _ in range(100):
+        margin = 2 * g.max_speed() * dt + 1e-3 * float(g.r.min())
+        c = detect(g, walls, margin, 0.5, 0.5, nl, compiled=compiled)
+        c.dt = dt
+        ref = copy.deepcopy(c)
+        ref.listing = None  # forces the search by key
+        warm_start(c, prev)
+        warm_start(ref, prev)
+        np.testing.assert_array_equal(c.p_n, ref.p_n)
+        np.testing.assert_array_equal(c.p_t, ref.p_t)
+        matched += int(np.count_nonzero(c.p_n))
+        solve_contacts(g, c, dt, law.tol / dt, backend="numpy", criterion="normal")
+        g.y += dt * g.v
+        g.v += dt * np.array([0.0, -G])
+        prev = c
+    assert matched > 1000  # the comparison saw warm-started contacts
