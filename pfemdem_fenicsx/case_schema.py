@@ -230,7 +230,11 @@ class GrainsSection:
         "tolerance * r",
     )
     max_iter: int = spec(1000, positive, "contact solver: most sweeps per step")
-    method: str = spec("gauss-seidel", one_of("gauss-seidel", "jacobi"), "contact solver")
+    method: str = spec(
+        "gauss-seidel",
+        one_of("gauss-seidel", "jacobi", "apgd"),
+        "contact solver (benchmarks/contact_solvers.py compares them; docs/grains.md)",
+    )
     convergence: str = spec(
         "normal",
         one_of("normal", "overlap", "change"),

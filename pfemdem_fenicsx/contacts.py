@@ -31,7 +31,7 @@ from .walls import WallSet, closest_on_segments
 if TYPE_CHECKING:
     from .grains import Grains
 
-METHODS = ("gauss-seidel", "jacobi")
+METHODS = ("gauss-seidel", "jacobi", "apgd")
 BACKENDS = ("numpy", "compiled")
 CRITERIA = ("change", "overlap", "normal")
 
@@ -384,6 +384,10 @@ def solve_contacts(
     target = -c.gap / dt
     mu = c.mu
     P = np.column_stack([c.p_n, c.p_t])
+    if method == "apgd":
+        return _solve_apgd(
+            g, c, V, a, b, Ga, Gb, Ra, Rb, W, target, mu, P, tol, max_iter, criterion
+        )
     _scatter(V, a, b, np.einsum("kc,kcd->kd", P, Ra), np.einsum("kc,kcd->kd", P, Rb))
     if method == "gauss-seidel":
         groups = colour_contacts(a, np.where(c.j < 0, -1, b), keep=c.colour)
@@ -464,6 +468,88 @@ def _solve_compiled(
     g.v[:] = V[:nb, :2]
     g.w[:] = V[:nb, 2]
     return SolveInfo(int(it), float(res), c, converged=res < tol)
+
+
+def _cone(P: np.ndarray, mu: np.ndarray) -> np.ndarray:
+    """Projection of impulses (p_n, p_t) on the 2D Coulomb cones |p_t| <= mu p_n."""
+    pn, pt = P[:, 0], P[:, 1]
+    at = np.abs(pt)
+    inside = at <= mu * pn
+    polar = mu * at <= -pn
+    s = (pn + mu * at) / (1.0 + mu * mu)
+    out = np.column_stack([s, mu * s * np.sign(pt)])
+    out[inside] = P[inside]
+    out[polar & ~inside] = 0.0
+    return out
+
+
+def _solve_apgd(g, c, V0, a, b, Ga, Gb, Ra, Rb, W, target, mu, P, tol, max_iter, criterion):
+    """Accelerated projected gradient descent on the cone complementarity problem (Mazhar,
+    Heyn, Negrut and Tasora, ACM TOG 34, 2015): Nesterov's scheme with a backtracked step
+    1/L, adaptive restart, and the projection on the Coulomb cones. It minimises
+    1/2 P.N P + P.r over the cones, whose optimality conditions are Coulomb's with the
+    Anitescu convexification: a sliding contact opens at mu |u_t| instead of staying closed.
+    The gradient N P + r is the relative velocity minus its target: one scatter and one
+    gather per evaluation, whatever the contacts' colouring."""
+
+    def velocity(Q):
+        V = V0.copy()
+        _scatter(V, a, b, np.einsum("kc,kcd->kd", Q, Ra), np.einsum("kc,kcd->kd", Q, Rb))
+        return V
+
+    def gradient(Q):
+        V = velocity(Q)
+        U = np.einsum("kcd,kd->kc", Gb, V[b]) - np.einsum("kcd,kd->kc", Ga, V[a])
+        U[:, 0] -= target
+        return U, V
+
+    r, _ = gradient(np.zeros_like(P))
+
+    def energy(Q, grad):  # 1/2 Q.N Q + Q.r with grad = N Q + r
+        return 0.5 * float(np.einsum("kc,kc->", Q, grad + r))
+
+    def residual(Q, grad, last):
+        if criterion == "change":
+            return float(np.abs((Q - last) * W).max())
+        if criterion == "overlap":
+            return max(float(-grad[:, 0].min()), 0.0)
+        return float(np.abs(np.minimum(Q[:, 0] * W[:, 0], grad[:, 0])).max())
+
+    x = _cone(P, mu)
+    y = x.copy()
+    L = float((W.max(axis=1)).max())  # the Delassus diagonal bounds its spectral radius below
+    theta, res, it = 1.0, np.inf, 0
+    gy, _ = gradient(y)
+    for it in range(1, max_iter + 1):  # noqa: B007
+        fy = energy(y, gy)
+        while True:
+            xn = _cone(y - gy / L, mu)
+            gx, Vx = gradient(xn)
+            d = xn - y
+            if energy(xn, gx) <= fy + float(np.einsum("kc,kc->", gy, d)) + 0.5 * L * float(
+                np.einsum("kc,kc->", d, d)
+            ) * (1 + 1e-12):
+                break
+            L *= 2.0
+        res = residual(xn, gx, x)
+        if res < tol:
+            x = xn
+            break
+        tn = 0.5 * (-theta * theta + theta * np.sqrt(theta * theta + 4.0))
+        beta = theta * (1.0 - theta) / (theta * theta + tn)
+        if float(np.einsum("kc,kc->", gy, xn - x)) > 0:  # restart
+            y, tn = xn.copy(), 1.0
+        else:
+            y = xn + beta * (xn - x)
+        x, theta = xn, tn
+        gy, _ = gradient(y)
+        L *= 0.9
+    V = velocity(x)
+    c.p_n, c.p_t = x[:, 0].copy(), x[:, 1].copy()
+    nb = g.count
+    g.v[:] = V[:nb, :2]
+    g.w[:] = V[:nb, 2]
+    return SolveInfo(it, res, c, converged=res < tol)
 
 
 def _scatter(V: np.ndarray, a: np.ndarray, b: np.ndarray, dVa, dVb) -> None:
