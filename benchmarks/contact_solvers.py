@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from grains_step import GRAVITY, MU, R, column, relax  # noqa: E402
+from grains_step import GRAVITY, MU, R, column, relax
 
-from pfemdem_fenicsx.contacts import detect, solve_contacts, warm_start  # noqa: E402
-from pfemdem_fenicsx.grains import ContactLaw, step  # noqa: E402
-from pfemdem_fenicsx.io import write_table  # noqa: E402
+from pfemdem_fenicsx.contacts import detect, solve_contacts, warm_start
+from pfemdem_fenicsx.grains import ContactLaw, step
+from pfemdem_fenicsx.io import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
 CANDIDATES = [

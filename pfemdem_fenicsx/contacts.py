@@ -524,7 +524,7 @@ def _solve_apgd(g, c, V0, a, b, Ga, Gb, Ra, Rb, W, target, mu, P, tol, max_iter,
         fy = energy(y, gy)
         while True:
             xn = _cone(y - gy / L, mu)
-            gx, Vx = gradient(xn)
+            gx, _ = gradient(xn)
             d = xn - y
             if energy(xn, gx) <= fy + float(np.einsum("kc,kc->", gy, d)) + 0.5 * L * float(
                 np.einsum("kc,kc->", d, d)
