@@ -38,6 +38,7 @@ ROOT = Path(__file__).resolve().parents[1]
 NOTES_PEER_MS = {2000: 4.24, 8000: 23.6, 30000: 66.6}  # ../shared/notes/peer-nscd.md
 R, K, RHO, MU = 2.5e-3, 1.2, 2500.0, 0.9
 GRAVITY = np.array([0.0, -9.81])
+PACKING = "ballistic"
 
 
 def column(n: int, a: float = 2.0) -> tuple[Grains, WallSet, WallSet]:
@@ -45,7 +46,7 @@ def column(n: int, a: float = 2.0) -> tuple[Grains, WallSet, WallSet]:
     area = n * math.pi * R**2 * (K**2 + 1 + K**-2) / 3 / 0.78
     L0 = math.sqrt(area / a)
     H = 1.5 * a * L0 + 10 * R
-    g = fill_polygon([[0, 0], [L0, 0], [L0, H], [0, H]], R, RHO, K, count=n, seed=1)
+    g = fill_polygon([[0, 0], [L0, 0], [L0, H], [0, H]], R, RHO, K, count=n, seed=1, packing=PACKING)
     floor = Wall("floor", [[L0 * (3 + 3 * a), 0.0], [-0.01, 0.0]])
     back = Wall("back", [[0.0, 0.0], [0.0, 2 * H]])
     gate = Wall("gate", [[L0, 2 * H], [L0, 0.0]])

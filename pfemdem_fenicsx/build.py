@@ -130,9 +130,9 @@ def settle_grains(
         if every and now - last[0] >= every:
             last[0] = now
             ms = 1e3 * (now - start) / info.steps
-            say(comm, f"  settling: t = {info.time:.3g} / {gs.settle_max_time:g} s, rms speed "
-                      f"{info.rms_speed:.3g} m/s (rest below {gs.settle_speed:g} for "
-                      f"{gs.settle_hold:g} s; longest so far {info.longest_quiet:.3g} s), "
+            say(comm, f"  settling: t = {info.time:.3g} / {gs.settle_max_time:g} s, speed over "
+                      f"{gs.settle_hold:g} s windows {info.window_speed:.3g} m/s (at rest below "
+                      f"{gs.settle_speed:g}; lowest so far {info.lowest_window_speed:.3g}), "
                       f"{ms:.0f} ms/step")  # fmt: skip
 
     with timer("settle"):

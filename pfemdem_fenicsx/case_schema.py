@@ -261,9 +261,14 @@ class GrainsSection:
     )
     settle: bool = spec(True, doc="pack the grains under gravity before t = 0")
     settle_dt: float = spec(5e-4, positive, "time step of the settling phase", "s")
-    settle_speed: float = spec(0.01, positive, "settled when the rms grain speed is lower", "m/s")
+    settle_speed: float = spec(
+        0.01,
+        positive,
+        "settled when the grains' rms displacement in a settle_hold window, over settle_hold, is lower",
+        "m/s",
+    )
     settle_hold: float = spec(
-        0.05, positive, "settled once the rms speed has stayed below settle_speed this long", "s"
+        0.05, positive, "the window over which the settling speed is measured", "s"
     )
     settle_max_time: float = spec(5.0, positive, "give up settling after this long", "s")
     settle_max_iter: int = spec(200, positive, "contact sweeps per settling step")

@@ -349,12 +349,14 @@ def advance(
 
 @dataclass
 class SettleInfo:
-    """How a settling went: simulated time and steps, the longest stretch (s) the rms speed
-    stayed below the rest speed, and the rms speed at the end."""
+    """How a settling goes: simulated time and steps, the speed of the last full window (the
+    mass-weighted rms displacement over it, divided by its length), the lowest window speed
+    so far, and the instantaneous rms speed."""
 
     time: float
     steps: int
-    longest_quiet: float
+    window_speed: float
+    lowest_window_speed: float
     rms_speed: float
 
 
@@ -375,14 +377,18 @@ def settle(
     progress: Callable[[SettleInfo], None] | None = None,
 ) -> tuple[float, int]:
     """Let the grains fall and pack under gravity, with the walls held where they are, until
-    their root-mean-square speed has stayed below ``rest_speed`` for ``hold`` seconds in a
-    row; then set them at rest. (Not the largest speed: with a loose contact tolerance single
-    grains jitter at about tol / dt, and a column of thousands always has one above any
-    threshold.) ``damping`` (per step, in [0, 1)) takes that fraction of every velocity away
-    before each step, so that the grains compact gently instead of falling onto one another.
+    their speed over a window of ``hold`` seconds (the mass-weighted rms displacement over
+    it, divided by ``hold``) is below ``rest_speed`` and no higher than over the window
+    before; then set them at rest. The speed is measured on the displacement over a window,
+    not on the velocities: with a loose contact tolerance the grains jitter at a few times
+    tol / dt (the solver pushes apart overlaps of up to the tolerance), back and forth from
+    step to step, while their positions stand still (a 1000-grain column: instantaneous rms
+    0.016 m/s, window speed 0.006 m/s). The second condition keeps a column from counting
+    as settled while it starts to slump: a deposit of 2000 grains moved at 0.014 m/s over its
+    first 0.05 s and at 0.083 m/s over its fourth. ``damping``
+    (per step, in [0, 1)) takes that fraction of every velocity away before each step.
     ``progress`` is called after every step with a ``SettleInfo``. Returns the time and steps
-    it took; raises ``SettlingError`` if they are not at rest after ``max_time``, saying for
-    how long at most the speed stayed below the rest speed.
+    it took; raises ``SettlingError`` if they are not at rest after ``max_time``.
     """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
@@ -391,25 +397,34 @@ def settle(
     t0 = walls.t
     still = WallSet([Wall(w.name, w.points_at(t0)) for w in walls.walls if w.present(t0)])
     g.last_contacts = None
-    t, n, quiet, longest, rms = 0.0, 0, 0.0, 0.0, g.rms_speed()
+    steps_per_window = max(1, round(hold / dt))
+    t, n, speed, lowest, before = 0.0, 0, np.inf, np.inf, np.inf
+    y0 = g.y.copy()
     while t < max_time - 0.5 * dt:
         g.v *= 1.0 - damping
         g.w *= 1.0 - damping
         step(g, dt, gravity, still, law)
         t, n = t + dt, n + 1
-        rms = g.rms_speed()
-        quiet = quiet + dt if rms < rest_speed else 0.0
-        longest = max(longest, quiet)
+        at_rest = False
+        if n % steps_per_window == 0:
+            d = g.y - y0
+            before, speed = speed, float(
+                np.sqrt((g.m * np.einsum("nd,nd->n", d, d)).sum() / g.m.sum())
+            ) / (steps_per_window * dt)
+            lowest = min(lowest, speed)
+            y0 = g.y.copy()
+            at_rest = speed < rest_speed and speed <= before < np.inf
         if progress is not None:
-            progress(SettleInfo(t, n, longest, rms))
-        if quiet >= hold - 0.5 * dt:
+            progress(SettleInfo(t, n, speed, lowest, g.rms_speed()))
+        if at_rest:
             g.v[:] = 0.0
             g.w[:] = 0.0
             return t, n  # the last impulses, which hold the grains at rest, stay
     raise SettlingError(
-        f"the grains did not come to rest in {max_time:g} s: their rms speed stayed below the "
-        f"rest speed {rest_speed:g} m/s for at most {longest:.3g} s in a row, and {hold:g} s "
-        f"are needed (rms speed at the end {rms:.3g} m/s)"
+        f"the grains did not come to rest in {max_time:g} s: their rms speed over windows of "
+        f"{hold:g} s (displacement / window) was never below the rest speed {rest_speed:g} m/s "
+        f"while no higher than over the window before; the lowest was {lowest:.3g} m/s, the "
+        f"last {speed:.3g} m/s"
     )
 
 

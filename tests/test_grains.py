@@ -366,3 +366,37 @@ def test_warm_start_survives_a_wall_removal_and_a_step_change():
     for _ in range(10):
         step(g, 1e-4, [0.0, -G], walls, one)  # a finer step
     assert g.max_speed() < 0.5 * G * 1e-4  # unscaled impulses would kick it at ~9 g dt
+
+
+def test_settling_stops_on_the_test_it_states_and_says_so_when_it_fails():
+    """Settling ends at the first window whose speed (rms displacement / window) is below the
+    rest speed and no higher than the window before's; when it gives up, its message names
+    the lowest window speed, which is the lowest the progress reports saw (issue 15: a
+    message said 0.0167 m/s was not below 0.02)."""
+    import itertools
+    import re
+
+    from pfemdem_fenicsx.grains import SettlingError
+
+    def column():
+        g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=80, seed=2, packing="lattice")
+        return g, box_walls()
+
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * 1e-3)
+    seen = []
+    g, walls = column()
+    t, n = settle(g, walls, [0.0, -G], law, 5e-4, 0.005, 5.0, hold=0.02, progress=seen.append)
+    windows = [s.window_speed for s in seen if s.steps % 40 == 0]
+    assert windows[-1] < 0.005 and windows[-1] <= windows[-2]
+    assert not any(b < 0.005 and b <= a for a, b in itertools.pairwise(windows[:-1]))
+    assert n == seen[-1].steps and t == pytest.approx(0.02 * len(windows))
+    assert np.abs(g.v).max() == 0.0
+    # the lattice falls for longer than 0.03 s: give up then
+    seen = []
+    g, walls = column()
+    with pytest.raises(SettlingError) as e:
+        settle(g, walls, [0.0, -G], law, 5e-4, 0.005, 0.03, hold=0.01, progress=seen.append)
+    lowest = float(re.search(r"the lowest was ([0-9.e+-]+) m/s", str(e.value)).group(1))
+    assert lowest == pytest.approx(min(s.lowest_window_speed for s in seen), rel=1e-2)
+    windows = [s.window_speed for s in seen if s.steps % 20 == 0]
+    assert not any(b < 0.005 and b <= a for a, b in itertools.pairwise(windows))

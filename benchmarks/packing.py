@@ -1,0 +1,104 @@
+"""Packing a column of grains, and whether the packed column then stands at rest.
+
+The column of benchmarks/grains_step.py (mean radius 2.5 mm, polydispersity 1.2, friction
+0.9, a = 2) of --grains discs is packed the way a case packs it: the ballistic deposit
+(``packing.ballistic_deposit``), then settling under gravity behind its gate with the
+contact solver until the rms speed has stayed below --rest-speed for --hold s
+(``grains.settle``, progress printed). Then the settled column is stepped for --hold-time s
+(dt = --dt) with the same contact law, after a polish at a tight tolerance, and its largest
+displacement is measured against 1e-4 r_min. Prints the stages' wall times and writes
+benchmarks/results/packing.csv.
+
+    .venv/bin/python benchmarks/packing.py [--grains 2000 8000 30000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from grains_step import GRAVITY, MU, R, column
+
+from pfemdem_fenicsx.grains import ContactLaw, max_overlap, settle, step
+from pfemdem_fenicsx.io import write_table
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--grains", type=int, nargs="+", default=[2000, 8000, 30000])
+    ap.add_argument("--settle-dt", type=float, default=5e-4)
+    ap.add_argument("--rest-speed", type=float, default=0.02, help="m/s, rms")
+    ap.add_argument("--hold", type=float, default=0.05, help="s below the rest speed")
+    ap.add_argument("--hold-time", type=float, default=1.0, help="s of standing still")
+    ap.add_argument("--dt", type=float, default=1e-3, help="time step while standing")
+    ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, in r")
+    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "packing.csv"))
+    args = ap.parse_args()
+    rows = []
+    for n in args.grains:
+        t0 = time.perf_counter()
+        g, held, _ = column(n)
+        t_dep = time.perf_counter() - t0
+        law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, max_iter=200)
+        last = [time.perf_counter()]
+
+        def progress(info, n=n, last=last):
+            now = time.perf_counter()
+            if now - last[0] > 5.0:
+                last[0] = now
+                print(f"  {n} grains settling: t = {info.time:.3f} s, rms {info.rms_speed:.3g} "
+                      f"m/s, lowest window speed {info.lowest_window_speed:.3g} m/s", flush=True)  # fmt: skip
+
+        t0 = time.perf_counter()
+        ts, ns = settle(g, held, GRAVITY, law, args.settle_dt, args.rest_speed, 10.0,
+                        hold=args.hold, progress=progress)  # fmt: skip
+        t_settle = time.perf_counter() - t0
+        rmin = float(g.r.min())
+        # standing: first a polish at a tight tolerance (the loose one leaves overlaps of up
+        # to 1e-3 r that the solver would push apart), then hold-time seconds
+        t0 = time.perf_counter()
+        tight = ContactLaw(mu=MU, mu_wall=MU, tol=1e-9 * R, max_iter=2000)
+        for _ in range(20):
+            step(g, args.dt, GRAVITY, held, tight)
+            g.v[:] = 0.0
+            g.w[:] = 0.0
+        t_polish = time.perf_counter() - t0
+        y0 = g.y.copy()
+        t0 = time.perf_counter()
+        stand = ContactLaw(mu=MU, mu_wall=MU, tol=1e-9 * R, max_iter=2000)
+        its = []
+        for _ in range(round(args.hold_time / args.dt)):
+            its.append(step(g, args.dt, GRAVITY, held, stand).iterations)
+        t_stand = time.perf_counter() - t0
+        drift = float(np.abs(g.y - y0).max())
+        row = {
+            "grains": g.count,
+            "deposit_s": t_dep,
+            "settle_s": t_settle,
+            "settle_time": ts,
+            "settle_steps": ns,
+            "pack_s": t_dep + t_settle,
+            "polish_s": t_polish,
+            "stand_s": t_stand,
+            "stand_sweeps": float(np.mean(its)),
+            "drift_over_rmin": drift / rmin,
+            "overlap_over_rmin": max_overlap(g, held) / rmin,
+        }
+        rows.append(row)
+        print(f"{g.count:>6} grains: packed in {row['pack_s']:.1f} s (deposit {t_dep:.2f} s, "
+              f"settling {t_settle:.1f} s = {ts:.3f} s in {ns} steps); standing {args.hold_time:g} "
+              f"s: drift {row['drift_over_rmin']:.1e} r_min, overlap "
+              f"{row['overlap_over_rmin']:.1e} r_min, {row['stand_sweeps']:.1f} sweeps "
+              f"({t_stand:.1f} s)", flush=True)  # fmt: skip
+    write_table(args.out, rows)
+
+
+if __name__ == "__main__":
+    main()
