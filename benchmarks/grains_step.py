@@ -9,8 +9,8 @@ MigFlow's scontact, in C; ../shared/notes/peer-nscd.md) steps the same column in
 (benchmarks/peer_collapse.py, with the peer's Python, --peer-python). Prints per grain count
 our milliseconds per step (detection and solver parts), sweeps per step, listed and active
 contacts, the peer's figures and the ratio, the exponent b of cost ~ N^b, and writes
-benchmarks/results/grains_step.csv. Without the peer installed the ratio is taken to the
-figures last measured in ../shared/notes, labelled "notes" in the peer_source column: those
+benchmarks/results/grains_step.csv and a chart beside it (grains_step.png). Without the peer
+installed the ratio is taken to the figures last measured in ../shared/notes, labelled "notes" in the peer_source column: those
 come from another day, and timings here drift by 2x from day to day.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
@@ -46,7 +46,9 @@ def column(n: int, a: float = 2.0) -> tuple[Grains, WallSet, WallSet]:
     area = n * math.pi * R**2 * (K**2 + 1 + K**-2) / 3 / 0.78
     L0 = math.sqrt(area / a)
     H = 1.5 * a * L0 + 10 * R
-    g = fill_polygon([[0, 0], [L0, 0], [L0, H], [0, H]], R, RHO, K, count=n, seed=1, packing=PACKING)
+    g = fill_polygon(
+        [[0, 0], [L0, 0], [L0, H], [0, H]], R, RHO, K, count=n, seed=1, packing=PACKING
+    )
     floor = Wall("floor", [[L0 * (3 + 3 * a), 0.0], [-0.01, 0.0]])
     back = Wall("back", [[0.0, 0.0], [0.0, 2 * H]])
     gate = Wall("gate", [[L0, 2 * H], [L0, 0.0]])
@@ -75,6 +77,33 @@ def run_peer(python: str, path: Path, args) -> dict | None:
         print(f"  the peer failed: {done.stderr.strip().splitlines()[-1:]}")
         return None
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    """ms per step against grains, ours and the peer's, log-log, with N^1 for reference."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = np.array([r["grains"] for r in rows], dtype=float)
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.loglog(n, [r["ms_per_step"] for r in rows], "o-", label="pfemdem-fenicsx")
+    label = "peer (MigFlow scontact, C)" + ("" if rows[0]["peer_source"] == "same run" else
+                                            ", figures from the notes")  # fmt: skip
+    ax.loglog(n, [r["peer_ms"] for r in rows], "s--", label=label)
+    ax.loglog(n, rows[0]["ms_per_step"] * n / n[0], "k:", lw=1, label="cost ~ N")
+    for r in rows:
+        ax.annotate(f"x{r['ratio_to_peer']:.2f}", (r["grains"], r["ms_per_step"]),
+                    textcoords="offset points", xytext=(6, -12), fontsize=8)  # fmt: skip
+    ax.set_xlabel("grains")
+    ax.set_ylabel("ms per step (one core)")
+    ax.set_title("Dry collapse, dt = 1e-4 s, tolerance 1e-3 r, side by side")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def main() -> None:
@@ -149,6 +178,7 @@ def main() -> None:
         b = math.log(hi["ms_per_step"] / lo["ms_per_step"]) / math.log(hi["grains"] / lo["grains"])
         print(f"cost ~ N^{b:.2f} between {lo['grains']} and {hi['grains']} grains")
     write_table(args.out, rows)
+    plot(rows, Path(args.out).with_suffix(".png"))
 
 
 if __name__ == "__main__":

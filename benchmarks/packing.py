@@ -53,8 +53,8 @@ def main() -> None:
             now = time.perf_counter()
             if now - last[0] > 5.0:
                 last[0] = now
-                print(f"  {n} grains settling: t = {info.time:.3f} s, rms {info.rms_speed:.3g} "
-                      f"m/s, lowest window speed {info.lowest_window_speed:.3g} m/s", flush=True)  # fmt: skip
+                print(f"  {n} grains settling: t = {info.time:.3f} s, window speed "
+                      f"{info.window_speed:.3g} m/s (rms {info.rms_speed:.3g})", flush=True)  # fmt: skip
 
         t0 = time.perf_counter()
         ts, ns = settle(g, held, GRAVITY, law, args.settle_dt, args.rest_speed, 10.0,

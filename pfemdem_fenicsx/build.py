@@ -111,6 +111,7 @@ def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw
         backend=gs.backend,
         skin=gs.verlet_skin,
         criterion=gs.convergence,
+        queue=gs.queue,
     )
 
 

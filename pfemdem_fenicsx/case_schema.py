@@ -236,10 +236,16 @@ class GrainsSection:
         "contact solver (benchmarks/contact_solvers.py compares them; docs/grains.md)",
     )
     convergence: str = spec(
-        "normal",
-        one_of("normal", "overlap", "change"),
-        "contact solver's stopping test, against tolerance * r / dt: normal complementarity "
-        "after a sweep, end-of-step overlap (the paper's), or the largest change in a sweep",
+        "change",
+        one_of("change", "normal", "overlap"),
+        "contact solver's stopping test, against tolerance * r / dt: the largest change of a "
+        "contact velocity, normal complementarity after a sweep, or end-of-step overlap",
+    )
+    queue: bool = spec(
+        True,
+        doc="compiled Gauss-Seidel with convergence = change: solve the contacts from a queue "
+        "(a contact is solved again when a neighbour changed by more than the tolerance) "
+        "instead of in full sweeps",
     )
     backend: str = spec(
         "auto",
@@ -264,7 +270,8 @@ class GrainsSection:
     settle_speed: float = spec(
         0.01,
         positive,
-        "settled when the grains' rms displacement in a settle_hold window, over settle_hold, is lower",
+        "settled when the grains' rms displacement in a settle_hold window, over settle_hold, "
+        "is lower (and no higher than in the window before)",
         "m/s",
     )
     settle_hold: float = spec(

@@ -165,3 +165,120 @@ if HAVE_NUMBA:
     wall_gaps = numba.njit(cache=True, nogil=True)(_wall_gaps)
 else:  # pragma: no cover
     pair_gaps = wall_gaps = None
+
+
+def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_updates):
+    """Projected Gauss-Seidel driven by a queue of contacts, in the manner of the peer's
+    solver: the contacts start in the queue in their order; one taken from it is solved
+    exactly (as in ``_gauss_seidel``), and if its impulse changed a contact velocity by more
+    than ``tol`` the contacts of its two bodies (walls excepted) go back in the queue. The
+    queue empties once every contact's last correction is below ``tol``, the "change"
+    criterion of the full sweeps, with work only where the velocities still change.
+    Returns (updates, residual): the largest correction of the last len(a) updates."""
+    k = len(a)
+    rows = len(inv_m)
+    # the contacts of each body, as compressed rows
+    count = np.zeros(rows + 1, dtype=np.int64)
+    for c in range(k):
+        count[a[c] + 1] += 1
+        count[b[c] + 1] += 1
+    for r in range(rows):
+        count[r + 1] += count[r]
+    fill = count[:-1].copy()
+    touching = np.empty(2 * k, dtype=np.int64)
+    for c in range(k):
+        touching[fill[a[c]]] = c
+        fill[a[c]] += 1
+        touching[fill[b[c]]] = c
+        fill[b[c]] += 1
+    iwn = np.empty(k)
+    iwt = np.empty(k)
+    wn = np.empty(k)
+    wt = np.empty(k)
+    for c in range(k):
+        ia, ib = a[c], b[c]
+        nx, ny = n[c, 0], n[c, 1]
+        s = nx * nx + ny * ny
+        wn[c] = inv_m[ia] * s + inv_m[ib] * s
+        wt[c] = (
+            inv_m[ia] * s + inv_i[ia] * ra[c] * ra[c] + inv_m[ib] * s + inv_i[ib] * rb[c] * rb[c]
+        )
+        iwn[c] = 1.0 / wn[c]
+        iwt[c] = 1.0 / wt[c]
+        pn, pt = P[c, 0], P[c, 1]
+        fx = pn * nx - pt * ny
+        fy = pn * ny + pt * nx
+        V[ia, 0] -= inv_m[ia] * fx
+        V[ia, 1] -= inv_m[ia] * fy
+        V[ia, 2] -= inv_i[ia] * ra[c] * pt
+        V[ib, 0] += inv_m[ib] * fx
+        V[ib, 1] += inv_m[ib] * fy
+        V[ib, 2] -= inv_i[ib] * rb[c] * pt
+    queue = np.empty(k, dtype=np.int64)  # a ring: at most k contacts are queued at once
+    queued = np.ones(k, dtype=np.bool_)
+    for c in range(k):
+        queue[c] = c
+    head, size, updates = 0, k, 0
+    recent = np.zeros(max(k, 1))  # the last k corrections, for the residual
+    last = np.zeros(k)  # each contact's last correction
+    while size > 0 and updates < max_updates:
+        c = queue[head]
+        head = head + 1 if head + 1 < k else 0
+        size -= 1
+        queued[c] = False
+        ia, ib = a[c], b[c]
+        nx, ny = n[c, 0], n[c, 1]
+        dvx = V[ib, 0] - V[ia, 0]
+        dvy = V[ib, 1] - V[ia, 1]
+        un = nx * dvx + ny * dvy
+        ut = -ny * dvx + nx * dvy - rb[c] * V[ib, 2] - ra[c] * V[ia, 2]
+        pn0, pt0 = P[c, 0], P[c, 1]
+        pn = pn0 - (un - target[c]) * iwn[c]
+        if pn < 0.0:
+            pn = 0.0
+        lim = mu[c] * pn
+        pt = pt0 - ut * iwt[c]
+        if pt > lim:
+            pt = lim
+        elif pt < -lim:
+            pt = -lim
+        dpn, dpt = pn - pn0, pt - pt0
+        e = max(abs(dpn * wn[c]), abs(dpt * wt[c]))
+        recent[updates % k] = e
+        last[c] = e
+        updates += 1
+        P[c, 0], P[c, 1] = pn, pt
+        fx = dpn * nx - dpt * ny
+        fy = dpn * ny + dpt * nx
+        V[ia, 0] -= inv_m[ia] * fx
+        V[ia, 1] -= inv_m[ia] * fy
+        V[ia, 2] -= inv_i[ia] * ra[c] * dpt
+        V[ib, 0] += inv_m[ib] * fx
+        V[ib, 1] += inv_m[ib] * fy
+        V[ib, 2] -= inv_i[ib] * rb[c] * dpt
+        if e > tol:
+            for body in (ia, ib):
+                if inv_m[body] == 0.0:
+                    continue  # a wall: the impulse does not move it
+                for q in range(count[body], count[body + 1]):
+                    d = touching[q]
+                    if not queued[d]:
+                        queued[d] = True
+                        tail = head + size
+                        queue[tail - k if tail >= k else tail] = d
+                        size += 1
+    res = 0.0
+    if size > 0:  # stopped by max_updates: not converged
+        for q in range(min(updates, k)):
+            res = max(res, recent[q])
+        return updates, res, False
+    for c in range(k):
+        if last[c] <= tol:
+            res = max(res, last[c])
+    return updates, res, True
+
+
+if HAVE_NUMBA:
+    gauss_seidel_queue = numba.njit(cache=True, nogil=True)(_gauss_seidel_queue)
+else:  # pragma: no cover
+    gauss_seidel_queue = None

@@ -339,6 +339,7 @@ def solve_contacts(
     backend: str = "numpy",
     order: np.ndarray | None = None,
     criterion: str = "change",
+    queue: bool = False,
 ) -> SolveInfo:
     """Projected Gauss-Seidel or Jacobi on the contact impulses; updates g.v, g.w in place.
 
@@ -361,7 +362,11 @@ def solve_contacts(
     ``backend="compiled"`` (Gauss-Seidel only; needs numba) runs the same sweep as one
     compiled loop over the contacts (``contact_kernels``), in ``order`` if given (e.g. the
     colour order, to reproduce the numpy iterates) or else in the contacts' order (top down
-    from a Verlet list: ``detect``).
+    from a Verlet list: ``detect``). With ``queue`` (compiled, "change" only, no ``order``)
+    the contacts are solved from a queue instead of in full sweeps: a contact goes back in
+    it when a neighbour's impulse changed a velocity by more than ``tol``
+    (``contact_kernels._gauss_seidel_queue``); ``iterations`` then counts the updates per
+    contact, rounded up.
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
@@ -374,8 +379,9 @@ def solve_contacts(
     V, inv, a, b, ra, rb = _body_arrays(g, c)
     if backend == "compiled":
         return _solve_compiled(
-            g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, CRITERIA.index(criterion)
-        )
+            g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order,
+            CRITERIA.index(criterion), queue=queue,
+        )  # fmt: skip
     Ga, Gb = contact_operators(c.n, ra, rb)
     Ra = inv[a][:, None, :] * Ga  # velocity change of a per unit impulse (before the minus)
     Rb = inv[b][:, None, :] * Gb
@@ -448,14 +454,26 @@ def solve_contacts(
 
 
 def _solve_compiled(
-    g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, symmetric=False
-):
+    g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, symmetric=False,
+    queue=False,
+):  # fmt: skip
     from . import contact_kernels
 
     if method != "gauss-seidel":
         raise ValueError(f"the compiled backend has Gauss-Seidel only, not {method!r}")
     if not contact_kernels.HAVE_NUMBA:
         raise ValueError("the compiled backend needs numba (pip install numba, or the fast extra)")
+    if queue and order is None and criterion == 0:
+        P = np.column_stack([c.p_n, c.p_t])
+        upd, res, ok = contact_kernels.gauss_seidel_queue(
+            a, b, np.ascontiguousarray(c.n), ra, rb, inv[:, 0].copy(), inv[:, 2].copy(),
+            V, P, -c.gap / dt, c.mu, tol, max_iter * c.count,
+        )  # fmt: skip
+        c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
+        nb = g.count
+        g.v[:] = V[:nb, :2]
+        g.w[:] = V[:nb, 2]
+        return SolveInfo(-(-int(upd) // c.count), float(res), c, converged=bool(ok))
     natural = order is None  # the detection's order (top down with a Verlet list)
     o = np.arange(c.count) if natural else np.asarray(order, dtype=np.int64)
     P = np.column_stack([c.p_n, c.p_t])

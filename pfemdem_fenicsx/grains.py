@@ -225,7 +225,8 @@ class ContactLaw:
     relax: float = 1.0
     backend: str = "auto"  # "numpy" (the reference), "compiled" (numba), "auto": compiled if any
     skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
-    criterion: str = "normal"  # normal complementarity after a sweep; "overlap"; "change"
+    criterion: str = "change"  # the largest change of a sweep; "normal"; "overlap"
+    queue: bool = True  # compiled Gauss-Seidel with "change": solve from a queue of contacts
 
     def __post_init__(self):
         if self.mu < 0 or self.mu_wall < 0:
@@ -286,7 +287,7 @@ def step(
     t1 = time.perf_counter()
     info = solve_contacts(
         g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method,
-        backend=law.kernel, criterion=law.criterion,
+        backend=law.kernel, criterion=law.criterion, queue=law.queue,
     )  # fmt: skip
     g.last_contacts = c
     g.y += dt * g.v
@@ -408,9 +409,11 @@ def settle(
         at_rest = False
         if n % steps_per_window == 0:
             d = g.y - y0
-            before, speed = speed, float(
-                np.sqrt((g.m * np.einsum("nd,nd->n", d, d)).sum() / g.m.sum())
-            ) / (steps_per_window * dt)
+            before, speed = (
+                speed,
+                float(np.sqrt((g.m * np.einsum("nd,nd->n", d, d)).sum() / g.m.sum()))
+                / (steps_per_window * dt),
+            )
             lowest = min(lowest, speed)
             y0 = g.y.copy()
             at_rest = speed < rest_speed and speed <= before < np.inf

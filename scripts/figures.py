@@ -68,6 +68,10 @@ FIGURES = {
          (lambda d: snapshot_at(d / "a2", 0.2), "collapse_a2_t0.2.png"),
          (lambda d: snapshot_at(d / "a2", 1e9), "collapse_a2_final.png")],
     ),
+    "grains_step_cost": (
+        [PY, "benchmarks/grains_step.py", "--out", "{out}/grains_step.csv"],
+        [("grains_step.png", "grains_step_cost.png")],
+    ),
     "pfem_step_cost": (
         [PY, "benchmarks/pfem_step.py", "--out", "{out}/pfem_step.csv"],
         [("pfem_step.png", "pfem_step_cost.png")],

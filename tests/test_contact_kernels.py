@@ -82,7 +82,8 @@ def test_compiled_gauss_seidel_computes_the_numpy_iterates(loaded_pile, record_p
 
 
 @needs_numba
-def test_compiled_solver_meets_the_contact_laws(loaded_pile):
+@pytest.mark.parametrize("queue", [False, True])
+def test_compiled_solver_meets_the_contact_laws(loaded_pile, queue):
     """In its own order (top down) the compiled solver converges to a solution of the
     contact problem: no approach beyond the gap, impulses in the Coulomb cone, complementarity.
     (At mu = 0.3: with mu = 0.9 the frictional Gauss-Seidel stalls near 3e-3 m/s after 1e4
@@ -192,3 +193,25 @@ def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
         g.v += dt * np.array([0.0, -G])
         prev = c
     assert matched > 1000  # the comparison saw warm-started contacts
+
+
+@needs_numba
+def test_queued_gauss_seidel_reaches_the_sweeps_answer(loaded_pile, record_property):
+    """Without friction the contact problem has one solution in velocities: the queue and
+    the full sweeps reach it to their tolerance, and the queue needs no more updates."""
+    g, c, dt = loaded_pile
+    out = []
+    for queue in (False, True):
+        gg, cc = copy.deepcopy(g), copy.deepcopy(c)
+        cc.mu[:] = 0.0
+        info = solve_contacts(gg, cc, dt, 1e-9, max_iter=100_000, backend="compiled",
+                              criterion="change", queue=queue)  # fmt: skip
+        assert info.converged
+        out.append((gg.v.copy(), info.iterations))
+    (v1, it1), (v2, it2) = out
+    scale = np.abs(v1).max()
+    record_property("measured", f"|dv| {np.abs(v1 - v2).max() / scale:.1e} of the largest speed; "
+                    f"sweeps {it1}, queue updates per contact {it2}")  # fmt: skip
+    # measured: 2e-7 of the largest speed, where the stopping tolerance is 1e-9 m/s per update
+    assert np.abs(v1 - v2).max() < 1e-5 * scale
+    assert it2 <= it1
