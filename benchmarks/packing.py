@@ -53,8 +53,9 @@ def main() -> None:
             now = time.perf_counter()
             if now - last[0] > 5.0:
                 last[0] = now
-                print(f"  {n} grains settling: t = {info.time:.3f} s, window speed "
-                      f"{info.window_speed:.3g} m/s (rms {info.rms_speed:.3g})", flush=True)  # fmt: skip
+                speed = f"{info.window_speed:.3g} m/s (rms {info.rms_speed:.3g})"
+                print(f"  {n} grains settling: t = {info.time:.3f} s, window speed {speed}",
+                      flush=True)  # fmt: skip
 
         t0 = time.perf_counter()
         ts, ns = settle(g, held, GRAVITY, law, args.settle_dt, args.rest_speed, 10.0,
