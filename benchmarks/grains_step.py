@@ -11,7 +11,8 @@ our milliseconds per step (detection and solver parts), sweeps per step, listed 
 contacts, the peer's figures and the ratio, the exponent b of cost ~ N^b, and writes
 benchmarks/results/grains_step.csv and a chart beside it (grains_step.png). Without the peer
 installed the ratio is taken to the figures last measured in ../shared/notes, labelled
-"notes" in the peer_source column: those come from another day, and timings here drift by 2x from day to day.
+"notes" in the peer_source column: those come from another day, and timings here drift by
+2x from day to day.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
         [--method gauss-seidel] [--backend auto] [--peer-python ~/peer-venv/bin/python]
