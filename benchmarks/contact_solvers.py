@@ -4,18 +4,21 @@ same tolerance.
 Contact problems are taken from the dry collapse of benchmarks/grains_step.py (a packed
 column of --grains discs, relaxed with its gate, then released) every --every steps. Each is
 solved from its warm start by every candidate, with the same stopping test (the default,
-"normal": normal complementarity after a sweep, below tolerance * r / dt):
+"change": no contact velocity corrected by more than tolerance * r / dt):
 
 - gauss-seidel / numpy: projected Gauss-Seidel, colour by colour (the reference);
 - gauss-seidel / compiled: the same sweep as one compiled loop, top down;
+- gauss-seidel / compiled / queue: the same local solves taken from a queue, a contact
+  solved again only when a neighbour's correction exceeded the tolerance (the default);
 - jacobi (relax 1.0 and 1.5): projected Jacobi, each body's corrections shared, over-relaxed;
 - apgd: accelerated projected gradient descent on the cone complementarity problem
   (Mazhar et al. 2015), which solves Anitescu's convexified friction problem.
 
 Three settings: the benchmark's (mu = 0.9, tolerance 1e-3 r), a tight tolerance (1e-6 r) and
 the tight tolerance without friction (where the convexified and the Coulomb problems agree).
-Prints a table (mean iterations, mean ms, converged share, the velocity difference to the
-compiled Gauss-Seidel's answer) and writes benchmarks/results/contact_solvers.csv.
+Prints a table (mean iterations: sweeps, or updates per contact for the queue; mean ms,
+converged share, the velocity difference to the full-sweep compiled Gauss-Seidel's answer)
+and writes benchmarks/results/contact_solvers.csv.
 
     .venv/bin/python benchmarks/contact_solvers.py [--grains 2000] [--snapshots 5]
 """
@@ -38,12 +41,14 @@ from pfemdem_fenicsx.grains import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
+#: (method, backend, relax, queue)
 CANDIDATES = [
-    ("gauss-seidel", "numpy", 1.0),
-    ("gauss-seidel", "compiled", 1.0),
-    ("jacobi", "numpy", 1.0),
-    ("jacobi", "numpy", 1.5),
-    ("apgd", "numpy", 1.0),
+    ("gauss-seidel", "numpy", 1.0, False),
+    ("gauss-seidel", "compiled", 1.0, False),
+    ("gauss-seidel", "compiled", 1.0, True),
+    ("jacobi", "numpy", 1.0, False),
+    ("jacobi", "numpy", 1.5, False),
+    ("apgd", "numpy", 1.0, False),
 ]
 
 
@@ -87,9 +92,9 @@ def main() -> None:
             gg, cc = copy.deepcopy(g), copy.deepcopy(c)
             cc.mu[:] = mu
             solve_contacts(gg, cc, args.dt, tol * R / args.dt, max_iter=args.max_iter,
-                           backend="compiled", criterion="normal")  # fmt: skip
+                           backend="compiled", criterion="change")  # fmt: skip
             ref_v.append(gg.v.copy())
-        for method, backend, rel in CANDIDATES:
+        for method, backend, rel, queue in CANDIDATES:
             its, ms, ok, dv = [], [], [], []
             for (g, c), vref in zip(snaps, ref_v):
                 gg, cc = copy.deepcopy(g), copy.deepcopy(c)
@@ -97,7 +102,7 @@ def main() -> None:
                 t0 = time.perf_counter()
                 info = solve_contacts(gg, cc, args.dt, tol * R / args.dt, max_iter=args.max_iter,
                                       relax=rel, method=method, backend=backend,
-                                      criterion="normal")  # fmt: skip
+                                      criterion="change", queue=queue)  # fmt: skip
                 ms.append(1e3 * (time.perf_counter() - t0))
                 its.append(info.iterations)
                 ok.append(info.converged)
@@ -107,6 +112,7 @@ def main() -> None:
                 "method": method,
                 "backend": backend,
                 "relax": rel,
+                "queue": int(queue),
                 "iterations": float(np.mean(its)),
                 "max_iterations": int(np.max(its)),
                 "ms": float(np.mean(ms)),
@@ -114,7 +120,8 @@ def main() -> None:
                 "max_dv_to_compiled_gs": float(np.max(dv)),
             }
             rows.append(row)
-            print(f"{name:20s} {method:13s} {backend:9s} relax {rel:3.1f}: "
+            print(f"{name:20s} {method:13s} {backend:9s}{' queue' if queue else '      '} "
+                  f"relax {rel:3.1f}: "
                   f"{row['iterations']:8.1f} its (max {row['max_iterations']:5d}), "
                   f"{row['ms']:9.2f} ms, converged {row['converged']:4.0%}, "
                   f"|v - v_gs| <= {row['max_dv_to_compiled_gs']:.1e} m/s", flush=True)  # fmt: skip
