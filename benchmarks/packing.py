@@ -39,6 +39,7 @@ def main() -> None:
     ap.add_argument("--hold-time", type=float, default=1.0, help="s of standing still")
     ap.add_argument("--dt", type=float, default=1e-3, help="time step while standing")
     ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, in r")
+    ap.add_argument("--settle-max-iter", type=int, default=200, help="as grains.settle_max_iter")
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "packing.csv"))
     args = ap.parse_args()
     rows = []
@@ -46,7 +47,7 @@ def main() -> None:
         t0 = time.perf_counter()
         g, held, _ = column(n)
         t_dep = time.perf_counter() - t0
-        law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, max_iter=200)
+        law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, max_iter=args.settle_max_iter)
         last = [time.perf_counter()]
 
         def progress(info, n=n, last=last):
