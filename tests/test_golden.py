@@ -10,7 +10,12 @@ import numpy as np
 import pytest
 from golden import HORIZON, RUNS, compare, golden_path, run
 
+from pfemdem_fenicsx import contact_kernels
 from pfemdem_fenicsx.io import read_csv
+
+#: runs with grains: their goldens come from the compiled (numba) contact solver, the default
+#: where numba is installed; the numpy solver stops at other solutions within the tolerance
+WITH_GRAINS = {"dam_break_grains", "collapse_dry"}
 
 
 @pytest.mark.mpi
@@ -20,6 +25,8 @@ def test_golden_output_is_reproduced(tmp_path, name, record_property):
     want = golden_path(name, comm.size)
     if not want.exists():
         pytest.skip(f"no golden output for {comm.size} ranks")
+    if name in WITH_GRAINS and not contact_kernels.HAVE_NUMBA:
+        pytest.skip("the grains goldens are made with the compiled contact solver (numba)")
     out = comm.bcast(tmp_path / name, root=0)
     got = run(name, out, comm)
     until = HORIZON.get(comm.size, {}).get(name, np.inf)
