@@ -57,7 +57,7 @@ def column_case(base: dict, a: float, count: int) -> dict:
     r, k = g["radius"], g.get("polydispersity", 1.0)
     area = count * math.pi * r**2 * (k**2 + 1 + k**-2) / 3 / PACKING
     L0 = math.sqrt(area / a)
-    H = 1.6 * a * L0 + 10 * r  # room for the loose lattice fill
+    H = 1.6 * a * L0 + 10 * r  # room for the fill (the lattice is the loosest)
     far = L0 * (3 + 3 * a)  # beyond the longest runout expected
     g.update(count=count, region=[[0.0, 0.0], [L0, 0.0], [L0, H], [0.0, H]])
     d["walls"] = [
