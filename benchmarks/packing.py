@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import grains_step
 from grains_step import GRAVITY, MU, R, column
 
 from pfemdem_fenicsx.grains import ContactLaw, max_overlap, settle, step
@@ -40,8 +41,10 @@ def main() -> None:
     ap.add_argument("--dt", type=float, default=1e-3, help="time step while standing")
     ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, in r")
     ap.add_argument("--settle-max-iter", type=int, default=200, help="as grains.settle_max_iter")
+    ap.add_argument("--packing", default="ballistic", choices=["ballistic", "level", "lattice"])
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "packing.csv"))
     args = ap.parse_args()
+    grains_step.PACKING = args.packing
     rows = []
     for n in args.grains:
         t0 = time.perf_counter()
@@ -82,6 +85,7 @@ def main() -> None:
         drift = float(np.abs(g.y - y0).max())
         row = {
             "grains": g.count,
+            "packing": args.packing,
             "deposit_s": t_dep,
             "settle_s": t_settle,
             "settle_time": ts,

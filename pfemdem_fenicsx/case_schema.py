@@ -258,9 +258,9 @@ class GrainsSection:
     )
     packing: str = spec(
         "ballistic",
-        one_of("ballistic", "lattice"),
-        "how the region is filled: each grain dropped to rest on two others, or a loose "
-        "hexagonal lattice dropped straight down",
+        one_of("ballistic", "level", "lattice"),
+        "how the region is filled: each grain dropped to rest on two others (level: dropped "
+        "over the deposit's lowest part), or a loose hexagonal lattice dropped straight down",
     )
     substep_fraction: float = spec(
         0.1, in_range(1e-3, 1.0), "sub-steps: a grain moves at most this fraction of d_min"

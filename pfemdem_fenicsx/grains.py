@@ -119,7 +119,9 @@ def fill_polygon(
 
     Give ``count`` discs or a ``mass`` (per unit depth: radii are drawn until their mass
     reaches it). ``packing="ballistic"``: each disc is dropped and rolls until it rests on
-    two others (``packing.ballistic_deposit``), a packing close to a settled one.
+    two others (``packing.ballistic_deposit``), a packing close to a settled one;
+    ``"level"``: the same, each disc dropped over the lowest part of the deposit, which
+    keeps its top level.
     ``"lattice"``: the centres sit on a hexagonal lattice of spacing 2 r_max, at least r_max
     from the polygon's edges, filled from the lowest row up and dropped straight down
     (``deposit``), a loose packing. Raises ``ValueError`` if the polygon holds fewer.
@@ -144,10 +146,10 @@ def fill_polygon(
             n -= 1
         r = r[: n + 1]
     poly = np.asarray(polygon, dtype=float)
-    if packing == "ballistic":
-        return Grains.discs(ballistic_deposit(poly, r, seed), r, density)
+    if packing in ("ballistic", "level"):
+        return Grains.discs(ballistic_deposit(poly, r, seed, level=packing == "level"), r, density)
     if packing != "lattice":
-        raise ValueError(f"packing must be 'ballistic' or 'lattice', not {packing!r}")
+        raise ValueError(f"packing must be 'ballistic', 'level' or 'lattice', not {packing!r}")
     rmax = radius * ratio
     s = 2 * rmax * (1 + 1e-6)
     lo, hi = poly.min(axis=0), poly.max(axis=0)

@@ -28,11 +28,14 @@ import numpy as np
 from .contact_kernels import HAVE_NUMBA, numba
 
 
-def _deposit(xs, ys, radii, px, py, pr, nfixed, box, h, max_rolls):
+def _deposit(xs, ys, radii, px, py, pr, nfixed, box, h, max_rolls, level, bins, bin_top):
     """Place discs of ``radii`` dropped at ``xs`` (the first ``nfixed`` entries of px, py,
     pr are the fixed edge discs; the rest are filled in, in order). Returns the number
     placed and a status: 0 all placed, 1 the region is full (a disc's start at the top is
-    taken), 2 a disc found no rest in ``max_rolls`` rolls."""
+    taken), 2 a disc found no rest in ``max_rolls`` rolls. ``level``: each disc is dropped
+    over the lowest of the surface's bins (edges ``bins``, the region's top over each
+    ``bin_top``) instead of at ``xs``, at the offset into the bin that ``xs`` gives as a
+    fraction of the region's width."""
     x0, y0, x1, y1 = box[0], box[1], box[2], box[3]
     nx = max(int((x1 - x0) / h) + 1, 1)
     ny = max(int((y1 - y0) / h) + 1, 1)
@@ -51,10 +54,22 @@ def _deposit(xs, ys, radii, px, py, pr, nfixed, box, h, max_rolls):
         rmax = max(rmax, radii[q])
     reach_cells = int(math.ceil(2.0 * rmax / h)) + 1  # noqa: RUF046 (numba)
     n = nfixed
+    surface = np.full(max(len(bins) - 1, 1), -np.inf)  # the deposit's top over each bin
+    for k2 in range(len(surface)):
+        surface[k2] = y0
     for q in range(len(radii)):
         r = radii[q]
         x = xs[q]
         y = ys[q]
+        if level:
+            low = 0
+            for k2 in range(len(surface)):
+                if surface[k2] < surface[low]:
+                    low = k2
+            f = (xs[q] - bins[0]) / (bins[-1] - bins[0])  # a fraction in (0, 1)
+            x = bins[low] + f * (bins[low + 1] - bins[low])
+            x = min(max(x, bins[0] + 1.05 * r), bins[-1] - 1.05 * r)
+            y = bin_top[low] - 1.05 * r
         # the start must be free; a full region leaves no free start
         free = True
         cx = int((x - x0) / h)
@@ -145,6 +160,10 @@ def _deposit(xs, ys, radii, px, py, pr, nfixed, box, h, max_rolls):
         if support != -2:
             return n - nfixed, 2
         px[n], py[n], pr[n] = x, y, r
+        if level:
+            for k2 in range(len(surface)):
+                if bins[k2 + 1] > x - r and bins[k2] < x + r:
+                    surface[k2] = max(surface[k2], y + r)
         c = min(max(int((y - y0) / h), 0), ny - 1) * nx + min(max(int((x - x0) / h), 0), nx - 1)
         nxt[n] = heads[c]
         heads[c] = n
@@ -188,7 +207,11 @@ def _top(poly: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def ballistic_deposit(
-    polygon, radii: np.ndarray, seed: int = 0, compiled: bool | None = None
+    polygon,
+    radii: np.ndarray,
+    seed: int = 0,
+    compiled: bool | None = None,
+    level: bool = False,
 ) -> np.ndarray:
     """Centres of discs of ``radii`` packed into ``polygon`` (counter-clockwise, closed by
     its last edge) by the ballistic deposit above, dropped in the order given at x uniform
@@ -218,7 +241,11 @@ def ballistic_deposit(
     if use and not HAVE_NUMBA:
         raise ValueError("compiled deposit needs numba (the fast extra)")
     kernel = _deposit_kernel if use else _deposit
-    placed, status = kernel(xs, ys, r, px, py, pr, len(ex), box, 2.0 * rmax, 10_000)
+    nb = max(int((hi[0] - lo[0]) / (2.0 * rmax)), 1)
+    bins = np.linspace(lo[0], hi[0], nb + 1)
+    bin_top = _top(poly, np.clip(0.5 * (bins[:-1] + bins[1:]), lo[0], hi[0]))
+    placed, status = kernel(xs, ys, r, px, py, pr, len(ex), box, 2.0 * rmax, 10_000, level,
+                            bins, bin_top)  # fmt: skip
     if status == 1:
         raise ValueError(
             f"the region holds {placed} discs of radius up to {rmax:g} m, {len(r)} asked for"

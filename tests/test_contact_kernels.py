@@ -215,3 +215,31 @@ def test_queued_gauss_seidel_reaches_the_sweeps_answer(loaded_pile, record_prope
     # measured: 2e-7 of the largest speed, where the stopping tolerance is 1e-9 m/s per update
     assert np.abs(v1 - v2).max() < 1e-5 * scale
     assert it2 <= it1
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+def test_level_deposit_keeps_its_top_level(compiled, record_property):
+    """Dropped over the deposit's lowest part, the discs fill the box with a level top: no
+    overlap, everything inside, the area fraction up to the highest disc above 0.77 (the
+    random drop: below 0.72, its top ragged), and the compiled kernel places them where the
+    Python one does."""
+    if compiled and not contact_kernels.HAVE_NUMBA:
+        pytest.skip("numba not installed")
+    from pfemdem_fenicsx.grains import Grains
+
+    r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
+    W, H = 0.1, 0.2
+    box = [[0, 0], [W, 0], [W, H], [0, H]]
+    out = {}
+    for level in (False, True):
+        y = ballistic_deposit(box, r, seed=3, compiled=compiled, level=level)
+        assert ((y[:, 0] - r) >= 0).all() and ((y[:, 0] + r) <= W).all()
+        assert ((y[:, 1] - r) >= 0).all()
+        assert max_overlap(Grains.discs(y, r, 2500.0)) < 1e-12 * R
+        out[level] = float((np.pi * r**2).sum() / (W * (y[:, 1] + r).max()))
+    record_property("measured", f"area fraction to the top: random {out[False]:.3f}, level "
+                    f"{out[True]:.3f}")  # fmt: skip
+    assert out[True] > 0.77 and out[False] < 0.72
+    if compiled:
+        ref = ballistic_deposit(box, r, seed=3, compiled=False, level=True)
+        np.testing.assert_array_equal(ballistic_deposit(box, r, seed=3, level=True), ref)
