@@ -157,7 +157,7 @@ def main() -> None:
             "active": float(np.mean(active)),
             "verlet_builds": g.neighbours.builds,
             "runout": float((g.y[:, 0] + g.r).max()),
-            "peer_source": "same run" if peer else "notes",
+            "peer_source": "same run" if peer else "notes (another day)",
             "peer_ms": peer["ms_per_step"] if peer else NOTES_PEER_MS.get(n, float("nan")),
             "peer_sweeps": peer["sweeps"] if peer else float("nan"),
             "peer_listed": peer["listed"] if peer else float("nan"),
