@@ -117,10 +117,13 @@ def main() -> None:
     ap.add_argument("--relax", type=float, default=0.02, help="relaxation with the gate (s)")
     ap.add_argument("--method", default="gauss-seidel", choices=list(METHODS))
     ap.add_argument("--backend", default="auto", choices=["auto", *BACKENDS])
+    ap.add_argument("--no-queue", action="store_true", help="full sweeps, not the queue")
+    ap.add_argument("--convergence", default="change", choices=["change", "normal", "overlap"])
     ap.add_argument("--peer-python", default=str(Path.home() / "peer-venv" / "bin" / "python"))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "grains_step.csv"))
     args = ap.parse_args()
-    law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method, backend=args.backend)
+    law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method, backend=args.backend,
+                     queue=not args.no_queue, criterion=args.convergence)  # fmt: skip
     rows = []
     for n in args.grains:
         t0 = time.perf_counter()
@@ -146,6 +149,8 @@ def main() -> None:
             "grains": g.count,
             "method": args.method,
             "backend": law.kernel,
+            "queue": int(law.queue),
+            "convergence": law.criterion,
             "deposit_s": t_deposit,
             "relax_s": t_relax,
             "ms_per_step": ms,

@@ -26,83 +26,84 @@ except ImportError:  # pragma: no cover - exercised where numba is absent
     HAVE_NUMBA = False
 
 
-def _gauss_seidel(
-    order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_iter, symmetric, criterion
-):
+def _apply(c, a, b, n, ra, rb, inv_m, inv_i, V, dpn, dpt):
+    """Add the impulse (dpn, dpt) of contact c to its bodies' velocities (-) and (+)."""
+    ia, ib = a[c], b[c]
+    nx, ny = n[c, 0], n[c, 1]
+    fx = dpn * nx - dpt * ny
+    fy = dpn * ny + dpt * nx
+    V[ia, 0] -= inv_m[ia] * fx
+    V[ia, 1] -= inv_m[ia] * fy
+    V[ia, 2] -= inv_i[ia] * ra[c] * dpt
+    V[ib, 0] += inv_m[ib] * fx
+    V[ib, 1] += inv_m[ib] * fy
+    V[ib, 2] -= inv_i[ib] * rb[c] * dpt
+
+
+def _prepare(a, b, n, ra, rb, inv_m, inv_i, V, P):
+    """The diagonal of the Delassus operator (W_nn, W_tt per contact) and its inverse, with
+    the warm-start impulses already in P applied to V."""
+    k = len(a)
+    w = np.empty((k, 2))
+    iw = np.empty((k, 2))
+    for c in range(k):
+        ia, ib = a[c], b[c]
+        s = n[c, 0] * n[c, 0] + n[c, 1] * n[c, 1]
+        w[c, 0] = inv_m[ia] * s + inv_m[ib] * s
+        w[c, 1] = (
+            inv_m[ia] * s + inv_i[ia] * ra[c] * ra[c] + inv_m[ib] * s + inv_i[ib] * rb[c] * rb[c]
+        )
+        iw[c, 0] = 1.0 / w[c, 0]
+        iw[c, 1] = 1.0 / w[c, 1]
+        _apply(c, a, b, n, ra, rb, inv_m, inv_i, V, P[c, 0], P[c, 1])
+    return w, iw
+
+
+def _solve_one(c, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw):
+    """The exact local solve of contact c (Signorini, then the Coulomb cone), applied to P
+    and V; returns the largest change it made to a contact velocity."""
+    ia, ib = a[c], b[c]
+    nx, ny = n[c, 0], n[c, 1]
+    dvx = V[ib, 0] - V[ia, 0]
+    dvy = V[ib, 1] - V[ia, 1]
+    un = nx * dvx + ny * dvy
+    ut = -ny * dvx + nx * dvy - rb[c] * V[ib, 2] - ra[c] * V[ia, 2]
+    pn0, pt0 = P[c, 0], P[c, 1]
+    pn = max(pn0 - (un - target[c]) * iw[c, 0], 0.0)
+    lim = mu[c] * pn
+    pt = min(max(pt0 - ut * iw[c, 1], -lim), lim)
+    P[c, 0], P[c, 1] = pn, pt
+    _apply(c, a, b, n, ra, rb, inv_m, inv_i, V, pn - pn0, pt - pt0)
+    return max(abs((pn - pn0) * w[c, 0]), abs((pt - pt0) * w[c, 1]))
+
+
+if HAVE_NUMBA:  # the kernels below call the compiled helpers
+    _apply = numba.njit(cache=True, nogil=True)(_apply)
+    _prepare = numba.njit(cache=True, nogil=True)(_prepare)
+    _solve_one = numba.njit(cache=True, nogil=True)(_solve_one)
+
+
+def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_iter,
+                  criterion):  # fmt: skip
     """Projected Gauss-Seidel on contact impulses P (k, 2) with the bodies' generalised
     velocities V (rows, 3), both updated in place. Contact c joins rows a[c] and b[c]
     (inverse mass and inertia inv_m, inv_i; zero for a wall's row) along the unit normal
     n[c] from a to b, with lever arms ra, rb. The warm-start impulses already in P are
-    applied first. The sweeps go through ``order``; ``symmetric``: every other sweep goes
-    through it backwards. Returns (sweeps, residual), the residual below ``tol`` on
-    convergence. ``criterion`` 0 ("change"): the largest change of a contact velocity in the
-    last sweep; 1 ("overlap"): after the sweep, the largest approach beyond a contact's target
-    velocity (the end-of-step overlap over dt); 2 ("normal"): after the sweep, the largest
-    |min(p_n W_nn, u_n - target)|, the normal complementarity (no overlap, and no push where
-    the contact opens)."""
+    applied first. The sweeps go through ``order``. Returns (sweeps, residual), the residual
+    below ``tol`` on convergence. ``criterion`` 0 ("change"): the largest change of a contact
+    velocity in the last sweep; 1 ("overlap"): after the sweep, the largest approach beyond a
+    contact's target velocity (the end-of-step overlap over dt); 2 ("normal"): after the
+    sweep, the largest |min(p_n W_nn, u_n - target)|, the normal complementarity (no overlap,
+    and no push where the contact opens)."""
     k = len(order)
-    iwn = np.empty(k)
-    iwt = np.empty(k)
-    wn = np.empty(k)
-    wt = np.empty(k)
-    for c in range(k):
-        ia, ib = a[c], b[c]
-        nx, ny = n[c, 0], n[c, 1]
-        s = nx * nx + ny * ny
-        wn[c] = inv_m[ia] * s + inv_m[ib] * s
-        wt[c] = (
-            inv_m[ia] * s + inv_i[ia] * ra[c] * ra[c] + inv_m[ib] * s + inv_i[ib] * rb[c] * rb[c]
-        )
-        iwn[c] = 1.0 / wn[c]
-        iwt[c] = 1.0 / wt[c]
-        pn, pt = P[c, 0], P[c, 1]
-        fx = pn * nx - pt * ny
-        fy = pn * ny + pt * nx
-        V[ia, 0] -= inv_m[ia] * fx
-        V[ia, 1] -= inv_m[ia] * fy
-        V[ia, 2] -= inv_i[ia] * ra[c] * pt
-        V[ib, 0] += inv_m[ib] * fx
-        V[ib, 1] += inv_m[ib] * fy
-        V[ib, 2] -= inv_i[ib] * rb[c] * pt
+    w, iw = _prepare(a, b, n, ra, rb, inv_m, inv_i, V, P)
     res = np.inf
     it = 0
-    for it in range(1, max_iter + 1):
+    for it in range(1, max_iter + 1):  # noqa: B007 (the count is returned)
         res = 0.0
-        back = symmetric and it % 2 == 0
         for q in range(k):
-            c = order[k - 1 - q] if back else order[q]
-            ia, ib = a[c], b[c]
-            nx, ny = n[c, 0], n[c, 1]
-            dvx = V[ib, 0] - V[ia, 0]
-            dvy = V[ib, 1] - V[ia, 1]
-            un = nx * dvx + ny * dvy
-            ut = -ny * dvx + nx * dvy - rb[c] * V[ib, 2] - ra[c] * V[ia, 2]
-            pn0, pt0 = P[c, 0], P[c, 1]
-            pn = pn0 - (un - target[c]) * iwn[c]
-            if pn < 0.0:
-                pn = 0.0
-            lim = mu[c] * pn
-            pt = pt0 - ut * iwt[c]
-            if pt > lim:
-                pt = lim
-            elif pt < -lim:
-                pt = -lim
-            dpn, dpt = pn - pn0, pt - pt0
-            e = abs(dpn * wn[c])
-            if e > res:
-                res = e
-            e = abs(dpt * wt[c])
-            if e > res:
-                res = e
-            P[c, 0], P[c, 1] = pn, pt
-            fx = dpn * nx - dpt * ny
-            fy = dpn * ny + dpt * nx
-            V[ia, 0] -= inv_m[ia] * fx
-            V[ia, 1] -= inv_m[ia] * fy
-            V[ia, 2] -= inv_i[ia] * ra[c] * dpt
-            V[ib, 0] += inv_m[ib] * fx
-            V[ib, 1] += inv_m[ib] * fy
-            V[ib, 2] -= inv_i[ib] * rb[c] * dpt
+            res = max(res, _solve_one(order[q], a, b, n, ra, rb, inv_m, inv_i, V, P, target,
+                                      mu, w, iw))  # fmt: skip
         if criterion > 0:
             res = 0.0
             for c in range(k):
@@ -110,9 +111,8 @@ def _gauss_seidel(
                 un = n[c, 0] * (V[ib, 0] - V[ia, 0]) + n[c, 1] * (V[ib, 1] - V[ia, 1])
                 e = target[c] - un
                 if criterion == 2:  # normal complementarity: min(p_n W_nn, u_n - target)
-                    e = abs(min(P[c, 0] * wn[c], un - target[c]))
-                if e > res:
-                    res = e
+                    e = abs(min(P[c, 0] * w[c, 0], un - target[c]))
+                res = max(res, e)
         if res < tol:
             break
     return it, res
@@ -170,11 +170,14 @@ else:  # pragma: no cover
 def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_updates):
     """Projected Gauss-Seidel driven by a queue of contacts, in the manner of the peer's
     solver: the contacts start in the queue in their order; one taken from it is solved
-    exactly (as in ``_gauss_seidel``), and if its impulse changed a contact velocity by more
-    than ``tol`` the contacts of its two bodies (walls excepted) go back in the queue. The
-    queue empties once every contact's last correction is below ``tol``, the "change"
-    criterion of the full sweeps, with work only where the velocities still change.
-    Returns (updates, residual): the largest correction of the last len(a) updates."""
+    exactly (``_solve_one``, as in ``_gauss_seidel``), and if its impulse changed a contact
+    velocity by more than ``tol`` the contacts of its two bodies (walls excepted) go back in
+    the queue. The queue empties once no contact has a neighbour whose last correction
+    exceeded ``tol`` since it was last solved: the "change" criterion of the full sweeps
+    applied contact by contact, with work only where the velocities still change. Returns
+    (updates, residual, converged): with an empty queue the residual is the largest last
+    correction below ``tol`` (those above it were each followed by their neighbours'
+    solves); stopped by ``max_updates``, the largest correction of the last len(a) updates."""
     k = len(a)
     rows = len(inv_m)
     # the contacts of each body, as compressed rows
@@ -191,29 +194,7 @@ def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, ma
         fill[a[c]] += 1
         touching[fill[b[c]]] = c
         fill[b[c]] += 1
-    iwn = np.empty(k)
-    iwt = np.empty(k)
-    wn = np.empty(k)
-    wt = np.empty(k)
-    for c in range(k):
-        ia, ib = a[c], b[c]
-        nx, ny = n[c, 0], n[c, 1]
-        s = nx * nx + ny * ny
-        wn[c] = inv_m[ia] * s + inv_m[ib] * s
-        wt[c] = (
-            inv_m[ia] * s + inv_i[ia] * ra[c] * ra[c] + inv_m[ib] * s + inv_i[ib] * rb[c] * rb[c]
-        )
-        iwn[c] = 1.0 / wn[c]
-        iwt[c] = 1.0 / wt[c]
-        pn, pt = P[c, 0], P[c, 1]
-        fx = pn * nx - pt * ny
-        fy = pn * ny + pt * nx
-        V[ia, 0] -= inv_m[ia] * fx
-        V[ia, 1] -= inv_m[ia] * fy
-        V[ia, 2] -= inv_i[ia] * ra[c] * pt
-        V[ib, 0] += inv_m[ib] * fx
-        V[ib, 1] += inv_m[ib] * fy
-        V[ib, 2] -= inv_i[ib] * rb[c] * pt
+    w, iw = _prepare(a, b, n, ra, rb, inv_m, inv_i, V, P)
     queue = np.empty(k, dtype=np.int64)  # a ring: at most k contacts are queued at once
     queued = np.ones(k, dtype=np.bool_)
     for c in range(k):
@@ -226,38 +207,12 @@ def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, ma
         head = head + 1 if head + 1 < k else 0
         size -= 1
         queued[c] = False
-        ia, ib = a[c], b[c]
-        nx, ny = n[c, 0], n[c, 1]
-        dvx = V[ib, 0] - V[ia, 0]
-        dvy = V[ib, 1] - V[ia, 1]
-        un = nx * dvx + ny * dvy
-        ut = -ny * dvx + nx * dvy - rb[c] * V[ib, 2] - ra[c] * V[ia, 2]
-        pn0, pt0 = P[c, 0], P[c, 1]
-        pn = pn0 - (un - target[c]) * iwn[c]
-        if pn < 0.0:
-            pn = 0.0
-        lim = mu[c] * pn
-        pt = pt0 - ut * iwt[c]
-        if pt > lim:
-            pt = lim
-        elif pt < -lim:
-            pt = -lim
-        dpn, dpt = pn - pn0, pt - pt0
-        e = max(abs(dpn * wn[c]), abs(dpt * wt[c]))
+        e = _solve_one(c, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw)
         recent[updates % k] = e
         last[c] = e
         updates += 1
-        P[c, 0], P[c, 1] = pn, pt
-        fx = dpn * nx - dpt * ny
-        fy = dpn * ny + dpt * nx
-        V[ia, 0] -= inv_m[ia] * fx
-        V[ia, 1] -= inv_m[ia] * fy
-        V[ia, 2] -= inv_i[ia] * ra[c] * dpt
-        V[ib, 0] += inv_m[ib] * fx
-        V[ib, 1] += inv_m[ib] * fy
-        V[ib, 2] -= inv_i[ib] * rb[c] * dpt
         if e > tol:
-            for body in (ia, ib):
+            for body in (a[c], b[c]):
                 if inv_m[body] == 0.0:
                     continue  # a wall: the impulse does not move it
                 for q in range(count[body], count[body + 1]):

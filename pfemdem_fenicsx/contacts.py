@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import cKDTree
 
+from . import contact_kernels as ck
 from .walls import WallSet, closest_on_segments
 
 if TYPE_CHECKING:
@@ -141,8 +142,6 @@ def detect(
     else:
         pairs = _pairs_within(g.y, 2 * rmax + margin)
     if compiled:
-        from . import contact_kernels as ck
-
         i, j = np.empty(len(pairs), np.int64), np.empty(len(pairs), np.int64)
         n, gap, q = np.empty((len(pairs), 2)), np.empty(len(pairs)), np.empty(len(pairs), np.int64)
         k = ck.pair_gaps(pairs, g.y, g.r, margin, i, j, n, gap, q)
@@ -161,8 +160,6 @@ def detect(
     seg = np.full(len(i), -1)
     if walls is not None and walls.n_segments and nb:
         if compiled and walls.n_segments <= 16:
-            from . import contact_kernels as ck
-
             m = nb * walls.n_segments
             pi, si, dw = np.empty(m, np.int64), np.empty(m, np.int64), np.empty(m)
             c = np.empty((m, 2))
@@ -454,18 +451,15 @@ def solve_contacts(
 
 
 def _solve_compiled(
-    g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, symmetric=False,
-    queue=False,
-):  # fmt: skip
-    from . import contact_kernels
-
+    g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, queue=False
+):
     if method != "gauss-seidel":
         raise ValueError(f"the compiled backend has Gauss-Seidel only, not {method!r}")
-    if not contact_kernels.HAVE_NUMBA:
+    if not ck.HAVE_NUMBA:
         raise ValueError("the compiled backend needs numba (pip install numba, or the fast extra)")
     if queue and order is None and criterion == 0:
         P = np.column_stack([c.p_n, c.p_t])
-        upd, res, ok = contact_kernels.gauss_seidel_queue(
+        upd, res, ok = ck.gauss_seidel_queue(
             a, b, np.ascontiguousarray(c.n), ra, rb, inv[:, 0].copy(), inv[:, 2].copy(),
             V, P, -c.gap / dt, c.mu, tol, max_iter * c.count,
         )  # fmt: skip
@@ -477,9 +471,9 @@ def _solve_compiled(
     natural = order is None  # the detection's order (top down with a Verlet list)
     o = np.arange(c.count) if natural else np.asarray(order, dtype=np.int64)
     P = np.column_stack([c.p_n, c.p_t])
-    it, res = contact_kernels.gauss_seidel(
+    it, res = ck.gauss_seidel(
         o, a, b, np.ascontiguousarray(c.n), ra, rb, inv[:, 0].copy(), inv[:, 2].copy(),
-        V, P, -c.gap / dt, c.mu, tol, max_iter, symmetric, criterion,
+        V, P, -c.gap / dt, c.mu, tol, max_iter, criterion,
     )  # fmt: skip
     c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
     nb = g.count

@@ -212,7 +212,8 @@ def test_queued_gauss_seidel_reaches_the_sweeps_answer(loaded_pile, record_prope
     scale = np.abs(v1).max()
     record_property("measured", f"|dv| {np.abs(v1 - v2).max() / scale:.1e} of the largest speed; "
                     f"sweeps {it1}, queue updates per contact {it2}")  # fmt: skip
-    # measured: 2e-7 of the largest speed, where the stopping tolerance is 1e-9 m/s per update
+    # measured: 8.5e-8 of the largest speed (106 queue updates per contact against 219
+    # sweeps), where the stopping tolerance is 1e-9 m/s per update; bound two orders above
     assert np.abs(v1 - v2).max() < 1e-5 * scale
     assert it2 <= it1
 
