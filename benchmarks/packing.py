@@ -53,7 +53,12 @@ def main() -> None:
         law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, max_iter=args.settle_max_iter)
         last = [time.perf_counter()]
 
-        def progress(info, n=n, last=last):
+        windows = []  # (window speed, instantaneous rms) at the end of each window
+        steps_per_window = round(args.hold / args.settle_dt)
+
+        def progress(info, n=n, last=last, windows=windows, every=steps_per_window):
+            if info.steps % every == 0:
+                windows.append((info.window_speed, info.rms_speed))
             now = time.perf_counter()
             if now - last[0] > 5.0:
                 last[0] = now
@@ -95,6 +100,8 @@ def main() -> None:
             "stand_s": t_stand,
             "stand_sweeps": float(np.mean(its)),
             "drift_over_rmin": drift / rmin,
+            "window_speeds": " ".join(f"{w:.3g}" for w, _ in windows),
+            "rms_at_windows": " ".join(f"{v:.3g}" for _, v in windows),
             "overlap_over_rmin": max_overlap(g, held) / rmin,
         }
         rows.append(row)
@@ -103,6 +110,8 @@ def main() -> None:
               f"s: drift {row['drift_over_rmin']:.1e} r_min, overlap "
               f"{row['overlap_over_rmin']:.1e} r_min, {row['stand_sweeps']:.1f} sweeps "
               f"({t_stand:.1f} s)", flush=True)  # fmt: skip
+        print(f"  window speeds (m/s): {row['window_speeds']}; instantaneous rms then: "
+              f"{row['rms_at_windows']}", flush=True)  # fmt: skip
     write_table(args.out, rows)
 
 

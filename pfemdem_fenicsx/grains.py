@@ -385,10 +385,11 @@ def settle(
     before; then set them at rest. The speed is measured on the displacement over a window,
     not on the velocities: with a loose contact tolerance the grains jitter at a few times
     tol / dt (the solver pushes apart overlaps of up to the tolerance), back and forth from
-    step to step, while their positions stand still (a 1000-grain column: instantaneous rms
-    0.016 m/s, window speed 0.006 m/s). The second condition keeps a column from counting
-    as settled while it starts to slump: a deposit of 2000 grains moved at 0.014 m/s over its
-    first 0.05 s and at 0.083 m/s over its fourth. ``damping``
+    step to step, while their positions move less (the 2000-grain column of
+    ``benchmarks/packing.py`` when it settled: instantaneous rms 0.026 m/s, window speed
+    0.017 m/s). The second condition keeps a column from counting as settled while it starts
+    to slump: that deposit moved at 0.021 m/s over its first 0.05 s and at 0.089 m/s over
+    its third. ``damping``
     (per step, in [0, 1)) takes that fraction of every velocity away before each step.
     ``progress`` is called after every step with a ``SettleInfo``. Returns the time and steps
     it took; raises ``SettlingError`` if they are not at rest after ``max_time``.

@@ -86,8 +86,8 @@ def test_compiled_gauss_seidel_computes_the_numpy_iterates(loaded_pile, record_p
 def test_compiled_solver_meets_the_contact_laws(loaded_pile, queue):
     """In its own order (top down) the compiled solver converges to a solution of the
     contact problem: no approach beyond the gap, impulses in the Coulomb cone, complementarity.
-    (At mu = 0.3: with mu = 0.9 the frictional Gauss-Seidel stalls near 3e-3 m/s after 1e4
-    sweeps on this pile, while at 0.3 it converges, slowly: 1e-5 m/s after 1e4.)"""
+    (At mu = 0.3: with mu = 0.9 and a tight tolerance the frictional Gauss-Seidel often does
+    not converge, benchmarks/contact_solvers.py; at 0.3 this pile converges to 1e-8 m/s.)"""
     g, c, dt = loaded_pile
     gg, cc = copy.deepcopy(g), copy.deepcopy(c)
     cc.mu[:] = 0.3
