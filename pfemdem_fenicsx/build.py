@@ -136,6 +136,12 @@ def settle_grains(
                       f"{gs.settle_speed:g}; lowest so far {info.lowest_window_speed:.3g}), "
                       f"{ms:.0f} ms/step")  # fmt: skip
 
+    def slabs(k: int, total: int) -> None:
+        now = time.perf_counter()
+        if (every and now - last[0] >= every) or k == total:
+            last[0] = now
+            say(comm, f"  static forces: slab {k} / {total} ({now - start:.1f} s)")
+
     with timer("settle"):
         try:
             return grains_mod.settle(
@@ -148,6 +154,8 @@ def settle_grains(
                 gs.settle_max_time,
                 hold=gs.settle_hold,
                 progress=progress,
+                statics=gs.settle_statics,
+                statics_progress=slabs,
             )
         except grains_mod.SettlingError as e:
             raise SimulationError(f"settling: {e}") from e

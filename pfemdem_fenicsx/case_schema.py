@@ -279,6 +279,11 @@ class GrainsSection:
     )
     settle_max_time: float = spec(5.0, positive, "give up settling after this long", "s")
     settle_max_iter: int = spec(200, positive, "contact sweeps per settling step")
+    settle_statics: bool = spec(
+        False,
+        doc="first look for contact forces that hold the deposit at rest (a linear programme, "
+        "docs/grains.md); where they exist no settling step is taken",
+    )
     rest_speed: float = spec(
         0.0, nonnegative, "end the run once the pile's rms speed is lower (0: never)", "m/s"
     )

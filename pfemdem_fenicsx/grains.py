@@ -35,6 +35,7 @@ from .contacts import (
     warm_start,
 )
 from .packing import ballistic_deposit
+from .statics import StaticsError, StaticsInfo, equilibrium_forces
 from .walls import Wall, WallSet, closest_on_segments
 
 
@@ -378,6 +379,8 @@ def settle(
     hold: float = 0.05,
     damping: float = 0.0,
     progress: Callable[[SettleInfo], None] | None = None,
+    statics: bool = False,
+    statics_progress: Callable[[int, int], None] | None = None,
 ) -> tuple[float, int]:
     """Let the grains fall and pack under gravity, with the walls held where they are, until
     their speed over a window of ``hold`` seconds (the mass-weighted rms displacement over
@@ -393,6 +396,12 @@ def settle(
     (per step, in [0, 1)) takes that fraction of every velocity away before each step.
     ``progress`` is called after every step with a ``SettleInfo``. Returns the time and steps
     it took; raises ``SettlingError`` if they are not at rest after ``max_time``.
+
+    ``statics``: first look for contact forces that hold the grains at rest where
+    they are (``static_contacts``; ``statics_progress(slab, slabs)`` reports its slabs). A
+    ballistic deposit has them: its grains are then at rest from the start, with those
+    forces as the next step's warm start, and no settling is done (it returns 0 s, 0
+    steps). Where there are none (a lattice, whose grains do not yet touch), it settles.
     """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
@@ -401,6 +410,16 @@ def settle(
     t0 = walls.t
     still = WallSet([Wall(w.name, w.points_at(t0)) for w in walls.walls if w.present(t0)])
     g.last_contacts = None
+    if statics and g.count:
+        try:
+            c, _ = static_contacts(g, still, gravity, law, progress=statics_progress)
+        except StaticsError:
+            pass  # the grains do not all touch: settle them
+        else:
+            g.v[:] = 0.0
+            g.w[:] = 0.0
+            g.last_contacts = c
+            return 0.0, 0
     steps_per_window = max(1, round(hold / dt))
     t, n, speed, lowest, before = 0.0, 0, np.inf, np.inf, np.inf
     y0 = g.y.copy()
@@ -432,6 +451,34 @@ def settle(
         f"while no higher than over the window before; the lowest was {lowest:.3g} m/s, the "
         f"last {speed:.3g} m/s"
     )
+
+
+def static_contacts(
+    g: Grains,
+    walls: WallSet | None,
+    gravity,
+    law: ContactLaw,
+    force: np.ndarray | None = None,
+    slab: int = 500,
+    progress: Callable[[int, int], None] | None = None,
+) -> tuple[Contacts, StaticsInfo]:
+    """The contacts of grains that touch (a ballistic deposit) with the forces that hold them
+    at rest under ``gravity`` (and ``force``), found by ``statics.equilibrium_forces``: a
+    warm start (impulses per second: ``dt`` 1, scaled to the step) with which the contact
+    solver's first step finds every grain in equilibrium. Contacts are those with gaps
+    below 1e-9 r_min (a contact with a gap cannot carry a force at rest). Raises
+    ``StaticsError`` if no forces hold them (a grain that touches nothing, one that the
+    loads from above would roll off its supports)."""
+    c = detect(g, walls, 1e-9 * float(g.r.min()), law.mu, law.mu_wall,
+               compiled=law.kernel == "compiled")  # fmt: skip
+    f = g.m[:, None] * np.asarray(gravity, dtype=float)[None, :]
+    if force is not None:
+        f = f + force
+    N, T, info = equilibrium_forces(c.i, c.j, c.n, c.mu, f, g.y[:, -1], slab=slab,
+                                    progress=progress)  # fmt: skip
+    c.p_n[:], c.p_t[:] = N, T
+    c.dt = 1.0
+    return c, info
 
 
 # -- diagnostics -------------------------------------------------------------------------------

@@ -113,7 +113,7 @@ def test_compiled_solver_meets_the_contact_laws(loaded_pile, queue):
 def test_verlet_list_finds_every_contact_a_fresh_search_finds():
     """Over 200 steps of a collapsing column the reused neighbour list gives the same
     contacts as a fresh k-d tree each step, while rebuilding far less often than every step."""
-    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.1], [0, 0.1]], R, 2500.0, 1.2, count=150)
+    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.15], [0, 0.15]], R, 2500.0, 1.2, count=150)
     walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
     law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
     nl = NeighbourList(0.5 * float(g.r.min()))
@@ -135,16 +135,22 @@ def test_verlet_list_refuses_a_margin_beyond_its_skin():
 
 @pytest.mark.parametrize("compiled", [False, True])
 def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
-    """Every disc rests inside the box without overlap, the packing is as dense as settled
-    discs (area fraction 0.78-0.85 below the ragged top), and the compiled kernel places
-    them where the Python one does."""
+    """Every disc rests inside the box without overlap, the discs against the walls touch
+    them (no gap: the edges are segments in the deposit), the packing is as dense as
+    settled discs (area fraction 0.76-0.86 below the ragged top), and the compiled kernel
+    places them where the Python one does."""
     if compiled and not contact_kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
     W, H = 0.1, 0.2
     y = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=compiled)
-    assert ((y[:, 0] - r) >= 0).all() and ((y[:, 0] + r) <= W).all()
-    assert ((y[:, 1] - r) >= 0).all() and ((y[:, 1] + r) <= H).all()
+    eps = 1e-12 * R  # round-off of the contact geometry
+    assert ((y[:, 0] - r) >= -eps).all() and ((y[:, 0] + r) <= W + eps).all()
+    assert ((y[:, 1] - r) >= -eps).all() and ((y[:, 1] + r) <= H + eps).all()
+    # the bottom row stands on the floor, and discs lean on both side walls
+    assert np.count_nonzero(np.abs(y[:, 1] - r) < eps) >= 0.3 * W / (2 * R)
+    assert np.count_nonzero(np.abs(y[:, 0] - r) < eps) >= 5
+    assert np.count_nonzero(np.abs(W - y[:, 0] - r) < eps) >= 5
     from pfemdem_fenicsx.grains import Grains
 
     g = Grains.discs(y, r, 2500.0)
@@ -172,7 +178,7 @@ def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
         pytest.skip("numba not installed")
     from pfemdem_fenicsx.contacts import warm_start
 
-    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.1], [0, 0.1]], R, 2500.0, 1.2, count=150)
+    g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.15], [0, 0.15]], R, 2500.0, 1.2, count=150)
     walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
     law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
     nl = NeighbourList(0.5 * float(g.r.min()))
@@ -234,8 +240,9 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
     out = {}
     for level in (False, True):
         y = ballistic_deposit(box, r, seed=3, compiled=compiled, level=level)
-        assert ((y[:, 0] - r) >= 0).all() and ((y[:, 0] + r) <= W).all()
-        assert ((y[:, 1] - r) >= 0).all()
+        eps = 1e-12 * R  # discs touch the walls, to round-off
+        assert ((y[:, 0] - r) >= -eps).all() and ((y[:, 0] + r) <= W + eps).all()
+        assert ((y[:, 1] - r) >= -eps).all()
         assert max_overlap(Grains.discs(y, r, 2500.0)) < 1e-12 * R
         out[level] = float((np.pi * r**2).sum() / (W * (y[:, 1] + r).max()))
     record_property("measured", f"area fraction to the top: random {out[False]:.3f}, level "

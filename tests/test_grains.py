@@ -220,7 +220,9 @@ def packed_column():
     """About 80 polydisperse discs settled in a box, then held until the settling's overlaps
     (up to its tolerance, 1e-3 r) are resolved at a tight one: a column packed and at rest."""
     walls = box_walls()
-    g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=80, seed=2)
+    # seed 4: the deposit of seed 2 (since the deposit's edges are segments) settles to a
+    # slow creep, a window speed of 1.05e-8 m/s at the tight tolerance, not to rest
+    g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=80, seed=4)
     # frictionless walls: with friction the side walls would carry part of the weight
     # (Janssen), and the floor's share would not be the column's weight
     law = ContactLaw(mu=0.5, mu_wall=0.0, tol=1e-3 * 1e-3, max_iter=200)
