@@ -1,23 +1,37 @@
-"""One grain settling in a still tank, coupled on a fixed mesh (issue 5, item 4): a study.
+"""One grain settling in a still tank, coupled on a fixed mesh: its terminal speed against the
+drag law's, in three regimes (issue 16).
 
-By default a disc (d = 2 mm, 1200 kg/m3) in a viscous liquid (1000 kg/m3, 0.05 Pa s: Re ~
-0.2); ``--water`` takes the paper's regime instead, a 2.7 mm grain of 2500 kg/m3 in water
-(Re ~ 500) in a taller tank for longer. Meshes h = 4d, d and d/4, stepped by
-``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) and the drag of
-eq (15) at the grain-scale void fraction of ``coupling.grain_void_fraction`` (1 - 1/16 for a
-lone grain). Prints the grain's velocity at the end against the terminal velocity of the
-drag law (buoyant weight = beta v_t) and the fluid velocity at the grain, and writes
-benchmarks/results/settling_grain[_water].csv.
+``--regime``:
+
+- ``viscous`` (default): a disc d = 2 mm, 1200 kg/m3, in a liquid of 1000 kg/m3 and 0.05 Pa s
+  (Re ~ 0.2), tank 0.04 m x 0.06 m, dt = 1 ms, 0.08 s;
+- ``peer``: the peer's 2D falling-disc case (MigFlow's ``2d_falling_disc.py``, its test
+  case of the same kind): d = 5 mm, rho_p = 1.01 rho_f, rho_f = 996 kg/m3, nu = 8e-7 m2/s,
+  box 0.04 m x 0.4 m, dt = 4 ms, 4 s (Re ~ 156); the peer's reference speed is 0.02501 m/s,
+  the terminal speed of its sphere drag, Cd = (0.63 + 4.8 / sqrt(Re))^2;
+- ``water``: the paper's glass grain in water, d = 2.7 mm, 2500 kg/m3, 1e-3 Pa s (Re ~ 500),
+  tank 0.04 m x 0.12 m, dt = 1 ms, 0.24 s.
+
+Meshes h = 4d, d and d/4 (``--h-over-d``), crossed rectangles, stepped by
+``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) and the drag
+of eq (15) with the case's defaults. The reference is the drag law's terminal speed for a lone
+grain in unbounded fluid (eps = 1): buoyant weight = beta(eps = 1, v) v. Also printed: the
+law's speed at the void fraction the lone grain sees in the run (``grain_void_fraction``,
+1 - 1/16), and the fluid velocity at the grain. Writes
+benchmarks/results/settling_grain_<regime>.csv (columns h_over_d, v_end, v_law, ratio, ...).
 
 The grain drags the fluid of the elements it covers along, so the slip velocity the drag law
 sees shrinks and the grain falls faster than the law's terminal velocity: the self-induced
-velocity of unresolved CFD-DEM. docs/coupling.md has the figures and what they imply for an
-undisturbed-velocity correction.
+velocity of unresolved CFD-DEM. docs/coupling.md has the figures.
 
-    .venv/bin/python benchmarks/settling_grain.py [--water] [--h-over-d 4 1 0.25]
+    .venv/bin/python benchmarks/settling_grain.py [--regime viscous|peer|water]
+        [--h-over-d 4 1 0.25]
 """
 
 import argparse
+import json
+import subprocess
+import time
 from pathlib import Path
 
 from mpi4py import MPI
@@ -33,20 +47,29 @@ from pfemdem_fenicsx.mesh import rectangle_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 from pfemdem_fenicsx.verification import march_fixed_mesh
 
+REGIMES = {
+    # rho_f, eta, rho_p, d, tank width, tank height, dt, duration, start height / tank height
+    "viscous": (1000.0, 0.05, 1200.0, 2e-3, 0.04, 0.06, 1e-3, 0.08, 0.75),
+    "peer": (996.0, 996.0 * 8e-7, 1.01 * 996.0, 5e-3, 0.04, 0.4, 4e-3, 4.0, 0.95),
+    "water": (1000.0, 1e-3, 2500.0, 2.7e-3, 0.04, 0.12, 1e-3, 0.24, 0.75),
+}
+PEER_REFERENCE = 0.02501  # m/s, the peer's 2d_falling_disc.py (its sphere drag's speed)
+
 ap = argparse.ArgumentParser()
-ap.add_argument("--water", action="store_true", help="2.7 mm, 2500 kg/m3 grain in water")
+ap.add_argument("--regime", choices=sorted(REGIMES), default="viscous")
 ap.add_argument("--h-over-d", type=float, nargs="+", default=[4.0, 1.0, 0.25])
+ap.add_argument(
+    "--peer-python",
+    default=str(Path.home() / "peer-venv" / "bin" / "python"),
+    help="the peer's Python (regime peer: its own solver on the same meshes)",
+)
 args = ap.parse_args()
-rho = 1000.0
-if args.water:
-    eta, rho_s, d, TANK_H, T_END = 1e-3, 2500.0, 2.7e-3, 0.12, 0.24
-else:
-    eta, rho_s, d, TANK_H, T_END = 0.05, 1200.0, 2e-3, 0.06, 0.08
+rho, eta, rho_s, d, TANK_W, TANK_H, DT, T_END, START = REGIMES[args.regime]
 gvec = np.array([0.0, -9.81])
 EPS_LONE = 1 - 1 / 16  # grain_void_fraction of a lone grain
 
 
-def run(h: float, W: float = 0.04, H: float = TANK_H, dt: float = 1e-3, T: float = T_END):
+def run(h: float, W: float = TANK_W, H: float = TANK_H, dt: float = DT, T: float = T_END):
     """The grain's and the fluid's vertical velocity at the grain after T (m/s, downward > 0)."""
     msh, ft = rectangle_mesh(
         MPI.COMM_SELF, [-W / 2, 0], [W / 2, H], [round(W / h), round(H / h)],
@@ -58,31 +81,74 @@ def run(h: float, W: float = 0.04, H: float = TANK_H, dt: float = 1e-3, T: float
         SolverSettings(kind="mumps", grain_exchange=True),
     )
     s.set_mesh(msh, ft)
-    g = Grains.discs([[0.0, 0.75 * H]], d / 2, rho_s)
+    g = Grains.discs([[0.0, START * H]], d / 2, rho_s)
     rows = march_fixed_mesh(s, g, dt, round(T / dt), gvec)
     s.destroy()
     last = rows[-1]
     return -last["grain_velocity"][0, 1], -last["fluid_at_grains"][0, 1]
 
 
-def law_residual(v: float) -> float:
-    """Buoyant weight minus the drag of eq (15) at speed v."""
+def law_speed(eps: float) -> float:
+    """The drag law's terminal speed at void fraction eps: buoyant weight = beta v."""
     V = np.pi * (d / 2) ** 2
-    return (rho_s - rho) * V * 9.81 - drag_factor(
-        drag_gamma(EPS_LONE, v, d, rho, eta), V, d, eta
-    ) * v
+
+    def residual(v: float) -> float:
+        return (rho_s - rho) * V * 9.81 - drag_factor(
+            drag_gamma(eps, v, d, rho, eta), V, d, eta
+        ) * v
+
+    return brentq(residual, 1e-9, 1.0)
 
 
-vt = brentq(law_residual, 1e-9, 1.0)
-print(f"drag-law terminal velocity {vt:.5g} m/s")
+vt, vt_lone = law_speed(1.0), law_speed(EPS_LONE)
+re_t = rho * d * vt / eta
+print(f"{args.regime}: drag-law terminal speed {vt:.5g} m/s at eps = 1 (Re {re_t:.3g}),"
+      f" {vt_lone:.5g} m/s at the lone grain's eps = {EPS_LONE:g}", flush=True)  # fmt: skip
+if args.regime == "peer":
+    re_p = rho * d * PEER_REFERENCE / eta
+    sphere = 0.75 * (0.63 + 4.8 / np.sqrt(re_p)) ** 2 * re_p  # (3/4) Cd Re, the sphere's gamma
+    ours = float(drag_gamma(1.0, PEER_REFERENCE, d, rho, eta))
+    print(f"  the peer's reference (its sphere drag) {PEER_REFERENCE} m/s; at its Re "
+          f"{re_p:.3g} eq (15)'s gamma is {ours / sphere:.3f} x the sphere's (3/4) Cd Re",
+          flush=True)  # fmt: skip
 rows = []
 for f in args.h_over_d:
+    t0 = time.perf_counter()
     v, u = run(f * d)
-    rows.append({"h_over_d": f, "v_end": v, "v_law": vt, "ratio": v / vt, "u_at_grain": u})
-    print(
-        f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law), fluid at the grain {u:.4g} m/s"
-        f" ({u / v:.2f} of the grain's)",
-        flush=True,
-    )
-name = "settling_grain_water.csv" if args.water else "settling_grain.csv"
-write_table(Path(__file__).resolve().parent / "results" / name, rows)
+    wall = time.perf_counter() - t0
+    rows.append({"regime": args.regime, "h_over_d": f, "v_end": v, "v_law": vt, "ratio": v / vt,
+                 "ratio_lone_eps": v / vt_lone, "u_at_grain": u, "wall_s": wall})  # fmt: skip
+    print(f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
+          f"eps = {EPS_LONE:g}), fluid at the grain {u:.4g} m/s ({u / v:.2f} of the grain's), "
+          f"{wall:.0f} s", flush=True)  # fmt: skip
+
+
+def run_peer(h: float) -> dict | None:
+    """The peer's solver on its own falling-disc case, a mesh of size h (benchmarks/
+    peer_falling_disc.py with the peer's Python); None if the peer is not installed."""
+    if not Path(args.peer_python).exists():
+        return None
+    cmd = [args.peer_python, str(Path(__file__).resolve().parent / "peer_falling_disc.py"),
+           "--h", str(h), "--dt", str(DT), "--time", str(T_END)]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith('{"h"')]
+    if done.returncode != 0 or not lines:
+        print(f"  the peer failed: {done.stderr.strip().splitlines()[-1:]}")
+        return None
+    return json.loads(lines[-1])
+
+
+if args.regime == "peer":
+    for row in rows:
+        peer = run_peer(row["h_over_d"] * d)
+        if peer is not None:
+            row.update(peer_v=peer["v_end"], peer_ratio=peer["ratio"], peer_nodes=peer["nodes"],
+                       peer_wall_s=peer["wall_s"], ratio_to_peer_reference=row["v_end"] /
+                       PEER_REFERENCE)  # fmt: skip
+            print(f"h = {row['h_over_d']} d, the peer: v = {peer['v_end']:.5g} m/s "
+                  f"({peer['ratio']:.3g} x its reference {PEER_REFERENCE}; ours "
+                  f"{row['v_end'] / PEER_REFERENCE:.3g} x), {peer['nodes']} nodes, "
+                  f"{peer['wall_s']:.0f} s", flush=True)  # fmt: skip
+ratios = np.array([r["ratio"] for r in rows])
+print(f"spread over the meshes: {ratios.max() / ratios.min() - 1:.1%}")
+write_table(Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}.csv", rows)
