@@ -70,6 +70,11 @@ ROWS = [
         "overlap < 5e-9 r_min, drift < 1e-7 r_min, weight 1%",
     ),
     (
+        "test_statics.py::test_a_deposit_held_by_its_static_forces_stays_at_rest",
+        "ballistic deposit (500 discs) started from its static forces (an LP): at rest 0.3 s",
+        "drift < 1e-5 r_min; walls carry the weight to 1e-8",
+    ),
+    (
         "test_coupling.py::test_random_configurations_match_quadrature",
         "disc-triangle overlaps against adaptive quadrature (2000 pairs)",
         "1e-10",

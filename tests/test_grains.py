@@ -251,8 +251,9 @@ def test_packed_column_stays_at_rest_and_the_floor_carries_its_weight(
         f"overlap {max_overlap(g, walls) / rmin:.0e} r_min, "
         f"drift {np.abs(g.y - y0).max() / rmin:.0e} r_min",
     )
-    # measured: overlap 5e-11 r_min and drift 1e-9 r_min (the tight contact tolerance,
-    # 1e-10 r_min); bounds two orders above
+    # measured (seed 4): overlap 1e-10 r_min and drift 4e-9 r_min (seed 2, before the
+    # deposit's edges were segments: 5e-11 and 1e-9) at the tight contact tolerance, 1e-10
+    # r_min; the bounds are 25 to 50 times above
     assert max_overlap(g, walls) < 5e-9 * rmin
     assert np.abs(g.y - y0).max() < 1e-7 * rmin
     c = info.contacts
