@@ -20,12 +20,17 @@ law's speed at the void fraction the lone grain sees in the run (``grain_void_fr
 1 - 1/16), and the fluid velocity at the grain. Writes
 benchmarks/results/settling_grain_<regime>.csv (columns h_over_d, v_end, v_law, ratio, ...).
 
+Candidates (issue 16), measured here without changing the runs' exchange: --kernel-radius K
+spreads each grain over a disc of K radii (a top-hat kernel: the wider disc's overlaps, their
+areas scaled by 1 / K^2), --drag-eps-scale S sets the drag's void-fraction disc (a lone grain
+sees 1 - 1/S^2).
+
 The grain drags the fluid of the elements it covers along, so the slip velocity the drag law
 sees shrinks and the grain falls faster than the law's terminal velocity: the self-induced
 velocity of unresolved CFD-DEM. docs/coupling.md has the figures.
 
     .venv/bin/python benchmarks/settling_grain.py [--regime viscous|peer|water]
-        [--h-over-d 4 1 0.25]
+        [--h-over-d 4 1 0.25] [--kernel-radius 8] [--drag-eps-scale 100]
 """
 
 import argparse
@@ -63,10 +68,43 @@ ap.add_argument(
     default=str(Path.home() / "peer-venv" / "bin" / "python"),
     help="the peer's Python (regime peer: its own solver on the same meshes)",
 )
+ap.add_argument(
+    "--kernel-radius",
+    type=float,
+    default=1.0,
+    help="a candidate (issue 16): spread the grain over a disc of this many radii "
+    "(force, void fraction and the velocity it sees), weights scaled to its area",
+)
+ap.add_argument(
+    "--drag-eps-scale",
+    type=float,
+    default=None,
+    help="grains.drag_eps_scale for the drag's void fraction (default the case's, 4: "
+    "a lone grain sees 1 - 1/scale^2)",
+)
 args = ap.parse_args()
+if args.drag_eps_scale is not None:
+    import functools
+
+    from pfemdem_fenicsx import coupling as _c
+
+    _c.grain_exchange = functools.partial(_c.grain_exchange, eps_scale=args.drag_eps_scale)
+if args.kernel_radius != 1.0:
+    # a top-hat coarse graining of the exchange: the overlaps of a disc k r, scaled by 1 / k^2
+    # so that each grain still projects its own area
+    from pfemdem_fenicsx import coupling as _coupling
+
+    _overlaps = _coupling.mesh_overlaps
+
+    def _wide(y, r, x, cells, tol=0.0, k=args.kernel_radius):
+        ov = _overlaps(y, k * np.asarray(r), x, cells, tol)
+        ov.area = ov.area / k**2
+        return ov
+
+    _coupling.mesh_overlaps = _wide
 rho, eta, rho_s, d, TANK_W, TANK_H, DT, T_END, START = REGIMES[args.regime]
 gvec = np.array([0.0, -9.81])
-EPS_LONE = 1 - 1 / 16  # grain_void_fraction of a lone grain
+EPS_LONE = 1 - 1 / (args.drag_eps_scale or 4.0) ** 2  # grain_void_fraction of a lone grain
 
 
 def run(h: float, W: float = TANK_W, H: float = TANK_H, dt: float = DT, T: float = T_END):
@@ -116,8 +154,10 @@ for f in args.h_over_d:
     t0 = time.perf_counter()
     v, u = run(f * d)
     wall = time.perf_counter() - t0
-    rows.append({"regime": args.regime, "h_over_d": f, "v_end": v, "v_law": vt, "ratio": v / vt,
-                 "ratio_lone_eps": v / vt_lone, "u_at_grain": u, "wall_s": wall})  # fmt: skip
+    rows.append({"regime": args.regime, "kernel_radius": args.kernel_radius,
+                 "drag_eps_scale": args.drag_eps_scale or 4.0, "h_over_d": f,
+                 "v_end": v, "v_law": vt, "ratio": v / vt, "ratio_lone_eps": v / vt_lone,
+                 "u_at_grain": u, "wall_s": wall})  # fmt: skip
     print(f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
           f"eps = {EPS_LONE:g}), fluid at the grain {u:.4g} m/s ({u / v:.2f} of the grain's), "
           f"{wall:.0f} s", flush=True)  # fmt: skip
@@ -151,4 +191,7 @@ if args.regime == "peer":
                   f"{peer['wall_s']:.0f} s", flush=True)  # fmt: skip
 ratios = np.array([r["ratio"] for r in rows])
 print(f"spread over the meshes: {ratios.max() / ratios.min() - 1:.1%}")
-write_table(Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}.csv", rows)
+tag = "" if args.kernel_radius == 1.0 else f"_kernel{args.kernel_radius:g}"
+tag += "" if args.drag_eps_scale is None else f"_epsscale{args.drag_eps_scale:g}"
+write_table(Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}{tag}.csv",
+            rows)  # fmt: skip
