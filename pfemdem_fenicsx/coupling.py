@@ -344,7 +344,8 @@ class GrainPhase:
         if not self.gs.settle or not self.root:
             return
         ts, ns = settle_grains(self.case, self.g, walls, self.timer, self.comm)
-        print(f"  grains settled in {ts:.3g} s ({ns} steps)", flush=True)
+        how = f"settled in {ts:.3g} s ({ns} steps)" if ns else "held at rest by static forces"
+        print(f"  grains {how}", flush=True)
         # at rest the contacts carry the grains' weight: F_c^0 of eq (20)
         self.f_contact = -self.g.m[:, None] * self.gravity
 

@@ -99,8 +99,10 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
     if gs.settle:
         ts, ns = settle_grains(case, g, walls, timer, comm)
-        how = f"settled in {ts:.3g} s ({ns} steps" if ns else "held at rest by static forces ("
-        say(comm, f"  {how}, {timer.totals['settle']:.1f} s wall)")
+        wall = f"{timer.totals['settle']:.1f} s wall"
+        how = f"settled in {ts:.3g} s ({ns} steps, {wall})" if ns else (
+            f"held at rest by static forces ({wall})")  # fmt: skip
+        say(comm, f"  {how}")
     law = contact_law_for(case)
     output = DiscOutput(case, out, comm, timer, walls)
     at_rest = RestDetector(case)
