@@ -156,6 +156,7 @@ def settle_grains(
                 progress=progress,
                 statics=gs.settle_statics,
                 statics_progress=slabs,
+                statics_failed=lambda e: say(comm, f"  no static forces ({e}): settling"),
             )
         except grains_mod.SettlingError as e:
             raise SimulationError(f"settling: {e}") from e

@@ -381,6 +381,7 @@ def settle(
     progress: Callable[[SettleInfo], None] | None = None,
     statics: bool = False,
     statics_progress: Callable[[int, int], None] | None = None,
+    statics_failed: Callable[[StaticsError], None] | None = None,
 ) -> tuple[float, int]:
     """Let the grains fall and pack under gravity, with the walls held where they are, until
     their speed over a window of ``hold`` seconds (the mass-weighted rms displacement over
@@ -397,11 +398,13 @@ def settle(
     ``progress`` is called after every step with a ``SettleInfo``. Returns the time and steps
     it took; raises ``SettlingError`` if they are not at rest after ``max_time``.
 
-    ``statics``: first look for contact forces that hold the grains at rest where
-    they are (``static_contacts``; ``statics_progress(slab, slabs)`` reports its slabs). A
-    ballistic deposit has them: its grains are then at rest from the start, with those
-    forces as the next step's warm start, and no settling is done (it returns 0 s, 0
-    steps). Where there are none (a lattice, whose grains do not yet touch), it settles.
+    ``statics``: first look for contact forces that hold the grains at rest where they are
+    (``static_contacts``; ``statics_progress(slab, slabs)`` reports its slabs). Where they
+    exist (a small ballistic deposit: 2,000 grains, not 8,000, docs/grains.md) the grains
+    are at rest from the start, with those forces as the next step's warm start, and no
+    settling is done (it returns 0 s, 0 steps). Where there are none (a lattice, whose
+    grains do not yet touch; a deposit a grain of which would roll) ``statics_failed``
+    receives the ``StaticsError`` and it settles.
     """
     if not 0.0 <= damping < 1.0:
         raise ValueError(f"damping must be in [0, 1), got {damping}")
@@ -413,8 +416,9 @@ def settle(
     if statics and g.count:
         try:
             c, _ = static_contacts(g, still, gravity, law, progress=statics_progress)
-        except StaticsError:
-            pass  # the grains do not all touch: settle them
+        except StaticsError as e:
+            if statics_failed is not None:
+                statics_failed(e)
         else:
             g.v[:] = 0.0
             g.w[:] = 0.0

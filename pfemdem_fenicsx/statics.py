@@ -7,7 +7,7 @@ non-negative and every tangential force in its Coulomb cone, |T| <= mu N. Each c
 is written as a non-negative combination of the cone's two edges, f = a (n + mu' t) +
 b (n - mu' t), a, b >= 0, so that the balance is a set of linear equations over non-negative
 unknowns: a linear programme (LP). Among the solutions the one with the least total normal
-force is taken (HiGHS's dual simplex, through ``scipy.optimize.linprog``). ``mu'`` is a fraction
+force is taken (HiGHS, through ``scipy.optimize.linprog``, method ``highs``). ``mu'`` is a fraction
 (``cone_margin``) of mu: the forces found lie strictly inside the true cones, so that a
 contact solver started from them (``grains.static_contacts``) finds every contact sticking
 and has nothing to correct.
@@ -59,6 +59,16 @@ class StaticsInfo:
     residual: float
 
 
+def _add_forces(load, torque, i, j, n, t, N, T, on_i, on_j) -> None:
+    """Add contact forces to their bodies: N n + T t on body j, its opposite on body i, the
+    torque per unit radius -T on both; only where ``on_i`` (for i) and ``on_j`` (for j)."""
+    f = N[:, None] * n + T[:, None] * t
+    np.add.at(load, i[on_i], -f[on_i])
+    np.add.at(load, j[on_j], f[on_j])
+    np.add.at(torque, i[on_i], -T[on_i])
+    np.add.at(torque, j[on_j], -T[on_j])
+
+
 def equilibrium_forces(
     i: np.ndarray,
     j: np.ndarray,
@@ -76,9 +86,9 @@ def equilibrium_forces(
     included) on every body. Contacts join body i and body j (j = -1: a wall, fixed), with
     normal n from i to j and friction ``mu`` (discs: a disc's contacts all have its radius
     as lever arm, so its torque balance is the sum of -T); ``height`` orders the bodies
-    into slabs (the highest first). ``progress(slab, slabs)`` is called after each slab. Raises
-    ``StaticsError`` if a slab has no solution (a disc that touches nothing that can hold
-    it)."""
+    into slabs (the highest first). ``progress(slab, slabs)`` is called after each slab.
+    Raises ``StaticsError`` if a slab has no solution (a disc that touches nothing that can
+    hold it, or one that its loads would roll off its supports)."""
     t_start = time.perf_counter()
     nb, k = len(force), len(i)
     if not 0.0 < cone_margin <= 1.0:
@@ -149,22 +159,12 @@ def equilibrium_forces(
         N[cand], T[cand] = Nc, Tc
         fixed[cand] = True
         # the bodies below take these forces as loads
-        f = Nc[:, None] * n[cand] + Tc[:, None] * t[cand]
-        below_i, below_j = ~keep[ci], ~wall[cand] & ~keep[cj]
-        np.add.at(load, ci[below_i], -f[below_i])
-        np.add.at(load, cj[below_j], f[below_j])
-        np.add.at(torque, ci[below_i], -Tc[below_i])
-        np.add.at(torque, cj[below_j], -Tc[below_j])
+        _add_forces(load, torque, ci, cj, n[cand], t[cand], Nc, Tc, ~keep[ci],
+                    ~wall[cand] & ~keep[cj])  # fmt: skip
         if progress is not None:
             progress(s + 1, count)
     # the balance with every force found, relative to the mean weight
-    f = N[:, None] * n + T[:, None] * t
-    net = np.asarray(force, dtype=float) / scale
-    net = net.copy()
-    np.add.at(net, i, -f)
-    np.add.at(net, jj[~wall], f[~wall])
-    tq = np.zeros(nb)
-    np.add.at(tq, i, -T)
-    np.add.at(tq, jj[~wall], -T[~wall])
+    net, tq = np.asarray(force, dtype=float) / scale, np.zeros(nb)
+    _add_forces(net, tq, i, jj, n, t, N, T, np.ones(k, dtype=bool), ~wall)
     resid = float(max(np.abs(net).max(initial=0.0), np.abs(tq).max(initial=0.0)))
     return N * scale, T * scale, StaticsInfo(count, time.perf_counter() - t_start, resid)

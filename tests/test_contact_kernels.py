@@ -144,7 +144,9 @@ def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
     r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
     W, H = 0.1, 0.2
     y = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=compiled)
-    eps = 1e-12 * R  # round-off of the contact geometry
+    # round-off of the contact geometry: the discs on the walls measured -2.6e-18 m outside
+    # (1e-15 R); the former lined edges kept them 0.01 r_min inside, which this excludes
+    eps = 1e-12 * R
     assert ((y[:, 0] - r) >= -eps).all() and ((y[:, 0] + r) <= W + eps).all()
     assert ((y[:, 1] - r) >= -eps).all() and ((y[:, 1] + r) <= H + eps).all()
     # the bottom row stands on the floor, and discs lean on both side walls
@@ -240,7 +242,7 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
     out = {}
     for level in (False, True):
         y = ballistic_deposit(box, r, seed=3, compiled=compiled, level=level)
-        eps = 1e-12 * R  # discs touch the walls, to round-off
+        eps = 1e-12 * R  # discs touch the walls, to round-off (measured 1e-15 R outside)
         assert ((y[:, 0] - r) >= -eps).all() and ((y[:, 0] + r) <= W + eps).all()
         assert ((y[:, 1] - r) >= -eps).all()
         assert max_overlap(Grains.discs(y, r, 2500.0)) < 1e-12 * R
