@@ -44,6 +44,7 @@ from mpi4py import MPI
 import numpy as np
 from scipy.optimize import brentq
 
+from pfemdem_fenicsx import coupling
 from pfemdem_fenicsx.coupling import drag_factor, drag_gamma
 from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
 from pfemdem_fenicsx.grains import Grains
@@ -69,50 +70,53 @@ ap.add_argument(
     help="the peer's Python (regime peer: its own solver on the same meshes)",
 )
 ap.add_argument(
-    "--kernel-radius",
-    type=float,
-    default=1.0,
-    help="a candidate (issue 16): spread the grain over a disc of this many radii "
-    "(force, void fraction and the velocity it sees), weights scaled to its area",
+    "--closure",
+    choices=("paper", "fixed-width"),
+    default="paper",
+    help="the exchange's closure: the paper's, or a fixed-width kernel (issue 16)",
 )
 ap.add_argument(
-    "--drag-eps-scale",
+    "--kernel-radius",
     type=float,
-    default=None,
-    help="grains.drag_eps_scale for the drag's void fraction (default the case's, 4: "
-    "a lone grain sees 1 - 1/scale^2)",
+    default=8.0,
+    help="fixed-width: the top-hat kernel's radius in grain radii",
+)
+ap.add_argument(
+    "--drag-eps",
+    choices=("surroundings", "disc"),
+    default="surroundings",
+    help="fixed-width: the drag's void fraction (a lone grain sees 1 or 1 - 1/16)",
+)
+ap.add_argument(
+    "--no-self-induced",
+    action="store_true",
+    help="fixed-width: no correction of the grain's own disturbance",
+)
+ap.add_argument(
+    "--tank-width", type=float, default=None, help="tank width in m (default the regime's)"
 )
 args = ap.parse_args()
-if args.drag_eps_scale is not None:
-    import functools
-
-    from pfemdem_fenicsx import coupling as _c
-
-    _c.grain_exchange = functools.partial(_c.grain_exchange, eps_scale=args.drag_eps_scale)
-if args.kernel_radius != 1.0:
-    # a top-hat coarse graining of the exchange: the overlaps of a disc k r, scaled by 1 / k^2
-    # so that each grain still projects its own area
-    from pfemdem_fenicsx import coupling as _coupling
-
-    _overlaps = _coupling.mesh_overlaps
-
-    def _wide(y, r, x, cells, tol=0.0, k=args.kernel_radius):
-        ov = _overlaps(y, k * np.asarray(r), x, cells, tol)
-        ov.area = ov.area / k**2
-        return ov
-
-    _coupling.mesh_overlaps = _wide
+CLOSURE = (
+    coupling.PAPER
+    if args.closure == "paper"
+    else coupling.Closure(args.kernel_radius, args.drag_eps, 4.0, not args.no_self_induced)
+)
 rho, eta, rho_s, d, TANK_W, TANK_H, DT, T_END, START = REGIMES[args.regime]
+TANK_W = args.tank_width or TANK_W
 gvec = np.array([0.0, -9.81])
-EPS_LONE = 1 - 1 / (args.drag_eps_scale or 4.0) ** 2  # grain_void_fraction of a lone grain
+EPS_LONE = 1.0 if CLOSURE.drag_eps == "surroundings" else 1 - 1 / CLOSURE.eps_scale**2
 
 
 def run(h: float, W: float = TANK_W, H: float = TANK_H, dt: float = DT, T: float = T_END):
     """The grain's and the fluid's vertical velocity at the grain after T (m/s, downward > 0)."""
     msh, ft = rectangle_mesh(
-        MPI.COMM_SELF, [-W / 2, 0], [W / 2, H], [round(W / h), round(H / h)],
-        [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], diagonal="crossed",
-    )  # fmt: skip
+        MPI.COMM_SELF,
+        [-W / 2, 0],
+        [W / 2, H],
+        [round(W / h), round(H / h)],
+        [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL],
+        diagonal="crossed",
+    )
     s = FluidSolver(
         MPI.COMM_SELF,
         FluidProperties(rho, eta, tuple(gvec)),
@@ -120,10 +124,10 @@ def run(h: float, W: float = TANK_W, H: float = TANK_H, dt: float = DT, T: float
     )
     s.set_mesh(msh, ft)
     g = Grains.discs([[0.0, START * H]], d / 2, rho_s)
-    rows = march_fixed_mesh(s, g, dt, round(T / dt), gvec)
+    rows = march_fixed_mesh(s, g, dt, round(T / dt), gvec, closure=CLOSURE)
     s.destroy()
     last = rows[-1]
-    return -last["grain_velocity"][0, 1], -last["fluid_at_grains"][0, 1]
+    return -last["grain_velocity"][0, 1], -last["fluid_at_grains"][0, 1], float(last["beta_m"][0])
 
 
 def law_speed(eps: float) -> float:
@@ -140,27 +144,49 @@ def law_speed(eps: float) -> float:
 
 vt, vt_lone = law_speed(1.0), law_speed(EPS_LONE)
 re_t = rho * d * vt / eta
-print(f"{args.regime}: drag-law terminal speed {vt:.5g} m/s at eps = 1 (Re {re_t:.3g}),"
-      f" {vt_lone:.5g} m/s at the lone grain's eps = {EPS_LONE:g}", flush=True)  # fmt: skip
+print(
+    f"{args.regime}: drag-law terminal speed {vt:.5g} m/s at eps = 1 (Re {re_t:.3g}),"
+    f" {vt_lone:.5g} m/s at the lone grain's eps = {EPS_LONE:g}",
+    flush=True,
+)
 if args.regime == "peer":
     re_p = rho * d * PEER_REFERENCE / eta
     sphere = 0.75 * (0.63 + 4.8 / np.sqrt(re_p)) ** 2 * re_p  # (3/4) Cd Re, the sphere's gamma
     ours = float(drag_gamma(1.0, PEER_REFERENCE, d, rho, eta))
-    print(f"  the peer's reference (its sphere drag) {PEER_REFERENCE} m/s; at its Re "
-          f"{re_p:.3g} eq (15)'s gamma is {ours / sphere:.3f} x the sphere's (3/4) Cd Re",
-          flush=True)  # fmt: skip
+    print(
+        f"  the peer's reference (its sphere drag) {PEER_REFERENCE} m/s; at its Re "
+        f"{re_p:.3g} eq (15)'s gamma is {ours / sphere:.3f} x the sphere's (3/4) Cd Re",
+        flush=True,
+    )
 rows = []
 for f in args.h_over_d:
     t0 = time.perf_counter()
-    v, u = run(f * d)
+    v, u, bm = run(f * d)
     wall = time.perf_counter() - t0
-    rows.append({"regime": args.regime, "kernel_radius": args.kernel_radius,
-                 "drag_eps_scale": args.drag_eps_scale or 4.0, "h_over_d": f,
-                 "v_end": v, "v_law": vt, "ratio": v / vt, "ratio_lone_eps": v / vt_lone,
-                 "u_at_grain": u, "wall_s": wall})  # fmt: skip
-    print(f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
-          f"eps = {EPS_LONE:g}), fluid at the grain {u:.4g} m/s ({u / v:.2f} of the grain's), "
-          f"{wall:.0f} s", flush=True)  # fmt: skip
+    rows.append(
+        {
+            "regime": args.regime,
+            "closure": args.closure,
+            "kernel_radius": CLOSURE.kernel_radius,
+            "drag_eps": CLOSURE.drag_eps,
+            "self_induced": CLOSURE.self_induced,
+            "tank_width": TANK_W,
+            "h_over_d": f,
+            "v_end": v,
+            "v_law": vt,
+            "ratio": v / vt,
+            "ratio_lone_eps": v / vt_lone,
+            "u_at_grain": u,
+            "beta_m": bm,
+            "wall_s": wall,
+        }
+    )
+    print(
+        f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
+        f"eps = {EPS_LONE:g}), fluid at the grain {u:.4g} m/s ({u / v:.2f} of the grain's), "
+        f"beta M {bm:.3f}, {wall:.0f} s",
+        flush=True,
+    )
 
 
 def run_peer(h: float) -> dict | None:
@@ -168,8 +194,16 @@ def run_peer(h: float) -> dict | None:
     peer_falling_disc.py with the peer's Python); None if the peer is not installed."""
     if not Path(args.peer_python).exists():
         return None
-    cmd = [args.peer_python, str(Path(__file__).resolve().parent / "peer_falling_disc.py"),
-           "--h", str(h), "--dt", str(DT), "--time", str(T_END)]  # fmt: skip
+    cmd = [
+        args.peer_python,
+        str(Path(__file__).resolve().parent / "peer_falling_disc.py"),
+        "--h",
+        str(h),
+        "--dt",
+        str(DT),
+        "--time",
+        str(T_END),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith('{"h"')]
     if done.returncode != 0 or not lines:
@@ -182,16 +216,27 @@ if args.regime == "peer":
     for row in rows:
         peer = run_peer(row["h_over_d"] * d)
         if peer is not None:
-            row.update(peer_v=peer["v_end"], peer_ratio=peer["ratio"], peer_nodes=peer["nodes"],
-                       peer_wall_s=peer["wall_s"], ratio_to_peer_reference=row["v_end"] /
-                       PEER_REFERENCE)  # fmt: skip
-            print(f"h = {row['h_over_d']} d, the peer: v = {peer['v_end']:.5g} m/s "
-                  f"({peer['ratio']:.3g} x its reference {PEER_REFERENCE}; ours "
-                  f"{row['v_end'] / PEER_REFERENCE:.3g} x), {peer['nodes']} nodes, "
-                  f"{peer['wall_s']:.0f} s", flush=True)  # fmt: skip
+            row.update(
+                peer_v=peer["v_end"],
+                peer_ratio=peer["ratio"],
+                peer_nodes=peer["nodes"],
+                peer_wall_s=peer["wall_s"],
+                ratio_to_peer_reference=row["v_end"] / PEER_REFERENCE,
+            )
+            print(
+                f"h = {row['h_over_d']} d, the peer: v = {peer['v_end']:.5g} m/s "
+                f"({peer['ratio']:.3g} x its reference {PEER_REFERENCE}; ours "
+                f"{row['v_end'] / PEER_REFERENCE:.3g} x), {peer['nodes']} nodes, "
+                f"{peer['wall_s']:.0f} s",
+                flush=True,
+            )
 ratios = np.array([r["ratio"] for r in rows])
 print(f"spread over the meshes: {ratios.max() / ratios.min() - 1:.1%}")
-tag = "" if args.kernel_radius == 1.0 else f"_kernel{args.kernel_radius:g}"
-tag += "" if args.drag_eps_scale is None else f"_epsscale{args.drag_eps_scale:g}"
-write_table(Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}{tag}.csv",
-            rows)  # fmt: skip
+tag = ""
+if args.closure == "fixed-width":
+    tag = f"_kernel{CLOSURE.kernel_radius:g}" + ("_disc" if CLOSURE.drag_eps == "disc" else "")
+    tag += "" if CLOSURE.self_induced else "_noself"
+tag += "" if args.tank_width is None else f"_w{args.tank_width:g}"
+write_table(
+    Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}{tag}.csv", rows
+)

@@ -297,7 +297,34 @@ class GrainsSection:
         4.0,
         in_range(1.0, 100.0),
         "the drag law's void fraction is measured on the grains in a disc of this many radii "
-        "around each (docs/coupling.md); a lone grain sees 1 - 1/scale^2",
+        "around each (docs/coupling.md)",
+    )
+    closure: str = spec(
+        "paper",
+        one_of("fixed-width", "paper"),
+        "how the fluid-grain force is closed on the mesh (docs/coupling.md): each grain spread "
+        "over a fixed-width kernel, its drag at the voidage of its surroundings and at the "
+        "undisturbed fluid velocity (kernel_radius, drag_eps, self_induced); or the paper's: "
+        "the grain on the elements it covers, its drag at the velocity there and at the "
+        "voidage of the disc of drag_eps_scale radii it is part of (a lone grain sees "
+        "1 - 1/scale^2)",
+    )
+    kernel_radius: float = spec(
+        8.0,
+        in_range(1.0, 50.0),
+        "closure fixed-width: radius of the top-hat kernel each grain is spread over, in grain "
+        "radii",
+    )
+    drag_eps: str = spec(
+        "surroundings",
+        one_of("surroundings", "disc"),
+        "closure fixed-width: the drag's void fraction, of the grain's surroundings (a lone "
+        "grain sees 1) or of the disc it is part of (1 - 1/drag_eps_scale^2)",
+    )
+    self_induced: bool = spec(
+        True,
+        doc="closure fixed-width: take the grain's own disturbance out of the velocity its drag "
+        "sees (an unsteady-Stokes estimate, docs/coupling.md)",
     )
     rest_check_every: int = spec(50, positive, "steps between checks of rest_speed")
     rest_hold: float = spec(

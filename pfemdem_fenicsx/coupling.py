@@ -52,20 +52,138 @@ def drag_factor(gamma: np.ndarray, volume: np.ndarray, d: np.ndarray, eta: float
     return np.asarray(volume) * np.asarray(gamma) * eta / np.asarray(d) ** 2
 
 
-def grain_void_fraction(y: np.ndarray, r: np.ndarray, scale: float = 4.0) -> np.ndarray:
+def _neighbour_pairs(y: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ordered pairs (p, q), p != q, of grains whose centres are closer than ``reach``."""
+    ij = cKDTree(y).query_pairs(reach, output_type="ndarray")
+    return np.concatenate([ij[:, 0], ij[:, 1]]), np.concatenate([ij[:, 1], ij[:, 0]])
+
+
+def grain_void_fraction(
+    y: np.ndarray, r: np.ndarray, scale: float = 4.0, own: bool = True
+) -> np.ndarray:
     """The void fraction each grain's drag law sees (eq 15), measured on the grains, not on
-    the mesh: 1 - (grain area inside the disc of radius scale * r_p around grain p) / (that
-    disc's area). The paper does not say which eps enters eq (15); the mesh's projected eps
-    falls to eps_min inside a grain once h < d, which would make the drag depend on the mesh.
-    This one does not (a lone grain sees 1 - 1/scale^2)."""
+    the mesh. ``own=True`` (the paper's closure): 1 - (grain area inside the disc of radius
+    scale * r_p around grain p) / (that disc's area); a lone grain sees 1 - 1/scale^2.
+    ``own=False`` (the surroundings): the grain itself left out, 1 - (the other grains' area
+    in that disc) / (the disc's area less the grain's); a lone grain sees 1, a grain inside
+    a packing about the packing's void fraction. The paper does not say which eps enters
+    eq (15); the mesh's projected eps falls to eps_min inside a grain once h < d, which would
+    make the drag depend on the mesh. These do not."""
     R = scale * r
-    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
-    own = np.arange(len(y))
-    p = np.concatenate([ij[:, 0], ij[:, 1], own])
-    q = np.concatenate([ij[:, 1], ij[:, 0], own])
+    p, q = _neighbour_pairs(y, float(R.max() + r.max())) if len(y) > 1 else (
+        np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))  # fmt: skip
     a = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
     solid = np.bincount(p, a, minlength=len(y))
-    return 1.0 - solid / (np.pi * R**2)
+    if own:
+        return 1.0 - (solid + np.pi * r**2) / (np.pi * R**2)
+    return 1.0 - solid / (np.pi * (R**2 - r**2))
+
+
+def self_mobility(
+    sigma2: np.ndarray,
+    nu: np.ndarray | float,
+    rho: np.ndarray | float,
+    slip: np.ndarray,
+    age: np.ndarray,
+    screening: np.ndarray | float = 0.0,
+    points: int = 64,
+) -> np.ndarray:
+    """M of each grain (s/kg per unit depth): the velocity that its own force F puts on the
+    fluid the grain samples, over F, for a force spread over a Gaussian kernel of variance
+    sigma2 (per axis) that pulls on the fluid while moving through it at the speed ``slip``,
+    in unsteady Stokes flow of viscosity nu and density rho, in 2D, with a drag
+    ``screening`` (1/s, the other grains' drag per unit fluid mass: the Brinkman screening
+    of a bed).
+
+    The Fourier transform of the unsteady Stokeslet, averaged over the kernel twice (spread
+    and sampled), gives in closed form for the component along the force
+
+        M = 1 / (8 pi rho) int_0^T exp(-screening tau) phi(l^2 / 4a) / a  dtau,
+
+    a = sigma2 + nu tau, l = slip tau, phi(x) = (1 - exp(-x)) / x. The memory T is the
+    grain's ``age`` in the fluid, or the time it takes to cross its kernel (2 sigma / slip)
+    if that is shorter: the force it applied further back acts on the fluid it has left.
+    (Unbounded, the older forcing would still reach it through the far dipole field of the
+    momentum it put into the fluid; in a closed tank the walls take that momentum. Measured
+    in ``benchmarks/settling_grain.py``, the disturbance of the runs is this near part, to
+    a few percent of the grain's speed, at Re 0.2 to 500; docs/coupling.md.) At rest M is
+    ln(1 + nu age / sigma2) / (8 pi eta), the slow growth of the Stokes paradox. The
+    integral is taken with ``points`` trapezoids in s = ln(1 + tau / t0), t0 the shorter of
+    sigma2 / nu and sigma / slip."""
+    sigma2, nu, rho, slip, age, screening = np.broadcast_arrays(
+        *(np.asarray(v, dtype=float) for v in (sigma2, nu, rho, slip, age, screening))
+    )
+    memory = np.minimum(age, 2.0 * np.sqrt(sigma2) / np.maximum(slip, 1e-300))
+    live = memory > 0
+    out = np.zeros(sigma2.shape)
+    if not live.any():
+        return out
+    s2, w, T, lam = sigma2[live], slip[live], memory[live], screening[live]
+    nu, rho = nu[live][:, None], rho[live]
+    # tau = t0 (e^s - 1), s uniform: t0 the first time scale (diffusion across the kernel or
+    # crossing its width), so that the integrand varies smoothly in s (at rest it is constant)
+    t0 = np.minimum(s2 / nu[:, 0], np.sqrt(s2) / np.maximum(w, 1e-300))
+    top = np.log1p(T / t0)
+    sg = np.linspace(0.0, 1.0, points)[None, :] * top[:, None]
+    tau = t0[:, None] * np.expm1(sg)
+    a = s2[:, None] + nu * tau
+    x = (w[:, None] * tau) ** 2 / (4.0 * a)
+    phi = np.ones_like(x)
+    big = x > 1e-12
+    phi[big] = -np.expm1(-x[big]) / x[big]
+    g = np.exp(-lam[:, None] * tau) * phi / a * (t0[:, None] + tau)  # d tau = (t0 + tau) ds
+    step = top / (points - 1)
+    out[live] = 0.5 * (g[:, 1:] + g[:, :-1]).sum(axis=1) * step / (8 * np.pi * rho)
+    return out
+
+
+@dataclass(frozen=True)
+class Closure:
+    """How the grains' fluid force is closed on the mesh (issue 16, docs/coupling.md).
+
+    - ``kernel_radius``: each grain is spread over the mesh as a top-hat disc of this many
+      radii (its force, void fraction and the fluid velocity its drag sees); the pieces of
+      the wider disc are scaled so that the grain still projects exactly its immersed area
+      (near a wall or the free surface the kernel's weight stays in the fluid). 1: the
+      grain's own pieces, the paper's projection (eqs 16-18).
+    - ``drag_eps``: the void fraction of eq (15), ``"surroundings"`` (a lone grain sees 1)
+      or ``"disc"`` (the grain counted in, a lone grain sees 1 - 1/eps_scale^2), over discs
+      of ``eps_scale`` radii (``grain_void_fraction``).
+    - ``self_induced``: the drag sees an estimate of the undisturbed fluid velocity: the
+      grain's own disturbance M F (``self_mobility``) is taken out implicitly, so that
+      F = beta (u_sampled - v) / (1 - beta M). ``max_beta_m`` bounds beta M: beyond it the
+      run stops (a wider kernel is needed), since the correction grows without limit as
+      beta M -> 1.
+
+    ``PAPER`` is the paper's closure; the default is the one docs/coupling.md measures.
+    """
+
+    kernel_radius: float = 8.0
+    drag_eps: str = "surroundings"
+    eps_scale: float = 4.0
+    self_induced: bool = True
+    max_beta_m: float = 0.5
+
+    def __post_init__(self):
+        if not self.kernel_radius >= 1.0:
+            raise ValueError(f"kernel_radius must be >= 1, not {self.kernel_radius}")
+        if self.drag_eps not in ("surroundings", "disc"):
+            raise ValueError(f"drag_eps must be 'surroundings' or 'disc', not {self.drag_eps!r}")
+        if not self.eps_scale >= 1.0:
+            raise ValueError(f"eps_scale must be >= 1, not {self.eps_scale}")
+        if not 0.0 < self.max_beta_m < 1.0:
+            raise ValueError(f"max_beta_m must be in (0, 1), not {self.max_beta_m}")
+
+
+PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
+
+
+def closure_for(case: Case) -> Closure:
+    """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
+    gs = case.grains
+    if gs.closure == "paper":
+        return Closure(1.0, "disc", gs.drag_eps_scale, False)
+    return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced)
 
 
 DRAG_SCHEMES = ("semi-implicit", "explicit")
@@ -89,6 +207,7 @@ class Exchange:
     fields: dict[str, np.ndarray]
     overshoot: int  # nodes where overlapping grains pushed the solid fraction past 1
     scheme: str
+    beta_m: np.ndarray  # beta M of the self-induced correction (0 without it)
 
 
 def grain_exchange(
@@ -108,29 +227,43 @@ def grain_exchange(
     eps_min: float = 1e-8,
     scheme: str = "semi-implicit",
     drag_eps: np.ndarray | None = None,
-    eps_scale: float = 4.0,
+    closure: Closure = PAPER,
+    age: np.ndarray | None = None,
 ) -> Exchange:
     """Project grains (y, r, m, v) onto the mesh (x, cells) and linearise their fluid force
     for the coming fluid solve (eqs 14-18 and 20-21).
 
+    ``closure`` (``Closure``; default the paper's, ``PAPER``) says how: over which kernel
+    the grain is spread and samples the fluid, which void fraction its drag sees (unless
+    ``drag_eps`` gives it) and whether its own disturbance is taken out of the velocity the
+    drag sees. ``age``: how long each grain has been in the fluid (s), for the self-induced
+    correction (None: 0, no correction).
+
     The drag factor beta_p uses gamma of eq (15) at the slip velocity of the start of the step
-    (gamma^n) and at ``drag_eps`` (default ``grain_void_fraction`` over discs of ``eps_scale``
-    radii: the case key ``grains.drag_eps_scale``), times the grain's
-    immersed area. ``scheme="semi-implicit"`` folds the prediction v* of eq (21) into the
-    force: with a = m/dt, K_p = a beta / (a + beta), c_p = a / (a + beta) and v_hat =
-    v^n + dt (g + F_c^n / m), so that the fluid sees the drag implicitly and K_p never
-    exceeds a. ``scheme="explicit"`` is the classic lagged force K_p = beta, c_p = 1,
-    v_hat = v^n, applied to the fluid at u^n (kept to show where it fails, section 4.6).
-    The grains' flux in the continuity equation is implicit too (``forms.continuity_form``,
-    ``grain_flux``): ``phi``, ``q`` and ``kappa`` are the nodal projections of c_p, c_p v_hat
-    and c_p dt V / m, and ``v`` is the projected v^n of eq (17) (kept for output; the
-    explicit scheme's flux is (1 - eps) v^n, which is what phi = 1 - eps, q = (1 - eps) v^n,
-    kappa = 0 give).
+    (gamma^n), times the grain's immersed area. ``scheme="semi-implicit"`` folds the
+    prediction v* of eq (21) into the force: with a = m/dt, K_p = a beta / (a + beta),
+    c_p = a / (a + beta) and v_hat = v^n + dt (g + F_c^n / m), so that the fluid sees the
+    drag implicitly and K_p never exceeds a. ``scheme="explicit"`` is the classic lagged
+    force K_p = beta, c_p = 1, v_hat = v^n, applied to the fluid at u^n (kept to show where
+    it fails, section 4.6). The grains' flux in the continuity equation is implicit too
+    (``forms.continuity_form``, ``grain_flux``): ``phi``, ``q`` and ``kappa`` are the nodal
+    projections of c_p, c_p v_hat and c_p dt V / m, and ``v`` is the projected v^n of
+    eq (17) (kept for output; the explicit scheme's flux is (1 - eps) v^n, which is what
+    phi = 1 - eps, q = (1 - eps) v^n, kappa = 0 give).
     """
     if scheme not in DRAG_SCHEMES:
         raise ValueError(f"drag scheme must be one of {DRAG_SCHEMES}, not {scheme!r}")
     n = len(y)
-    ov = mesh_overlaps(y, r, x, cells)
+    own = mesh_overlaps(y, r, x, cells)
+    volume = own.grain_area(n)  # the grain's immersed area
+    ov = own
+    if closure.kernel_radius > 1.0:
+        ov = mesh_overlaps(y, closure.kernel_radius * np.asarray(r), x, cells)
+        wide = ov.grain_area(n)
+        scale = np.divide(volume, wide, out=np.zeros(n), where=wide > 0)
+        ov.area = ov.area * scale[ov.grain]  # each grain projects its immersed area
+        keep = ov.area > 0
+        ov = Overlaps(ov.grain[keep], ov.cell[keep], ov.area[keep], ov.centroid[keep], n)
     mass = lumped_mass(x, cells)
     has = mass > 0
     solid = project_solid_fraction(x, cells, ov)
@@ -138,13 +271,17 @@ def grain_exchange(
     eps[has] = 1.0 - solid[has] / mass[has]
     overshoot = int(np.count_nonzero(eps < -1e-12))
     eps = np.clip(eps, eps_min, 1.0)
-    volume = ov.grain_area(n)
     ub = grain_averages(ov, x, cells, u_n, n)
     if drag_eps is None:
-        drag_eps = grain_void_fraction(y, r, eps_scale)
+        drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc")
     d = 2.0 * r
-    gam = drag_gamma(drag_eps, np.linalg.norm(ub - v, axis=1), d, rho, eta)
-    beta = drag_factor(gam, volume, d, eta)
+    slip = np.linalg.norm(ub - v, axis=1)
+    beta = drag_factor(drag_gamma(drag_eps, slip, d, rho, eta), volume, d, eta)
+    beta_m = np.zeros(n)
+    if closure.self_induced and age is not None and n:
+        beta, beta_m = _undisturbed_drag(
+            closure, y, r, d, volume, drag_eps, slip, rho, eta, np.asarray(age, dtype=float)
+        )
     if scheme == "semi-implicit":
         a = m / dt
         K_p, c_p = a * beta / (a + beta), a / (a + beta)
@@ -171,7 +308,45 @@ def grain_exchange(
     on = solid > 0
     v_nodal[on] = flux[on] / solid[on, None]
     fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi, "q": q, "kappa": kappa, "v": v_nodal}
-    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme)
+    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m)
+
+
+def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
+    """beta / (1 - beta M) and beta M (``Closure.self_induced``): the drag on the sampled
+    velocity that gives the law's beta times the slip on the undisturbed one. The grain's
+    own force F moves the fluid it samples by -M F, so u_sampled = u_undisturbed - M F and
+    F = beta (u_undisturbed - v) = beta (u_sampled - v) / (1 - beta M).
+
+    M = ``self_mobility`` of a Gaussian with the top-hat's second moment, sigma^2 =
+    (k r)^2 / 4 (the exact top-hat pieces make the kernel the same on any mesh), in the
+    fluid of density rho eps; the slip is the undisturbed one
+    (fixed-point passes: gamma depends on it); the screening is the other grains' drag per
+    unit fluid mass in the voidage disc (a bed screens the disturbance within a few
+    grains)."""
+    n = len(y)
+    sigma2 = (closure.kernel_radius * r) ** 2 / 4.0
+    R = closure.eps_scale * r
+    p, q = _neighbour_pairs(y, float(R.max() + r.max())) if n > 1 else (
+        np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))  # fmt: skip
+    frac = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q]) / (np.pi * r[q] ** 2)
+    rho_f = rho * np.maximum(drag_eps, 1e-3)
+    und = slip
+    for _ in range(3):
+        beta = drag_factor(drag_gamma(drag_eps, und, d, rho, eta), volume, d, eta)
+        drag_density = np.bincount(p, beta[q] * frac, minlength=n) / (np.pi * (R**2 - r**2))
+        M = self_mobility(sigma2, eta / rho_f, rho_f, und, age, drag_density / rho_f)
+        beta_m = beta * M
+        if (beta_m >= closure.max_beta_m).any():
+            k = int(np.argmax(beta_m))
+            raise SimulationError(
+                f"self-induced correction: grain {k} has beta M = {beta_m[k]:.3g} >= "
+                f"{closure.max_beta_m} (its own disturbance would be most of the velocity it "
+                f"samples; {int((beta_m >= closure.max_beta_m).sum())} grains): widen the "
+                f"kernel (grains.kernel_radius = {closure.kernel_radius:g}) or turn "
+                f"grains.self_induced off"
+            )
+        und = slip / (1.0 - beta_m)
+    return beta / (1.0 - beta_m), beta_m
 
 
 def surface_loads(x: np.ndarray, edges: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -316,12 +491,14 @@ class GrainPhase:
         self.gs = case.grains
         self.gravity = np.asarray(case.physics.gravity, dtype=float)
         self.law = contact_law_for(case)
+        self.closure = closure_for(case)
         # the third law's scale: the buoyancy of every grain immersed (set with the grains)
         self.force_scale = 0.0
         self.g = grains_for(case) if self.root else None
         n = self.g.count if self.root else 0
         self.f_contact = np.zeros((n, 2))
         self.f_fluid = np.zeros((n, 2))
+        self.age = np.zeros(n)  # time each grain has been in the fluid (self-induced correction)
         self.ex: Exchange | None = None
         self.info: grains_mod.AdvanceInfo | None = None
         self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
@@ -331,8 +508,12 @@ class GrainPhase:
             r = self.g.r
             g_abs = float(np.linalg.norm(self.gravity))
             self.force_scale = case.fluid.density * g_abs * float(np.pi * (r**2).sum())
-            print(f"  {n} grains, r in [{r.min():.4g}, {r.max():.4g}] m, {self.gs.drag} drag",
-                  flush=True)  # fmt: skip
+            c = self.closure
+            how = "the paper's closure" if c == PAPER else (
+                f"kernel {c.kernel_radius:g} r, {c.drag_eps} voidage"
+                + (", self-induced correction" if c.self_induced else ""))  # fmt: skip
+            print(f"  {n} grains, r in [{r.min():.4g}, {r.max():.4g}] m, {self.gs.drag} drag, "
+                  f"{how}", flush=True)  # fmt: skip
 
     @property
     def immersed(self) -> float:
@@ -370,8 +551,10 @@ class GrainPhase:
                     self.gravity,
                     eps_min=self.gs.eps_min,
                     scheme=self.gs.drag,
-                    eps_scale=self.gs.drag_eps_scale,
+                    closure=self.closure,
+                    age=self.age,
                 )
+                self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
                 f = self.ex.fields
             for name in ("eps", "K", "phi", "kappa", "v_hat", "q", "v"):
                 m = vmap if name in ("v_hat", "q", "v") else qmap
@@ -417,6 +600,7 @@ class GrainPhase:
                 "dem_converged": int(info.converged) if info else 1,
                 "third_law_error": self.balance,
                 "eps_overshoot": self.ex.overshoot if self.ex else 0,
+                "beta_m_max": float(self.ex.beta_m.max(initial=0.0)) if self.ex else 0.0,
             }
             if mc.front_length > 0:
                 row["Z_grain"] = (row["front_grain_x"] - mc.front_origin) / mc.front_length

@@ -118,12 +118,14 @@ def march_fixed_mesh(
     law: grains_mod.ContactLaw | None = None,
     scheme: str = "semi-implicit",
     blow_up: float = 1e3,
+    closure: coupling.Closure = coupling.PAPER,
 ) -> list[dict]:
     """Grains coupled to the fluid on the solver's present (fixed) mesh, serial: the
     exchange, fluid solve and NSCD step of ``GrainPhase`` without remeshing or advection
-    of the fluid. Returns one row per step (largest fluid and grain speeds, the fluid force
-    on the grains); stops early, with ``blown_up`` set in the last row, once a speed
-    exceeds ``blow_up`` or the solve fails. For verification and stability studies."""
+    of the fluid, with the exchange's ``closure``. Returns one row per step (largest fluid
+    and grain speeds, the fluid force on the grains); stops early, with ``blown_up`` set in
+    the last row, once a speed exceeds ``blow_up`` or the solve fails.
+    For verification and stability studies."""
     x = solver.Q.tabulate_dof_coordinates()[:, : solver.gdim]
     cells = solver.Q.dofmap.list
     if not np.array_equal(solver.V.dofmap.list, cells):
@@ -131,13 +133,15 @@ def march_fixed_mesh(
     surface = outflow_edges(solver, x, cells)
     pr = solver.properties
     f_contact = np.zeros_like(g.v)
+    age = np.zeros(g.count)  # time in the fluid, for the self-induced correction
     rows = []
     for n in range(n_steps):
         u_n = solver.fields["u_n"].x.array.reshape(-1, solver.gdim).copy()
         ex = coupling.grain_exchange(
             g.y, g.r, g.m, g.v, f_contact, x, cells, u_n, pr.density, pr.viscosity, dt, gravity,
-            scheme=scheme,
+            scheme=scheme, closure=closure, age=age,
         )  # fmt: skip
+        age = np.where(ex.volume > 0, age + dt, 0.0)
         for name, arr in ex.fields.items():
             solver.fields[name].x.array[:] = np.ravel(arr)
         try:
@@ -160,6 +164,7 @@ def march_fixed_mesh(
             "force": F.sum(axis=0),
             "grain_velocity": g.v.copy(),
             "fluid_at_grains": overlaps.grain_averages(ex.ov, x, cells, u, g.count),
+            "beta_m": ex.beta_m.copy(),
             "blown_up": not (umax < blow_up and g.max_speed() < blow_up),
         }
         rows.append(row)

@@ -1,0 +1,137 @@
+"""Issue 16: the closure of the grains' fluid force on the mesh (``coupling.Closure``): the
+fixed-width kernel, the voidage of a grain's surroundings and the self-induced velocity
+correction, each against a fact it must reproduce."""
+
+import numpy as np
+import pytest
+from scipy.integrate import quad
+
+from pfemdem_fenicsx.coupling import (
+    PAPER,
+    Closure,
+    grain_exchange,
+    grain_void_fraction,
+    self_mobility,
+)
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.overlaps import lumped_mass
+
+
+def structured_mesh(n: int, L: float = 1.0):
+    s = np.linspace(0, L, n + 1)
+    X, Y = np.meshgrid(s, s)
+    x = np.column_stack([X.ravel(), Y.ravel()])
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+    )
+    return x, np.vstack([np.column_stack([a, b, c]), np.column_stack([a, c, d])])
+
+
+def test_self_mobility_at_rest_is_the_regularised_unsteady_stokeslet(record_property):
+    """A kernel at rest pulling for a time T: the 2D unsteady Stokeslet averaged twice over
+    a Gaussian of variance s2 gives M = ln(1 + nu T / s2) / (8 pi eta) in closed form (the
+    log growth of the Stokes paradox). The quadrature of ``self_mobility`` meets it to
+    1e-3 (measured 2e-4) over six decades of nu T / s2."""
+    rho, eta = 1000.0, 0.05
+    nu, s2 = eta / rho, 1e-5
+    T = s2 / nu * np.logspace(-3, 3, 7)
+    M = self_mobility(s2, nu, rho, 0.0, T)
+    exact = np.log1p(nu * T / s2) / (8 * np.pi * eta)
+    err = np.abs(M / exact - 1).max()
+    record_property("measured", f"{err:.0e}")
+    assert err < 1e-3
+    assert self_mobility(s2, nu, rho, 0.0, 0.0) == 0.0  # no time in the fluid, no disturbance
+
+
+def test_self_mobility_of_a_moving_kernel_forgets_what_it_left_behind():
+    """Moving at the slip w, the kernel's memory is the time it takes to cross it, 2 sigma /
+    w: past that, M no longer grows with the age (the far forcing acts on fluid the grain has
+    left). Up to it, M is the quadrature of the closed-form integrand (1e-3 relative); a
+    Brinkman screening lowers it."""
+    rho, nu, s2, w = 1000.0, 1e-6, 4e-6, 0.2
+    cross = 2 * np.sqrt(s2) / w
+
+    def integrand(t):
+        a = s2 + nu * t
+        x = (w * t) ** 2 / (4 * a)
+        return (-np.expm1(-x) / x if x > 0 else 1.0) / a
+
+    for age in (0.3 * cross, cross):
+        exact = quad(integrand, 0, age, limit=200)[0] / (8 * np.pi * rho)
+        assert self_mobility(s2, nu, rho, w, age) == pytest.approx(exact, rel=1e-3)
+    at_cross = self_mobility(s2, nu, rho, w, cross)
+    assert self_mobility(s2, nu, rho, w, 50 * cross) == pytest.approx(at_cross, rel=1e-12)
+    assert self_mobility(s2, nu, rho, w, cross, screening=1 / cross) < 0.8 * at_cross
+
+
+def test_voidage_of_the_surroundings():
+    """A lone grain's surroundings are all fluid (eps = 1, where the paper's disc gives
+    1 - 1/16); inside a hexagonal packing of touching discs the surroundings have about the
+    packing's void fraction, 1 - pi / (2 sqrt 3) = 0.0931 (measured 0.089 over 4 radii;
+    asserted within 0.01)."""
+    one = np.array([[0.0, 0.0]])
+    assert grain_void_fraction(one, np.array([1.0]), 4.0, own=False)[0] == 1.0
+    assert grain_void_fraction(one, np.array([1.0]), 4.0, own=True)[0] == pytest.approx(1 - 1 / 16)
+    i, j = np.meshgrid(np.arange(-12, 13), np.arange(-12, 13))
+    y = np.column_stack([2.0 * i.ravel() + (j.ravel() % 2), np.sqrt(3.0) * j.ravel()])
+    r = np.ones(len(y))
+    centre = np.argmin(np.linalg.norm(y, axis=1))
+    eps = grain_void_fraction(y, r, 4.0, own=False)[centre]
+    assert eps == pytest.approx(1 - np.pi / (2 * np.sqrt(3)), abs=0.01)
+
+
+@pytest.mark.parametrize("k", [4.0, 8.0])
+def test_kernel_projects_each_grain_area_and_stays_in_the_fluid(k, record_property):
+    """The fixed-width kernel spreads each grain over a disc of k radii, scaled so that the
+    grain still projects exactly its immersed area: next to a wall (the kernel cut by it)
+    and half out of the mesh (a grain at the free surface) alike. The nodal solid fraction
+    integrates to the grains' immersed area (round-off: measured 1e-16 relative, asserted
+    1e-12), and the drag the fluid receives, sum M K, is the grains' K_p in total."""
+    x, cells = structured_mesh(100, 0.1)
+    r = np.full(4, 2e-3)
+    y = np.array([[0.05, 0.05], [0.0025, 0.05], [0.05, 0.1], [0.03, 0.0021]])
+    m = 2500 * np.pi * r**2
+    zero = np.zeros_like(y)
+    u_n = np.zeros_like(x)
+    ex = grain_exchange(y, r, m, zero, zero, x, cells, u_n, 1e3, 1e-3, 1e-3, [0, -9.81],
+                        closure=Closure(k, "surroundings", 4.0, False))  # fmt: skip
+    paper = grain_exchange(y, r, m, zero, zero, x, cells, u_n, 1e3, 1e-3, 1e-3, [0, -9.81],
+                           closure=PAPER)  # fmt: skip
+    assert np.allclose(ex.volume, paper.volume, rtol=1e-14)
+    assert ex.volume[2] == pytest.approx(0.5 * np.pi * r[2] ** 2, rel=1e-12)  # half out
+    M = lumped_mass(x, cells)
+    solid = ((1 - ex.fields["eps"]) * M).sum()
+    err = abs(solid / ex.volume.sum() - 1)
+    record_property("measured", f"{err:.0e}")
+    assert err < 1e-12
+    assert (M * ex.fields["K"]).sum() == pytest.approx(ex.K_p.sum(), rel=1e-12)
+    # wider than the grain: the kernel reaches nodes the grain does not cover
+    assert np.count_nonzero(ex.fields["K"]) > 4 * np.count_nonzero(paper.fields["K"])
+
+
+def test_self_induced_correction_stops_where_it_cannot_hold():
+    """beta M >= max_beta_m means the grain's own disturbance is most of what it samples: the
+    correction beta / (1 - beta M) would blow up, so the exchange stops with a message that
+    names the remedy instead of clamping it."""
+    x, cells = structured_mesh(40, 0.04)
+    y, r = np.array([[0.02, 0.02]]), np.array([1e-3])
+    m = 1200 * np.pi * r**2
+    zero = np.zeros((1, 2))
+    args = (y, r, m, zero, zero, x, cells, np.zeros_like(x), 1e3, 0.05, 1e-3, [0, -9.81])
+    ok = grain_exchange(*args, closure=Closure(8.0), age=np.array([0.05]))
+    assert 0 < ok.beta_m[0] < 0.5 and ok.beta[0] > ok.beta[0] * (1 - ok.beta_m[0])
+    with pytest.raises(SimulationError, match="widen the kernel"):
+        grain_exchange(*args, closure=Closure(1.0), age=np.array([0.05]))
+
+
+def test_closure_rejects_bad_settings():
+    with pytest.raises(ValueError, match="kernel_radius"):
+        Closure(0.5)
+    with pytest.raises(ValueError, match="drag_eps"):
+        Closure(8.0, "mesh")
+    with pytest.raises(ValueError, match="max_beta_m"):
+        Closure(max_beta_m=1.0)
