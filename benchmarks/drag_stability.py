@@ -3,10 +3,11 @@
 Five glass grains (d = 2.7 mm, 2500 kg/m3) settling in water on fixed structured meshes of
 h = d/4, d and 4d (``verification.march_fixed_mesh``). A time step is stable if 30 steps run with
 every speed below 10 m/s; the largest stable step is bisected on a log scale between 1e-9 s
-and --dt-max (default 5 ms, five times the dam break's largest step). Prints a table and
-writes benchmarks/results/drag_stability.csv.
+and --dt-max (default 5 ms, five times the dam break's largest step). ``--closure``: the
+exchange's (``paper``, the default, or ``fixed-width``: ``coupling.Closure()``, issue 16).
+Prints a table and writes benchmarks/results/drag_stability[_fixed-width].csv.
 
-    .venv/bin/python benchmarks/drag_stability.py
+    .venv/bin/python benchmarks/drag_stability.py [--closure paper|fixed-width]
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from mpi4py import MPI
 
 import numpy as np
 
+from pfemdem_fenicsx import coupling
 from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
 from pfemdem_fenicsx.grains import Grains
 from pfemdem_fenicsx.io import write_table
@@ -29,6 +31,9 @@ from pfemdem_fenicsx.verification import march_fixed_mesh
 ROOT = Path(__file__).resolve().parents[1]
 D = 2.7e-3
 CENTRES = [[-0.004, 0.012], [0.0, 0.012], [0.004, 0.012], [-0.002, 0.0085], [0.002, 0.0085]]
+
+
+CLOSURE = coupling.PAPER
 
 
 def stable(h: float, dt: float, scheme: str) -> bool:
@@ -42,7 +47,9 @@ def stable(h: float, dt: float, scheme: str) -> bool:
     )
     s.set_mesh(msh, ft)
     g = Grains.discs(CENTRES, D / 2, 2500.0)
-    rows = march_fixed_mesh(s, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, blow_up=10.0)
+    rows = march_fixed_mesh(
+        s, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, blow_up=10.0, closure=CLOSURE
+    )
     s.destroy()
     return len(rows) == 30 and not rows[-1]["blown_up"]
 
@@ -62,8 +69,13 @@ def largest_stable(h: float, scheme: str, dt_max: float) -> float:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--dt-max", type=float, default=5e-3)
-    ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "drag_stability.csv"))
+    ap.add_argument("--closure", choices=("paper", "fixed-width"), default="paper")
+    ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    global CLOSURE
+    CLOSURE = coupling.PAPER if args.closure == "paper" else coupling.Closure()
+    tag = "" if args.closure == "paper" else "_fixed-width"
+    out = args.out or str(ROOT / "benchmarks" / "results" / f"drag_stability{tag}.csv")
     rows = []
     print(f"{'h / d':>6} {'semi-implicit':>15} {'explicit':>12}   largest stable dt [s]")
     for f in (0.25, 1.0, 4.0):
@@ -73,7 +85,7 @@ def main() -> None:
         cap = lambda v: f">={v:.3g}" if v >= args.dt_max else f"{v:.3g}"  # noqa: E731
         print(f"{f:>6} {cap(r['semi-implicit']):>15} {cap(r['explicit']):>12}", flush=True)
         rows.append(r)
-    write_table(args.out, rows)
+    write_table(out, rows)
 
 
 if __name__ == "__main__":

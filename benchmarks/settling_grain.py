@@ -4,33 +4,33 @@ drag law's, in three regimes (issue 16).
 ``--regime``:
 
 - ``viscous`` (default): a disc d = 2 mm, 1200 kg/m3, in a liquid of 1000 kg/m3 and 0.05 Pa s
-  (Re ~ 0.2), tank 0.04 m x 0.06 m, dt = 1 ms, 0.08 s;
+  (Re ~ 0.2), tank 0.12 m x 0.06 m (60 d wide: at Re 0.2 in 2D a tank of 20 d, 0.04 m,
+  holds the grain's disturbance measurably below the unbounded fluid's; ``--tank-width
+  0.04`` gives that tank), dt = 1 ms, 0.08 s;
 - ``peer``: the peer's 2D falling-disc case (MigFlow's ``2d_falling_disc.py``, its test
   case of the same kind): d = 5 mm, rho_p = 1.01 rho_f, rho_f = 996 kg/m3, nu = 8e-7 m2/s,
-  box 0.04 m x 0.4 m, dt = 4 ms, 4 s (Re ~ 156); the peer's reference speed is 0.02501 m/s,
-  the terminal speed of its sphere drag, Cd = (0.63 + 4.8 / sqrt(Re))^2;
+  box 0.04 m x 0.4 m, dt = 4 ms, 4 s, with the peer's drag law (``--drag-law sphere``, the
+  default here: Cd = (0.63 + 4.8 / sqrt(Re))^2); its terminal speed is the peer's reference,
+  0.02501 m/s (Re ~ 156);
 - ``water``: the paper's glass grain in water, d = 2.7 mm, 2500 kg/m3, 1e-3 Pa s (Re ~ 500),
   tank 0.04 m x 0.12 m, dt = 1 ms, 0.24 s.
 
 Meshes h = 4d, d and d/4 (``--h-over-d``), crossed rectangles, stepped by
-``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) and the drag
-of eq (15) with the case's defaults. The reference is the drag law's terminal speed for a lone
-grain in unbounded fluid (eps = 1): buoyant weight = beta(eps = 1, v) v. Also printed: the
-law's speed at the void fraction the lone grain sees in the run (``grain_void_fraction``,
-1 - 1/16), and the fluid velocity at the grain. Writes
-benchmarks/results/settling_grain_<regime>.csv (columns h_over_d, v_end, v_law, ratio, ...).
-
-Candidates (issue 16), measured here without changing the runs' exchange: --kernel-radius K
-spreads each grain over a disc of K radii (a top-hat kernel: the wider disc's overlaps, their
-areas scaled by 1 / K^2), --drag-eps-scale S sets the drag's void-fraction disc (a lone grain
-sees 1 - 1/S^2).
-
-The grain drags the fluid of the elements it covers along, so the slip velocity the drag law
-sees shrinks and the grain falls faster than the law's terminal velocity: the self-induced
-velocity of unresolved CFD-DEM. docs/coupling.md has the figures.
+``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) with the
+closure ``--closure`` (``paper``, the default, or ``fixed-width``: a top-hat kernel of
+``--kernel-radius`` radii, the voidage ``--drag-eps``, and the self-induced correction
+unless ``--no-self-induced``; ``coupling.Closure``, docs/coupling.md). The reference is the
+drag law's terminal speed for a lone grain in unbounded fluid (eps = 1): buoyant weight =
+beta(eps = 1, v) v. Also printed: the law's speed at the void fraction the lone grain sees
+in the run, the fluid velocity at the grain and beta M of the correction. Writes
+benchmarks/results/settling_grain_<regime>[_kernel<k>][_noself][_w<W>][_<law>].csv
+(columns h_over_d, v_end, v_law, ratio, ...); ``--regime peer`` also runs the peer's own
+solver on the same meshes when its Python is there (``--peer-python``).
 
     .venv/bin/python benchmarks/settling_grain.py [--regime viscous|peer|water]
-        [--h-over-d 4 1 0.25] [--kernel-radius 8] [--drag-eps-scale 100]
+        [--h-over-d 4 1 0.25] [--closure paper|fixed-width] [--kernel-radius 8]
+        [--drag-eps surroundings|disc] [--no-self-induced] [--tank-width W]
+        [--drag-law paper|sphere]
 """
 
 import argparse
@@ -55,7 +55,7 @@ from pfemdem_fenicsx.verification import march_fixed_mesh
 
 REGIMES = {
     # rho_f, eta, rho_p, d, tank width, tank height, dt, duration, start height / tank height
-    "viscous": (1000.0, 0.05, 1200.0, 2e-3, 0.04, 0.06, 1e-3, 0.08, 0.75),
+    "viscous": (1000.0, 0.05, 1200.0, 2e-3, 0.12, 0.06, 1e-3, 0.08, 0.75),
     "peer": (996.0, 996.0 * 8e-7, 1.01 * 996.0, 5e-3, 0.04, 0.4, 4e-3, 4.0, 0.95),
     "water": (1000.0, 1e-3, 2500.0, 2.7e-3, 0.04, 0.12, 1e-3, 0.24, 0.75),
 }
@@ -95,11 +95,21 @@ ap.add_argument(
 ap.add_argument(
     "--tank-width", type=float, default=None, help="tank width in m (default the regime's)"
 )
+ap.add_argument(
+    "--drag-law",
+    choices=("paper", "sphere"),
+    default=None,
+    help="gamma of eq (15) (default: the sphere's for the peer's case, as the peer runs it; "
+    "the paper's otherwise)",
+)
 args = ap.parse_args()
+LAW = args.drag_law or ("sphere" if args.regime == "peer" else "paper")
 CLOSURE = (
-    coupling.PAPER
+    coupling.Closure(1.0, "disc", 4.0, False, drag_law=LAW)
     if args.closure == "paper"
-    else coupling.Closure(args.kernel_radius, args.drag_eps, 4.0, not args.no_self_induced)
+    else coupling.Closure(
+        args.kernel_radius, args.drag_eps, 4.0, not args.no_self_induced, drag_law=LAW
+    )
 )
 rho, eta, rho_s, d, TANK_W, TANK_H, DT, T_END, START = REGIMES[args.regime]
 TANK_W = args.tank_width or TANK_W
@@ -136,7 +146,7 @@ def law_speed(eps: float) -> float:
 
     def residual(v: float) -> float:
         return (rho_s - rho) * V * 9.81 - drag_factor(
-            drag_gamma(eps, v, d, rho, eta), V, d, eta
+            drag_gamma(eps, v, d, rho, eta, LAW), V, d, eta
         ) * v
 
     return brentq(residual, 1e-9, 1.0)
@@ -145,14 +155,14 @@ def law_speed(eps: float) -> float:
 vt, vt_lone = law_speed(1.0), law_speed(EPS_LONE)
 re_t = rho * d * vt / eta
 print(
-    f"{args.regime}: drag-law terminal speed {vt:.5g} m/s at eps = 1 (Re {re_t:.3g}),"
+    f"{args.regime}: {LAW} drag law's terminal speed {vt:.5g} m/s at eps = 1 (Re {re_t:.3g}),"
     f" {vt_lone:.5g} m/s at the lone grain's eps = {EPS_LONE:g}",
     flush=True,
 )
 if args.regime == "peer":
     re_p = rho * d * PEER_REFERENCE / eta
     sphere = 0.75 * (0.63 + 4.8 / np.sqrt(re_p)) ** 2 * re_p  # (3/4) Cd Re, the sphere's gamma
-    ours = float(drag_gamma(1.0, PEER_REFERENCE, d, rho, eta))
+    ours = float(drag_gamma(1.0, PEER_REFERENCE, d, rho, eta, "paper"))
     print(
         f"  the peer's reference (its sphere drag) {PEER_REFERENCE} m/s; at its Re "
         f"{re_p:.3g} eq (15)'s gamma is {ours / sphere:.3f} x the sphere's (3/4) Cd Re",
@@ -170,6 +180,7 @@ for f in args.h_over_d:
             "kernel_radius": CLOSURE.kernel_radius,
             "drag_eps": CLOSURE.drag_eps,
             "self_induced": CLOSURE.self_induced,
+            "drag_law": LAW,
             "tank_width": TANK_W,
             "h_over_d": f,
             "v_end": v,
@@ -237,6 +248,7 @@ if args.closure == "fixed-width":
     tag = f"_kernel{CLOSURE.kernel_radius:g}" + ("_disc" if CLOSURE.drag_eps == "disc" else "")
     tag += "" if CLOSURE.self_induced else "_noself"
 tag += "" if args.tank_width is None else f"_w{args.tank_width:g}"
+tag += "" if args.drag_law is None else f"_{args.drag_law}"
 write_table(
     Path(__file__).resolve().parent / "results" / f"settling_grain_{args.regime}{tag}.csv", rows
 )

@@ -299,6 +299,13 @@ class GrainsSection:
         "the drag law's void fraction is measured on the grains in a disc of this many radii "
         "around each (docs/coupling.md)",
     )
+    drag_law: str = spec(
+        "paper",
+        one_of("paper", "sphere"),
+        "gamma of eq (15): the paper's, eps^-2.8 (0.77 sqrt(eps Re) + 5.88)^2, or the sphere's "
+        "(3/4) Cd Re, Cd = (0.63 + 4.8 / sqrt(eps Re))^2, with the same eps^-2.8 (the peer's; "
+        "half the paper's)",
+    )
     closure: str = spec(
         "paper",
         one_of("fixed-width", "paper"),

@@ -36,13 +36,31 @@ from .tags import Boundary
 from .timing import StageTimer
 from .walls import WallSet
 
-
 # -- fluid-grain force (eqs 14-15, 20-21) ---------------------------------------------------------
-def drag_gamma(eps: np.ndarray, rel_speed: np.ndarray, d: np.ndarray, rho: float, eta: float):
-    """gamma of eq (15): Dallavalle's drag with Di Felice's voidage function, as the paper
-    writes it, eps^-2.8 (0.77 sqrt(eps Re_p) + 5.88)^2 with Re_p = rho d |u - v| / eta."""
+DRAG_LAWS = ("paper", "sphere")
+
+
+def drag_gamma(
+    eps: np.ndarray,
+    rel_speed: np.ndarray,
+    d: np.ndarray,
+    rho: float,
+    eta: float,
+    law: str = "paper",
+):
+    """gamma of eq (15), with Re_p = rho d |u - v| / eta.
+
+    ``law="paper"``: Dallavalle's drag with Di Felice's voidage function as the paper writes
+    it, eps^-2.8 (0.77 sqrt(eps Re_p) + 5.88)^2. ``law="sphere"``: the sphere's
+    (3/4) Cd Re with Cd = (0.63 + 4.8 / sqrt(eps Re_p))^2 (Dallavalle's), times the same
+    eps^-2.8: the drag of the paper group's own code (its falling-disc case), half the
+    paper's at every Re (docs/coupling.md)."""
+    if law not in DRAG_LAWS:
+        raise ValueError(f"drag law must be one of {DRAG_LAWS}, not {law!r}")
     re = rho * np.asarray(d) * np.asarray(rel_speed) / eta
     eps = np.asarray(eps)
+    if law == "sphere":
+        return 0.75 * eps**-2.8 * (0.63 * np.sqrt(eps * re) + 4.8) ** 2
     return eps**-2.8 * (0.77 * np.sqrt(eps * re) + 5.88) ** 2
 
 
@@ -154,6 +172,7 @@ class Closure:
       F = beta (u_sampled - v) / (1 - beta M). ``max_beta_m`` bounds beta M: beyond it the
       run stops (a wider kernel is needed), since the correction grows without limit as
       beta M -> 1.
+    - ``drag_law``: gamma of eq (15), ``"paper"`` or ``"sphere"`` (``drag_gamma``).
 
     ``PAPER`` is the paper's closure; the default is the one docs/coupling.md measures.
     """
@@ -163,6 +182,7 @@ class Closure:
     eps_scale: float = 4.0
     self_induced: bool = True
     max_beta_m: float = 0.5
+    drag_law: str = "paper"
 
     def __post_init__(self):
         if not self.kernel_radius >= 1.0:
@@ -173,6 +193,8 @@ class Closure:
             raise ValueError(f"eps_scale must be >= 1, not {self.eps_scale}")
         if not 0.0 < self.max_beta_m < 1.0:
             raise ValueError(f"max_beta_m must be in (0, 1), not {self.max_beta_m}")
+        if self.drag_law not in DRAG_LAWS:
+            raise ValueError(f"drag_law must be one of {DRAG_LAWS}, not {self.drag_law!r}")
 
 
 PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
@@ -182,8 +204,10 @@ def closure_for(case: Case) -> Closure:
     """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
     gs = case.grains
     if gs.closure == "paper":
-        return Closure(1.0, "disc", gs.drag_eps_scale, False)
-    return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced)
+        return Closure(1.0, "disc", gs.drag_eps_scale, False, drag_law=gs.drag_law)
+    return Closure(
+        gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, drag_law=gs.drag_law
+    )
 
 
 DRAG_SCHEMES = ("semi-implicit", "explicit")
@@ -276,7 +300,7 @@ def grain_exchange(
         drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc")
     d = 2.0 * r
     slip = np.linalg.norm(ub - v, axis=1)
-    beta = drag_factor(drag_gamma(drag_eps, slip, d, rho, eta), volume, d, eta)
+    beta = drag_factor(drag_gamma(drag_eps, slip, d, rho, eta, closure.drag_law), volume, d, eta)
     beta_m = np.zeros(n)
     if closure.self_induced and age is not None and n:
         beta, beta_m = _undisturbed_drag(
@@ -318,23 +342,24 @@ def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
     F = beta (u_undisturbed - v) = beta (u_sampled - v) / (1 - beta M).
 
     M = ``self_mobility`` of a Gaussian with the top-hat's second moment, sigma^2 =
-    (k r)^2 / 4 (the exact top-hat pieces make the kernel the same on any mesh), in the
-    fluid of density rho eps; the slip is the undisturbed one
-    (fixed-point passes: gamma depends on it); the screening is the other grains' drag per
-    unit fluid mass in the voidage disc (a bed screens the disturbance within a few
-    grains)."""
+    (k r)^2 / 4 (the exact top-hat pieces make the kernel the same on any mesh); the slip is
+    the undisturbed one (fixed-point passes: gamma depends on it); the screening is the
+    other grains' drag per unit fluid mass in the voidage disc, each counted whole, wet or
+    not (a packing screens the disturbance within a few grains)."""
     n = len(y)
     sigma2 = (closure.kernel_radius * r) ** 2 / 4.0
     R = closure.eps_scale * r
     p, q = _neighbour_pairs(y, float(R.max() + r.max())) if n > 1 else (
         np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))  # fmt: skip
     frac = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q]) / (np.pi * r[q] ** 2)
-    rho_f = rho * np.maximum(drag_eps, 1e-3)
+    full = np.pi * r**2  # the neighbours screen as a porous medium, wet or not
     und = slip
     for _ in range(3):
-        beta = drag_factor(drag_gamma(drag_eps, und, d, rho, eta), volume, d, eta)
-        drag_density = np.bincount(p, beta[q] * frac, minlength=n) / (np.pi * (R**2 - r**2))
-        M = self_mobility(sigma2, eta / rho_f, rho_f, und, age, drag_density / rho_f)
+        gamma = drag_gamma(drag_eps, und, d, rho, eta, closure.drag_law)
+        beta = drag_factor(gamma, volume, d, eta)
+        screen = drag_factor(gamma, full, d, eta)[q] * frac
+        drag_density = np.bincount(p, screen, minlength=n) / (np.pi * (R**2 - r**2))
+        M = self_mobility(sigma2, eta / rho, rho, und, age, drag_density / rho)
         beta_m = beta * M
         if (beta_m >= closure.max_beta_m).any():
             k = int(np.argmax(beta_m))

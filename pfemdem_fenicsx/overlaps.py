@@ -25,6 +25,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
+from . import overlap_kernels
+
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
@@ -111,7 +113,8 @@ class Overlaps:
     _P: sparse.csr_matrix | None = None
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
-        return np.bincount(self.grain, self.area, minlength=n_grains or self.count)
+        n = n_grains or self.count
+        return np.bincount(self.grain, self.area, minlength=n).astype(float, copy=False)
 
     @property
     def count(self) -> int:
@@ -144,11 +147,18 @@ class Overlaps:
 
 
 def mesh_overlaps(
-    y: np.ndarray, r: np.ndarray, x: np.ndarray, cells: np.ndarray, tol: float = 0.0
+    y: np.ndarray,
+    r: np.ndarray,
+    x: np.ndarray,
+    cells: np.ndarray,
+    tol: float = 0.0,
+    compiled: bool | None = None,
 ) -> Overlaps:
     """The pieces of discs (y, r) in triangles (x[cells]): candidates from a k-d tree of the
     cell centroids searched within r + the largest centroid-to-vertex distance, then the
-    exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped."""
+    exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped.
+    ``compiled``: the pairs in one loop of ``overlap_kernels`` (numba) instead of the numpy
+    reference; None: where numba is installed."""
     tri = x[cells][:, :, :2]
     cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
     off = tri - cen[:, None, :]
@@ -161,9 +171,26 @@ def mesh_overlaps(
         cKDTree(cen), float(r.max()) + reach, output_type="ndarray"
     )
     grain, cell = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    near = pairs["v"] < r[grain] + own[cell]
-    grain, cell = grain[near], cell[near]
-    area, centroid = disc_triangle_overlap(y[grain], r[grain], tri[cell])
+    if compiled is None:
+        compiled = overlap_kernels.HAVE_NUMBA
+    if compiled:
+        area, centroid = overlap_kernels.candidate_pieces(y, r, tri, cen, own, grain, cell)
+    else:
+        near = pairs["v"] < r[grain] + own[cell]
+        grain, cell = grain[near], cell[near]
+        # cells wholly inside their disc (most of them for a kernel wider than the mesh) are
+        # their own piece; only the cells the circle cuts are clipped
+        rel = tri[cell] - y[grain][:, None, :]
+        inside = np.einsum("kvd,kvd->kv", rel, rel).max(axis=1) <= r[grain] ** 2
+        area = np.empty(len(grain))
+        centroid = np.empty((len(grain), 2))
+        t_in = tri[cell[inside]]
+        area[inside] = 0.5 * np.abs(_cross(t_in[:, 1] - t_in[:, 0], t_in[:, 2] - t_in[:, 0]))
+        centroid[inside] = cen[cell[inside]]
+        cut = ~inside
+        area[cut], centroid[cut] = disc_triangle_overlap(
+            y[grain[cut]], r[grain[cut]], tri[cell[cut]]
+        )
     keep = area > tol * np.pi * r[grain] ** 2
     return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
 

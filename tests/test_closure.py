@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from pfemdem_fenicsx import overlap_kernels
 from pfemdem_fenicsx.coupling import (
     PAPER,
     Closure,
@@ -14,7 +15,7 @@ from pfemdem_fenicsx.coupling import (
     self_mobility,
 )
 from pfemdem_fenicsx.errors import SimulationError
-from pfemdem_fenicsx.overlaps import lumped_mass
+from pfemdem_fenicsx.overlaps import lumped_mass, mesh_overlaps
 
 
 def structured_mesh(n: int, L: float = 1.0):
@@ -135,3 +136,86 @@ def test_closure_rejects_bad_settings():
         Closure(8.0, "mesh")
     with pytest.raises(ValueError, match="max_beta_m"):
         Closure(max_beta_m=1.0)
+
+
+def settling_speed(regime: str, closure: Closure, h_over_d: float = 4.0) -> tuple[float, float]:
+    """A lone grain settling in a still tank on a fixed mesh, as
+    ``benchmarks/settling_grain.py`` runs it: (its speed at the end, the drag law's terminal
+    speed at eps = 1)."""
+    from mpi4py import MPI
+
+    from scipy.optimize import brentq
+
+    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma
+    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
+    from pfemdem_fenicsx.grains import Grains
+    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.tags import Boundary as B
+    from pfemdem_fenicsx.verification import march_fixed_mesh
+
+    rho, eta, rho_s, d, W, H, dt, T = {
+        "viscous": (1000.0, 0.05, 1200.0, 2e-3, 0.04, 0.06, 1e-3, 0.08),
+        "water": (1000.0, 1e-3, 2500.0, 2.7e-3, 0.04, 0.12, 1e-3, 0.24),
+    }[regime]
+    h = h_over_d * d
+    msh, ft = rectangle_mesh(
+        MPI.COMM_SELF, [-W / 2, 0], [W / 2, H], [round(W / h), round(H / h)],
+        [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL], diagonal="crossed",
+    )  # fmt: skip
+    s = FluidSolver(
+        MPI.COMM_SELF,
+        FluidProperties(rho, eta, (0.0, -9.81)),
+        SolverSettings(kind="mumps", grain_exchange=True),
+    )
+    s.set_mesh(msh, ft)
+    g = Grains.discs([[0.0, 0.75 * H]], d / 2, rho_s)
+    rows = march_fixed_mesh(s, g, dt, round(T / dt), np.array([0.0, -9.81]), closure=closure)
+    s.destroy()
+    V = np.pi * d**2 / 4
+
+    def residual(v):
+        return (rho_s - rho) * V * 9.81 - drag_factor(
+            drag_gamma(1.0, v, d, rho, eta), V, d, eta
+        ) * v
+
+    return -rows[-1]["grain_velocity"][0, 1], brentq(residual, 1e-9, 1.0)
+
+
+@pytest.mark.parametrize("regime", ["viscous", "water"])
+def test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed(regime, record_property):
+    """Issue 16, the cheap cases of ``benchmarks/settling_grain.py`` (h = 4d): with the
+    fixed-width closure (kernel of 8 radii, the surroundings' voidage, the self-induced
+    correction) a lone grain settles within 5% of the drag law's terminal speed in unbounded
+    fluid (measured 0.964 at Re 0.2, 0.988 at Re 500), where the paper's closure is 44% and
+    8% fast (measured 1.444 and 1.084)."""
+    v, law = settling_speed(regime, Closure(8.0))
+    v_paper, _ = settling_speed(regime, PAPER)
+    record_property("measured", f"{v / law:.3f} (paper's closure {v_paper / law:.3f})")
+    assert v / law == pytest.approx(1.0, abs=0.05)
+    assert v_paper / law > 1.07
+
+
+@pytest.mark.skipif(not overlap_kernels.HAVE_NUMBA, reason="numba (the fast extra) not installed")
+@pytest.mark.parametrize("k", [1.0, 8.0])
+def test_compiled_overlaps_equal_the_numpy_reference(k):
+    """``overlap_kernels`` (numba) cuts the same pieces as the numpy reference of
+    ``overlaps.mesh_overlaps``, to round-off (areas, and centroids times areas, to 1e-12 of
+    the largest piece), for the
+    grains' own discs and for a kernel of 8 radii, on an unstructured mesh."""
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0, 0.1, (600, 2))
+    cells = Delaunay(x).simplices
+    y = rng.uniform(0.01, 0.09, (60, 2))
+    r = rng.uniform(1e-3, 3e-3, 60) * k
+    a = mesh_overlaps(y, r, x, cells, compiled=False)
+    b = mesh_overlaps(y, r, x, cells, compiled=True)
+    ka, kb = np.lexsort((a.cell, a.grain)), np.lexsort((b.cell, b.grain))
+    assert np.array_equal(a.grain[ka], b.grain[kb]) and np.array_equal(a.cell[ka], b.cell[kb])
+    assert np.allclose(a.area[ka], b.area[kb], rtol=1e-12, atol=1e-12 * a.area.max())
+    # the centroids as the projection uses them, weighted by the pieces' areas (a round-off
+    # sliver where a circle grazes a cell has a centroid moment / area that is noise in
+    # either code, and weighs nothing)
+    moment = np.abs(a.area[ka, None] * (a.centroid[ka] - b.centroid[kb])).max()
+    assert moment < 1e-12 * a.area.max() * 0.1

@@ -76,9 +76,12 @@ def assembled_exchange(solver, u, p, drop_surface_term=False):
     return exchange
 
 
-@pytest.mark.parametrize("scheme", ["semi-implicit", "explicit"])
+@pytest.mark.parametrize(
+    "scheme, closure",
+    [("semi-implicit", "paper"), ("explicit", "paper"), ("semi-implicit", "fixed-width")],
+)
 @pytest.mark.parametrize("n", [6, 60])
-def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n, record_property):
+def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n, record_property):
     """Newton's third law between the phases, against the vector dolfinx assembles: the
     force the fluid's momentum equation receives from the grains (drag with vertex
     quadrature, the pressure share, and the free-surface term phi p n of ``forms.vans_form``)
@@ -86,8 +89,10 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n, record_
     round-off (measured 0.6-2.8e-14 of sum |F|; asserted 1e-12), for any fluid state, on meshes
     coarser (n = 6) and finer (n = 60) than the grains, with grains cut by the free surface.
     Leaving the free-surface term out of either side breaks it by far more than the bound
-    (the grains' side without it; the fluid's with a test-local copy of the term removed)."""
-    from pfemdem_fenicsx.coupling import surface_loads
+    (the grains' side without it; the fluid's with a test-local copy of the term removed).
+    The same with the fixed-width closure (issue 16: kernel of 8 radii, cut by the walls and
+    the free surface, with the self-induced correction)."""
+    from pfemdem_fenicsx.coupling import PAPER, Closure, surface_loads
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.mesh import rectangle_mesh
     from pfemdem_fenicsx.tags import Boundary as B
@@ -117,6 +122,7 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n, record_
     ex = grain_exchange(
         y, r, m, rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), x, cells, u_n,
         1000.0, 1e-3, 1e-3, [0.0, -9.81], scheme=scheme,
+        closure=PAPER if closure == "paper" else Closure(8.0), age=np.full(k, 0.01),
     )  # fmt: skip
     for name, arr in ex.fields.items():
         solver.fields[name].x.array[:] = np.ravel(arr)
@@ -149,7 +155,7 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, n, record_
     solver.destroy()
 
 
-def settling_grains(h: float, dt: float, scheme: str):
+def settling_grains(h: float, dt: float, scheme: str, closure=None):
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.grains import Grains
     from pfemdem_fenicsx.mesh import rectangle_mesh
@@ -169,7 +175,11 @@ def settling_grains(h: float, dt: float, scheme: str):
     solver.set_mesh(msh, ft)
     centres = [[-0.004, 0.012], [0.0, 0.012], [0.004, 0.012], [-0.002, 0.0085], [0.002, 0.0085]]
     g = Grains.discs(centres, D / 2, 2500.0)
-    rows = march_fixed_mesh(solver, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme)
+    from pfemdem_fenicsx.coupling import PAPER
+
+    rows = march_fixed_mesh(
+        solver, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, closure=closure or PAPER
+    )
     solver.destroy()
     return rows
 
@@ -178,14 +188,18 @@ def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges(record_pro
     """Issue 5, item 6: five glass grains settling in water on a mesh with h = d/4, so that
     elements are fully covered (eps = eps_min). At the fluid's time step (1 ms) the
     semi-implicit scheme of eqs (20)-(21) runs 30 steps with speeds bounded by free fall
-    (g t = 0.3 m/s); the explicit (lagged) drag exceeds 1e3 m/s within the same steps. On a
-    mesh coarser than the grains (h = 4d) both are stable: the failure is the covered
-    elements', as section 4.6 says."""
+    (g t = 0.3 m/s), with the paper's closure and with the fixed-width one (issue 16); the
+    explicit (lagged) drag exceeds 1e3 m/s within the same steps. On a mesh coarser than the
+    grains (h = 4d) both are stable: the failure is the covered elements', as section 4.6
+    says."""
+    from pfemdem_fenicsx.coupling import Closure
+
     fine = D / 4
-    semi = settling_grains(fine, 1e-3, "semi-implicit")
-    assert len(semi) == 30 and not semi[-1]["blown_up"]
-    assert max(r["fluid_max_speed"] for r in semi) < 0.3
-    assert max(r["grain_max_speed"] for r in semi) < 0.3
+    for closure in (None, Closure()):
+        semi = settling_grains(fine, 1e-3, "semi-implicit", closure)
+        assert len(semi) == 30 and not semi[-1]["blown_up"]
+        assert max(r["fluid_max_speed"] for r in semi) < 0.3
+        assert max(r["grain_max_speed"] for r in semi) < 0.3
     expl = settling_grains(fine, 1e-3, "explicit")
     record_property(
         "measured",

@@ -236,7 +236,8 @@ def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density, record_pr
         assert np.allclose(v_new, v_star, rtol=0, atol=1e-9)
 
 
-def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(record_property):
+@pytest.mark.parametrize("closure", ["paper", "fixed-width"])
+def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(closure, record_property):
     """Issue 5, item 5, through the runs' own exchange: water driven by a body force G along
     a free-slip channel through a square lattice of grains (d = 2 mm, spacing 3 mm) held by
     their contacts (F_c = -m g, heavy enough that the semi-implicit share c_p is 1 to 1e-9).
@@ -245,9 +246,14 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(record_property):
     the bed the averaged momentum balance of each grain's row is eps dp/dx = eps rho G -
     (1 - eps) gamma(eps_p, Re_p) eta u_p / d^2 (u_p: the velocity the grain sees); the
     pressure drop between two sections inside the bed matches its mean over the grains
-    there within 3% (measured +1.7%: the P1 velocity between grain rows)."""
+    there within 3% (measured +1.7%: the P1 velocity between grain rows). With the
+    fixed-width closure (issue 16) the law is taken at the voidage of each grain's
+    surroundings and at the undisturbed velocity u_p / (1 - beta M) the closure estimates
+    (measured -0.8%, with the sections 14 mm from the ends: the kernels of the grains
+    between them stay inside the bed; at 8 mm, +3.0%)."""
     from mpi4py import MPI
 
+    from pfemdem_fenicsx.coupling import PAPER, Closure
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.mesh import rectangle_mesh
     from pfemdem_fenicsx.tags import Boundary as B
@@ -274,10 +280,13 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(record_property):
     x = Q.tabulate_dof_coordinates()[:, :2]
     cells = Q.dofmap.list
     assert np.array_equal(solver.V.dofmap.list, cells)  # one node numbering for both
+    cl = PAPER if closure == "paper" else Closure(8.0)
+    age = np.zeros(len(y))
     for _ in range(160):  # implicit Euler to the steady state
         u_n = solver.fields["u_n"].x.array.reshape(-1, 2)
         ex = grain_exchange(y, r, m, np.zeros_like(y), f_contact, x, cells, u_n, rho, eta,
-                            dt, gravity)  # fmt: skip
+                            dt, gravity, closure=cl, age=age)  # fmt: skip
+        age = age + dt
         for name, arr in ex.fields.items():
             solver.fields[name].x.array[:] = np.ravel(arr)
         solver.assemble(dt)
@@ -286,16 +295,22 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(record_property):
     assert np.abs(ex.c_p - 1).max() < 1e-9
     p = solver.p.x.array
     u = solver.u.x.array.reshape(-1, 2)
-    a, b = 0.048, 0.072  # mesh sections inside the bed, 8 mm from its ends
+    # mesh sections inside the bed, 8 mm from its ends; 14 mm with the kernel of 8 mm, so
+    # that the kernels of the grains between them stay inside the bed
+    a, b = (0.048, 0.072) if closure == "paper" else (0.054, 0.066)
     at_a, at_b = np.isclose(x[:, 0], a), np.isclose(x[:, 0], b)
     inside = (x[:, 0] > a - 1e-9) & (x[:, 0] < b + 1e-9)
     e = 1 - np.pi * (d / 2) ** 2 / s**2  # the lattice's void fraction
-    assert np.allclose(ex.fields["eps"][inside], e, rtol=1e-10)  # the projection's, per node
+    if closure == "paper":  # the projection's eps, per node (a kernel blurs the bed's ends)
+        assert np.allclose(ex.fields["eps"][inside], e, rtol=1e-10)
     ub = grain_averages(ex.ov, x, cells, u, len(y))[:, 0]  # what each grain's drag sees
-    eps_p = grain_void_fraction(y, r, 4.0)
+    eps_p = grain_void_fraction(y, r, 4.0, own=cl.drag_eps == "disc")
     between = (y[:, 0] > a) & (y[:, 0] < b)
-    gam = drag_gamma(eps_p[between], ub[between], d, rho, eta)
-    dpdx = rho * G - (1 - e) * gam * eta * ub[between] / (e * d**2)
+    und = ub[between] / (1 - ex.beta_m[between])  # the undisturbed velocity (1 for the paper)
+    if closure == "fixed-width":
+        assert (ex.beta_m[between] > 0).all()
+    gam = drag_gamma(eps_p[between], und, d, rho, eta)
+    dpdx = rho * G - (1 - e) * gam * eta * und / (e * d**2)
     measured = p[at_a].mean() - p[at_b].mean()
     predicted = -dpdx.mean() * (b - a)
     assert measured > 0 and (ub[between] > 0).all()
