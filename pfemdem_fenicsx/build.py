@@ -64,6 +64,7 @@ def walls_for(case: Case) -> WallSet:
                 w.remove,
                 w.angular_velocity,
                 None if w.centre is None else np.asarray(w.centre),
+                w.friction,
             )
             for w in case.walls
         ]

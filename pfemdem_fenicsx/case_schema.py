@@ -307,7 +307,7 @@ class GrainsSection:
         "half the paper's)",
     )
     closure: str = spec(
-        "paper",
+        "fixed-width",
         one_of("fixed-width", "paper"),
         "how the fluid-grain force is closed on the mesh (docs/coupling.md): each grain spread "
         "over a fixed-width kernel, its drag at the voidage of its surroundings and at the "
@@ -367,6 +367,11 @@ class WallSection:
     start: float = spec(0.0, nonnegative, "time the wall starts moving", "s")
     stop: float = spec(1e30, nonnegative, "time the wall stops moving (default: never)", "s")
     remove: float = spec(1e30, nonnegative, "time after which the wall is gone (a gate)", "s")
+    friction: float | None = spec(
+        None,
+        nonnegative,
+        "Coulomb coefficient between grains and this wall (default: grains.wall_friction)",
+    )
 
 
 @dataclass(frozen=True)

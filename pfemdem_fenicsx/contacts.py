@@ -133,7 +133,8 @@ def detect(
     """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
     step's motion), with their normals and gaps; disc pairs come from ``neighbours`` (a
     Verlet list, sorted from the top down) if given, else from a fresh k-d tree. The disc
-    contacts keep the order of the pairs, the wall contacts follow, disc by disc.
+    contacts keep the order of the pairs, the wall contacts follow, disc by disc. A wall
+    contact's friction is its wall's (``Wall.friction``), or ``mu_wall``.
     ``compiled``: the same with the loops of ``contact_kernels``."""
     nb = g.count
     rmax = float(g.r.max()) if nb else 0.0
@@ -178,7 +179,8 @@ def detect(
         n = np.concatenate([n, nw])
         gap = np.concatenate([gap, gw])
         wv = np.concatenate([wv, walls.velocity(si, c)])
-        mus = np.concatenate([mus, np.full(len(pi), mu_wall)])
+        own = walls.seg_friction[si]  # a wall's own friction where it has one
+        mus = np.concatenate([mus, np.where(np.isnan(own), mu_wall, own)])
         sid = walls.segment_id[si]  # stable across steps, even when a wall is removed
         key = np.concatenate([key, -(pi * (walls.n_all_segments + 1) + sid + 1)])
         seg = np.concatenate([seg, si])

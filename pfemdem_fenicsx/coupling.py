@@ -28,6 +28,7 @@ from .overlaps import (
     lens_area,
     lumped_mass,
     mesh_overlaps,
+    mesh_overlaps_of,
     nodal_gradient,
     per_area,
     project_solid_fraction,
@@ -278,16 +279,19 @@ def grain_exchange(
     if scheme not in DRAG_SCHEMES:
         raise ValueError(f"drag scheme must be one of {DRAG_SCHEMES}, not {scheme!r}")
     n = len(y)
-    own = mesh_overlaps(y, r, x, cells)
-    volume = own.grain_area(n)  # the grain's immersed area
-    ov = own
     if closure.kernel_radius > 1.0:
-        ov = mesh_overlaps(y, closure.kernel_radius * np.asarray(r), x, cells)
+        own, ov = mesh_overlaps_of(y, [r, closure.kernel_radius * np.asarray(r)], x, cells)
+    else:
+        own = ov = mesh_overlaps(y, r, x, cells)
+    volume = own.grain_area(n)  # the grain's immersed area
+    if closure.kernel_radius > 1.0:
         wide = ov.grain_area(n)
         scale = np.divide(volume, wide, out=np.zeros(n), where=wide > 0)
         ov.area = ov.area * scale[ov.grain]  # each grain projects its immersed area
         keep = ov.area > 0
+        lam = ov.weights(x, cells)[keep]
         ov = Overlaps(ov.grain[keep], ov.cell[keep], ov.area[keep], ov.centroid[keep], n)
+        ov._lam = lam
     mass = lumped_mass(x, cells)
     has = mass > 0
     solid = project_solid_fraction(x, cells, ov)

@@ -411,7 +411,9 @@ def settle(
     if not (rest_speed > 0 and hold > 0 and max_time > 0 and dt > 0):
         raise ValueError("rest_speed, hold, max_time and dt must be positive")
     t0 = walls.t
-    still = WallSet([Wall(w.name, w.points_at(t0)) for w in walls.walls if w.present(t0)])
+    still = WallSet(
+        [Wall(w.name, w.points_at(t0), friction=w.friction) for w in walls.walls if w.present(t0)]
+    )
     g.last_contacts = None
     if statics and g.count:
         try:

@@ -55,9 +55,10 @@ if HAVE_NUMBA:
     _edge_piece = numba.njit(cache=True)(_edge_piece)
 
 
-def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy):
+def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy, lam):
     """Every candidate pair (grain, cell): no piece if the cell's reach misses the disc, the
-    whole cell if its three vertices are inside, else the cut of ``_pairs``."""
+    whole cell if its three vertices are inside, else the cut of the three ``_edge_piece``;
+    and the P1 shape functions at the piece's centroid (``overlaps.p1_weights``)."""
     for k in range(len(grain)):
         p = grain[k]
         c = cell[k]
@@ -68,6 +69,7 @@ def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy):
             area[k] = 0.0
             gx[k] = cx
             gy[k] = cy
+            lam[k, 0] = lam[k, 1] = lam[k, 2] = 0.0
             continue
         inside = True
         for e in range(3):
@@ -81,6 +83,7 @@ def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy):
             area[k] = a
             gx[k] = cen[c, 0]
             gy[k] = cen[c, 1]
+            lam[k, 0] = lam[k, 1] = lam[k, 2] = 1.0 / 3.0
             continue
         A = 0.0
         MX = 0.0
@@ -104,6 +107,16 @@ def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy):
             area[k] = 0.0
             gx[k] = cx
             gy[k] = cy
+        # barycentric coordinates of the centroid (Cramer's rule, as p1_weights)
+        ax, ay = tx[c, 1] - tx[c, 0], ty[c, 1] - ty[c, 0]
+        bx, by = tx[c, 2] - tx[c, 0], ty[c, 2] - ty[c, 0]
+        wx, wy = gx[k] - tx[c, 0], gy[k] - ty[c, 0]
+        inv = 1.0 / (ax * by - ay * bx)
+        l1 = (wx * by - wy * bx) * inv
+        l2 = (ax * wy - ay * wx) * inv
+        lam[k, 0] = 1.0 - l1 - l2
+        lam[k, 1] = l1
+        lam[k, 2] = l2
 
 
 if HAVE_NUMBA:
@@ -111,13 +124,16 @@ if HAVE_NUMBA:
 
 
 def candidate_pieces(y, R, tri, cen, own, grain, cell):
-    """Area and centroid of every candidate pair (zero area where the disc misses the cell):
-    the work of ``overlaps.mesh_overlaps`` after its k-d tree, in one compiled loop."""
+    """Area, centroid and P1 weights at the centroid of every candidate pair (zero area where
+    the disc misses the cell): the work of ``overlaps.mesh_overlaps`` after its k-d tree,
+    in one compiled loop."""
     k = len(grain)
     area, gx, gy = np.empty(k), np.empty(k), np.empty(k)
+    lam = np.empty((k, 3))
     tx = np.ascontiguousarray(tri[:, :, 0])
     ty = np.ascontiguousarray(tri[:, :, 1])
     _candidates(np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(R, dtype=float),
                 tx, ty, np.ascontiguousarray(cen), np.ascontiguousarray(own),
-                np.ascontiguousarray(grain), np.ascontiguousarray(cell), area, gx, gy)  # fmt: skip
-    return area, np.column_stack([gx, gy])
+                np.ascontiguousarray(grain), np.ascontiguousarray(cell), area, gx, gy,
+                lam)  # fmt: skip
+    return area, np.column_stack([gx, gy]), lam

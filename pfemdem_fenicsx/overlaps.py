@@ -159,6 +159,20 @@ def mesh_overlaps(
     exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped.
     ``compiled``: the pairs in one loop of ``overlap_kernels`` (numba) instead of the numpy
     reference; None: where numba is installed."""
+    return mesh_overlaps_of(y, [r], x, cells, tol, compiled)[0]
+
+
+def mesh_overlaps_of(
+    y: np.ndarray,
+    radii: list[np.ndarray],
+    x: np.ndarray,
+    cells: np.ndarray,
+    tol: float = 0.0,
+    compiled: bool | None = None,
+) -> list[Overlaps]:
+    """``mesh_overlaps`` of the same centres with several radii (a grain and its kernel),
+    from one candidate search at the largest."""
+    radii = [np.asarray(r, dtype=float) for r in radii]
     tri = x[cells][:, :, :2]
     cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
     off = tri - cen[:, None, :]
@@ -166,33 +180,42 @@ def mesh_overlaps(
     reach = float(own.max()) if len(own) else 0.0
     if len(y) == 0 or len(cells) == 0:
         e = np.empty(0, dtype=np.int64)
-        return Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y))
+        return [Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y)) for _ in radii]
+    big = np.maximum.reduce(radii)
     pairs = cKDTree(y).sparse_distance_matrix(
-        cKDTree(cen), float(r.max()) + reach, output_type="ndarray"
+        cKDTree(cen), float(big.max()) + reach, output_type="ndarray"
     )
-    grain, cell = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+    grain0, cell0 = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
     if compiled is None:
         compiled = overlap_kernels.HAVE_NUMBA
-    if compiled:
-        area, centroid = overlap_kernels.candidate_pieces(y, r, tri, cen, own, grain, cell)
-    else:
-        near = pairs["v"] < r[grain] + own[cell]
-        grain, cell = grain[near], cell[near]
-        # cells wholly inside their disc (most of them for a kernel wider than the mesh) are
-        # their own piece; only the cells the circle cuts are clipped
-        rel = tri[cell] - y[grain][:, None, :]
-        inside = np.einsum("kvd,kvd->kv", rel, rel).max(axis=1) <= r[grain] ** 2
-        area = np.empty(len(grain))
-        centroid = np.empty((len(grain), 2))
-        t_in = tri[cell[inside]]
-        area[inside] = 0.5 * np.abs(_cross(t_in[:, 1] - t_in[:, 0], t_in[:, 2] - t_in[:, 0]))
-        centroid[inside] = cen[cell[inside]]
-        cut = ~inside
-        area[cut], centroid[cut] = disc_triangle_overlap(
-            y[grain[cut]], r[grain[cut]], tri[cell[cut]]
-        )
-    keep = area > tol * np.pi * r[grain] ** 2
-    return Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
+    out = []
+    for r in radii:
+        lam = None
+        if compiled:
+            grain, cell = grain0, cell0
+            area, centroid, lam = overlap_kernels.candidate_pieces(y, r, tri, cen, own, grain, cell)
+        else:
+            near = pairs["v"] < r[grain0] + own[cell0]
+            grain, cell = grain0[near], cell0[near]
+            # cells wholly inside their disc (most of them for a kernel wider than the mesh)
+            # are their own piece; only the cells the circle cuts are clipped
+            rel = tri[cell] - y[grain][:, None, :]
+            inside = np.einsum("kvd,kvd->kv", rel, rel).max(axis=1) <= r[grain] ** 2
+            area = np.empty(len(grain))
+            centroid = np.empty((len(grain), 2))
+            t_in = tri[cell[inside]]
+            area[inside] = 0.5 * np.abs(_cross(t_in[:, 1] - t_in[:, 0], t_in[:, 2] - t_in[:, 0]))
+            centroid[inside] = cen[cell[inside]]
+            cut = ~inside
+            area[cut], centroid[cut] = disc_triangle_overlap(
+                y[grain[cut]], r[grain[cut]], tri[cell[cut]]
+            )
+        keep = area > tol * np.pi * r[grain] ** 2
+        ov = Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
+        if lam is not None:
+            ov._lam = lam[keep]
+        out.append(ov)
+    return out
 
 
 def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):

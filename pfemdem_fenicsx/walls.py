@@ -27,7 +27,8 @@ class Wall:
     unless given), which moves with the translation: at time t the points are
     ``c + v tau + R(omega tau) (x - c)``, tau the time spent moving. ``start``/``stop`` bound
     the interval in which it moves; after ``remove`` it is gone (a gate pulled out at once).
-    ``moving`` selects the MOVING_WALL colour."""
+    ``moving`` selects the MOVING_WALL colour. ``friction``: the Coulomb coefficient between
+    grains and this wall (None: the contact law's wall friction)."""
 
     name: str
     points: np.ndarray  # (n, 2) polyline vertices at t = 0
@@ -37,6 +38,7 @@ class Wall:
     remove: float = np.inf
     angular_velocity: float = 0.0
     centre: np.ndarray | None = None  # pivot at t = 0 (default: the first point)
+    friction: float | None = None
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -46,6 +48,8 @@ class Wall:
         if np.any(np.linalg.norm(np.diff(self.points, axis=0), axis=1) == 0):
             raise ValueError(f"wall {self.name!r}: repeated consecutive points")
         self.angular_velocity = float(self.angular_velocity)
+        if self.friction is not None and not self.friction >= 0:
+            raise ValueError(f"wall {self.name!r}: friction must be >= 0, not {self.friction}")
         if self.angular_velocity != 0 and self.points.shape[1] != 2:
             raise ValueError(f"wall {self.name!r}: rotation is about z, for 2D walls only")
         self.centre = np.asarray(
@@ -122,6 +126,7 @@ class WallSet:
             self.a = self.b = np.empty((0, 2))
             self.seg_velocity = self.seg_centre = np.empty((0, 2))
             self.seg_omega = np.empty(0)
+            self.seg_friction = np.empty(0)
             self.moving = np.empty(0, dtype=bool)
             self.free_end = np.empty((0, 2), dtype=bool)
             self._tree = None
@@ -131,6 +136,10 @@ class WallSet:
         self.b = np.concatenate([p[1:] for p in pts])
         # per segment, its wall's rigid motion at t: translation, angular velocity, pivot
         owners = [self.walls[i] for i in self._owner]
+        # per segment, its wall's grain friction (NaN: the contact law's)
+        self.seg_friction = np.array(
+            [np.nan if w.friction is None else w.friction for w in owners], dtype=float
+        )
         on = np.array([w.moves_at(t) for w in owners], dtype=bool)
         self.seg_velocity = np.array([w.velocity for w in owners]) * on[:, None]
         self.seg_omega = np.array([w.angular_velocity for w in owners]) * on

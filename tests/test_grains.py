@@ -13,14 +13,17 @@ G = 9.81
 R = 0.01
 
 
-def on_slope(theta_deg, mu, T=0.3, dt=1e-3):
+def on_slope(theta_deg, mu, T=0.3, dt=1e-3, wall_mu=None, law_mu=None):
+    """A disc on a slope; ``wall_mu``: the slope's own friction (``Wall.friction``), with the
+    contact law's wall friction ``law_mu`` (default mu)."""
     th = np.radians(theta_deg)
     down = np.array([np.cos(th), -np.sin(th)])
     normal = np.array([np.sin(th), np.cos(th)])  # fluid (free) side of the slope
-    walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down])])
+    walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down], friction=wall_mu)])
     g = Grains.discs(normal * R, R, 2500.0)
+    law = ContactLaw(mu=mu, mu_wall=mu if law_mu is None else law_mu, tol=1e-10 * dt)
     for _ in range(round(T / dt)):
-        info = step(g, dt, [0.0, -G], walls, ContactLaw(mu=mu, mu_wall=mu, tol=1e-10 * dt))
+        info = step(g, dt, [0.0, -G], walls, law)
     return g, down, normal, T, info
 
 
@@ -46,6 +49,21 @@ def test_disc_slides_and_spins(theta, mu, record_property):
     assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=1e-12)  # 4e-16 measured
     # the friction torque spins it up at 2 mu g cos(theta) / r
     assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=1e-12)
+
+
+def test_a_wall_of_its_own_friction_overrides_the_law():
+    """Issue 17's gate has no friction while the other walls have 0.9: ``Wall.friction``. A
+    disc on a 30 degree slope of friction 0 slides without turning at g sin(theta) although
+    the contact law's wall friction (0.9) would make it roll at 2/3 of that; a slope of
+    friction 0.1 under a frictionless law slides at g (sin - 0.1 cos) (to 1e-12, as above)."""
+    th = np.radians(30)
+    g, down, _, T, _ = on_slope(30, 0.9, wall_mu=0.0)
+    assert g.v[0] @ down / T == pytest.approx(G * np.sin(th), rel=1e-12)
+    assert abs(g.w[0]) < 1e-12
+    g, down, _, T, _ = on_slope(30, 0.0, wall_mu=0.1)
+    assert g.v[0] @ down / T == pytest.approx(G * (np.sin(th) - 0.1 * np.cos(th)), rel=1e-12)
+    with pytest.raises(ValueError, match="friction"):
+        Wall("bad", [[0, 0], [1, 0]], friction=-0.1)
 
 
 def test_disc_at_rest_on_a_floor_stays_at_rest():
