@@ -425,6 +425,14 @@ class OutputSection:
 
 
 @dataclass(frozen=True)
+class GaugeSection:
+    name: str = spec(doc="the gauge's column in gauges.csv")
+    x: float = spec(
+        doc="abscissa of the wave gauge: gauges.csv has the free surface's height there", unit="m"
+    )
+
+
+@dataclass(frozen=True)
 class Case:
     case: CaseInfo
     time: TimeSection
@@ -434,6 +442,7 @@ class Case:
     pfem: PFEMSection | None = None
     grains: GrainsSection | None = None
     walls: list[WallSection] = field(default_factory=list)
+    gauges: list[GaugeSection] = field(default_factory=list)
     metrics: MetricsSection = field(default_factory=MetricsSection)
     physics: PhysicsSection = field(default_factory=PhysicsSection)
     solver: SolverSection = field(default_factory=SolverSection)
@@ -489,6 +498,13 @@ class Case:
                 out.append(f"walls[{i}].centre: must have 2 components")
             if w.stop < w.start:
                 out.append(f"walls[{i}].stop: {w.stop} is before walls[{i}].start = {w.start}")
+        names = [gg.name for gg in self.gauges]
+        if len(set(names)) != len(names):
+            out.append(f"[[gauges]]: names must differ, got {names}")
+        if any(n in ("t", "step") for n in names):
+            out.append("[[gauges]]: 't' and 'step' are gauges.csv's own columns")
+        if self.gauges and self.pfem is None:
+            out.append("[[gauges]]: wave gauges need a free surface ([pfem])")
         if len(self.physics.gravity) != 2:
             out.append("physics.gravity: must have 2 components (2D)")
         if self.time.dt > self.time.end:

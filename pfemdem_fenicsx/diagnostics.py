@@ -24,6 +24,7 @@ from . import grains as grains_mod
 from .case import Case
 from .errors import SimulationError
 from .io import CSVWriter, PVDWriter, gather_p1, plot_front, plot_state, read_csv, read_reference
+from .tags import Boundary
 from .timing import StageTimer
 
 T = TypeVar("T")
@@ -138,6 +139,32 @@ class VolumeTarget:
         return self.fluid + immersed
 
 
+# -- wave gauges ---------------------------------------------------------------------------------
+def surface_elevation(x: np.ndarray, edges: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The height of the free surface above each abscissa of ``at``: the highest point at
+    which a free-surface edge (node pairs of ``x``) crosses the vertical line there,
+    interpolated along the edge (a splash above the water counts; a gauge with no free
+    surface above it, dry or under a wall, reads NaN). A vertical edge on the line counts
+    by its higher end."""
+    at = np.atleast_1d(np.asarray(at, dtype=float))
+    out = np.full(len(at), np.nan)
+    if edges is None or len(edges) == 0:
+        return out
+    xa, ya = x[edges[:, 0], 0], x[edges[:, 0], 1]
+    xb, yb = x[edges[:, 1], 0], x[edges[:, 1], 1]
+    lo, hi = np.minimum(xa, xb), np.maximum(xa, xb)
+    X = at[:, None]
+    on = (lo[None, :] <= X) & (X <= hi[None, :])
+    span = np.where(hi > lo, xb - xa, 1.0)
+    s = np.clip((X - xa[None, :]) / span[None, :], 0.0, 1.0)
+    y = np.where(hi > lo, ya + s * (yb - ya), np.maximum(ya, yb))
+    y = np.where(on, y, -np.inf)
+    top = y.max(axis=1)
+    found = np.isfinite(top)
+    out[found] = top[found]
+    return out
+
+
 # -- rows of metrics.csv -------------------------------------------------------------------------
 def pfem_metrics(case: Case, t: float, msh, solver, parts, tri, counts, comm: MPI.Comm) -> dict:
     """Diagnostics of the step's mesh and the velocities at its start; ``parts``, ``tri`` and
@@ -212,6 +239,7 @@ class PFEMOutput:
         self.case, self.out, self.comm, self.timer = case, out, comm, timer
         self.solver, self.budget, self.grains, self.walls = solver, budget, grains, walls
         self.csv = CSVWriter(out / "metrics.csv", comm)
+        self.gauges = CSVWriter(out / "gauges.csv", comm) if case.gauges else None
         self.pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
         self.area0: float | None = None
 
@@ -246,11 +274,26 @@ class PFEMOutput:
                 row.update(grains.metrics(s.parts, s.tri, area, self.walls))
                 discs = on_root(comm, grains.write, s.t)
             self.csv.write(row)
+            if self.gauges is not None:
+                self.gauges.write(self.gauge_row(s))
             write_state(self.case, self.out, self.pvd, fe.msh, solver, fe.ft, s.t, s.step, comm,
                         discs, self.walls)  # fmt: skip
 
+    def gauge_row(self, s) -> dict:
+        """A row of gauges.csv: the free surface's height at each gauge (rank 0's mesh)."""
+        gauges = self.case.gauges
+
+        def heights():
+            free = s.tri.edges[s.tri.colours == Boundary.FREE_SURFACE]
+            return surface_elevation(s.parts.x, free, [gg.x for gg in gauges])
+
+        h = self.comm.bcast(on_root(self.comm, heights), root=0)
+        return {"t": s.t, "step": s.step, **{gg.name: float(v) for gg, v in zip(gauges, h)}}
+
     def close(self) -> None:
         self.csv.close()
+        if self.gauges is not None:
+            self.gauges.close()
 
     def front_plot(self) -> None:
         """Rank 0: front.png, Z(T) of this run against the case's reference data, if any."""

@@ -337,3 +337,50 @@ def test_no_fluid_or_energy_from_air_after_the_impact(tmp_path):
     assert E.max() <= E[0] * (1 + 1e-3)
     assert m["area_change"].max() < 1e-3
     assert m["area_change"].min() > -0.1  # what it loses instead (-3.2% measured)
+
+
+def test_surface_elevation_reads_the_highest_free_surface_crossing():
+    """``diagnostics.surface_elevation``: exact on a straight edge, the higher of two
+    surfaces above one x (a splash counts), NaN where no free surface crosses."""
+    from pfemdem_fenicsx.diagnostics import surface_elevation
+
+    x = np.array([[0.0, 0.1], [0.2, 0.12], [0.05, 0.3], [0.1, 0.3], [0.5, 0.0]])
+    edges = np.array([[1, 0], [2, 3]])  # a sloping surface and a drop above it
+    h = surface_elevation(x, edges, [0.05, 0.15, 0.075, 0.3])
+    assert h[0] == pytest.approx(0.3)  # the drop's edge, above the water
+    assert h[1] == pytest.approx(0.1 + 0.02 * 0.75, rel=1e-14)  # the slope, interpolated
+    assert h[2] == pytest.approx(0.3)
+    assert np.isnan(h[3])  # beyond every free surface
+    assert np.isnan(surface_elevation(x, np.empty((0, 2), int), [0.1])).all()
+
+
+@pytest.mark.mpi
+def test_wave_gauges_read_still_water_level(tmp_path):
+    """A ``[[gauges]]`` table writes gauges.csv: the free surface's height at each gauge and
+    output. In the tank at rest every gauge reads the still-water level 0.1 m to h_min / 10
+    (the flat-surface bound of the 5 s test), and a gauge outside the water reads NaN."""
+    raw = tomllib.loads((ROOT / "cases" / "tank_at_rest.toml").read_text())
+    raw["time"]["end"] = 0.2
+    raw["output"].update(every=5, vtk=False)
+    raw["gauges"] = [{"name": "left", "x": 0.02}, {"name": "mid", "x": 0.1},
+                     {"name": "right", "x": 0.17}, {"name": "outside", "x": 0.3}]  # fmt: skip
+    case = case_from_dict(raw, str(ROOT / "cases" / "tank_at_rest.toml"))
+    out = MPI.COMM_WORLD.bcast(tmp_path / "gauges", root=0)
+    run_case(case, out, MPI.COMM_WORLD)
+    MPI.COMM_WORLD.barrier()
+    g = read_csv(out / "gauges.csv")
+    m = read_csv(out / "metrics.csv")
+    assert len(g["t"]) == len(m["t"]) and np.allclose(g["t"], m["t"])
+    for name in ("left", "mid", "right"):
+        assert np.abs(g[name] - 0.1).max() < case.pfem.h_min / 10
+    assert np.isnan(g["outside"]).all()
+
+
+def test_gauges_are_checked():
+    raw = tomllib.loads((ROOT / "cases" / "tank_at_rest.toml").read_text())
+    raw["gauges"] = [{"name": "a", "x": 0.1}, {"name": "a", "x": 0.2}, {"name": "t", "x": 0.0}]
+    from pfemdem_fenicsx.case import CaseError
+
+    with pytest.raises(CaseError) as e:
+        case_from_dict(raw)
+    assert "names must differ" in str(e.value) and "own columns" in str(e.value)
