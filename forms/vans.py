@@ -210,7 +210,8 @@ def vans_form(
         exchange: None, or (K, v_hat) or (K, v_hat, phi) for the implicit grain reaction of
             ``grain_exchange_form`` (then ``dx_lumped`` is the vertex-quadrature measure), or
             (K, v_hat, phi, q, kappa) to make the grains' continuity flux implicit too (see
-            ``continuity_form``).
+            ``continuity_form``), or (K, v_hat, phi, q, kappa, phi_c) with the flux's own
+            share phi_c in (1 - phi_c) u (phi is then the momentum's pressure share only).
         explicit_drag: the drag of the exchange at u_n instead of u (the lagged force that
             section 4.6 replaces; kept to show where it fails).
         ds_outflow: boundary (free surface) through which grains may flow with the fluid,
@@ -228,8 +229,10 @@ def vans_form(
     if exchange is not None:
         K, v_hat, *rest = exchange
         phi = rest[0] if rest else None
-        if len(rest) == 3:
-            grain_flux = (rest[0], rest[1], rest[2])
+        if len(rest) >= 3:
+            # the flux's share (a sixth field) may come from other pieces than the
+            # momentum's pressure share (a drag kernel wider than the grain)
+            grain_flux = (rest[3] if len(rest) == 4 else rest[0], rest[1], rest[2])
         u_drag = u_n if explicit_drag else u
         F = F + grain_exchange_form(
             u_drag, p, u_t, eps=eps, K=K, v_hat=v_hat, dx=dx, dx_lumped=dx_lumped, phi=phi

@@ -369,7 +369,7 @@ class WallSection:
     remove: float = spec(1e30, nonnegative, "time after which the wall is gone (a gate)", "s")
     friction: float | None = spec(
         None,
-        nonnegative,
+        lambda x: None if x is None else nonnegative(x),
         "Coulomb coefficient between grains and this wall (default: grains.wall_friction)",
     )
 
@@ -422,6 +422,15 @@ class OutputSection:
     vtk: bool = spec(True, doc="write ParaView files (VTU + PVD)")
     png: bool = spec(True, doc="write PNG snapshots")
     progress_every: float = spec(5.0, nonnegative, "seconds between progress lines (0: off)")
+    checkpoint_every: int = spec(
+        0, nonnegative, "PFEM runs: a checkpoint (checkpoint.pkl) every this many steps (0: off)"
+    )
+    checkpoint_minutes: float = spec(
+        10.0,
+        nonnegative,
+        "PFEM runs: a checkpoint at the first step after this many minutes of wall time since "
+        "the last (0: off); SIGINT and SIGTERM write one too",
+    )
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """Command line: ``pfemdem validate CASE.toml`` and ``pfemdem run CASE.toml --out DIR``.
 
-Exit codes: 0 success, 2 invalid case or arguments, 1 the run failed (outputs so far kept).
+Exit codes: 0 success, 2 invalid case or arguments, 1 the run failed (outputs so far kept),
+128 + the signal's number when SIGINT or SIGTERM stopped it after writing a checkpoint
+(``pfemdem run CASE --restart DIR`` continues it).
 """
 
 from __future__ import annotations
@@ -30,7 +32,12 @@ def _parser() -> argparse.ArgumentParser:
             help="override a case value, e.g. --set mesh.h=0.01 --set time.end=0.5",
         )
         if name == "run":
-            sp.add_argument("--out", required=True, help="output directory")
+            sp.add_argument("--out", help="output directory")
+            sp.add_argument(
+                "--restart",
+                metavar="DIR",
+                help="continue the run whose output (and checkpoint.pkl) is in DIR",
+            )
     return p
 
 
@@ -52,11 +59,26 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from mpi4py import MPI
 
+    from .checkpoint import RunInterrupted
     from .stepper import SimulationError, run_case
 
+    if args.restart and args.out and args.out != args.restart:
+        print(
+            "error: --restart DIR writes into DIR; --out, if given, must be the same",
+            file=sys.stderr,
+        )
+        return 2
+    if not (args.out or args.restart):
+        print("error: give --out DIR (or --restart DIR)", file=sys.stderr)
+        return 2
+    args.out = args.out or args.restart
     comm = MPI.COMM_WORLD
     try:
-        run_case(case, args.out, comm)
+        run_case(case, args.out, comm, restart=bool(args.restart))
+    except RunInterrupted as e:
+        if comm.rank == 0:
+            print(f"stopped: {e}", file=sys.stderr)
+        return 128 + e.signum
     except SimulationError as e:
         if comm.rank == 0:
             print(

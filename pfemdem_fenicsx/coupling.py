@@ -160,11 +160,17 @@ def self_mobility(
 class Closure:
     """How the grains' fluid force is closed on the mesh (issue 16, docs/coupling.md).
 
-    - ``kernel_radius``: each grain is spread over the mesh as a top-hat disc of this many
-      radii (its force, void fraction and the fluid velocity its drag sees); the pieces of
-      the wider disc are scaled so that the grain still projects exactly its immersed area
-      (near a wall or the free surface the kernel's weight stays in the fluid). 1: the
-      grain's own pieces, the paper's projection (eqs 16-18).
+    - ``kernel_radius``: each grain's drag is spread over the mesh as a top-hat disc of
+      this many radii (the drag force the fluid receives and the fluid velocity the drag
+      sees); the pieces of the wider disc are scaled so that the grain still projects
+      exactly its immersed area (near a wall or the free surface the kernel's weight stays
+      in the fluid); so are its void fraction and pressure share in the momentum equation
+      (at rest the fluid is hydrostatic only where eps and phi come from the same pieces).
+      The grains' flux in the continuity equation (phi_c, q, kappa) stays on the grain's own
+      pieces: the mesh's area changes by that flux through its boundary, and a kernel
+      reaching the free surface made the grains below it carry fluid volume through it
+      (the landslide lost 2.7% more area). 1: the grain's own pieces for everything, the
+      paper's projection (eqs 16-18).
     - ``drag_eps``: the void fraction of eq (15), ``"surroundings"`` (a lone grain sees 1)
       or ``"disc"`` (the grain counted in, a lone grain sees 1 - 1/eps_scale^2), over discs
       of ``eps_scale`` radii (``grain_void_fraction``).
@@ -233,6 +239,11 @@ class Exchange:
     overshoot: int  # nodes where overlapping grains pushed the solid fraction past 1
     scheme: str
     beta_m: np.ndarray  # beta M of the self-induced correction (0 without it)
+    own: Overlaps | None = None  # the grains' own pieces (the continuity's flux); ov: the rest
+
+    def __post_init__(self):
+        if self.own is None:
+            self.own = self.ov
 
 
 def grain_exchange(
@@ -318,12 +329,17 @@ def grain_exchange(
         K_p, c_p, v_hat = beta.copy(), np.ones(n), v.copy()
     safe_mass = np.where(has, mass, 1.0)  # nodes without cells receive nothing anyway
     kappa_p = c_p * dt * volume / m if scheme == "semi-implicit" else np.zeros(n)
-    # every projection at once: P times the per-grain columns [beta s, beta s v_hat, c_p,
-    # c_p v_hat, kappa_p, v] (one sparse product instead of six)
+    # the projections: P times the per-grain columns [beta s, beta s v_hat, c_p] for the
+    # momentum (drag and pressure share, on the kernel's pieces) and [c_p, c_p v_hat,
+    # kappa_p, v] for the grains' flux in the continuity equation (on the grain's own pieces)
     b = per_area(ov, np.asarray(K_p, dtype=float))
     gd = v.shape[1]
-    cols = np.column_stack([b, b[:, None] * v_hat, c_p, c_p[:, None] * v_hat, kappa_p, v])
-    out = ov.matrix(x, cells, n) @ cols
+    momentum = ov.matrix(x, cells, n) @ np.column_stack([b, b[:, None] * v_hat, c_p])
+    flux_cols = np.column_stack([c_p, c_p[:, None] * v_hat, kappa_p, v])
+    flux_out = own.matrix(x, cells, n) @ flux_cols if own is not ov else None
+    out = np.column_stack([momentum[:, :-1], flux_out if flux_out is not None else
+                           ov.matrix(x, cells, n) @ flux_cols])  # fmt: skip
+    phi_momentum = momentum[:, -1] / np.where(has, mass, 1.0)
     bw, bv = out[:, 0], out[:, 1 : 1 + gd]
     with np.errstate(invalid="ignore", divide="ignore"):
         vh = np.where(bw[:, None] > 0, bv / bw[:, None], 0.0)
@@ -333,10 +349,12 @@ def grain_exchange(
     kappa = out[:, 2 + 2 * gd] / safe_mass
     flux = out[:, 3 + 2 * gd :]
     v_nodal = np.zeros_like(flux)
-    on = solid > 0
-    v_nodal[on] = flux[on] / solid[on, None]
-    fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi, "q": q, "kappa": kappa, "v": v_nodal}
-    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m)
+    solid_own = solid if own is ov else project_solid_fraction(x, cells, own)
+    on = solid_own > 0
+    v_nodal[on] = flux[on] / solid_own[on, None]
+    fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi_momentum, "q": q, "kappa": kappa,
+              "v": v_nodal, "phi_c": phi}  # fmt: skip
+    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m, own)
 
 
 def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
@@ -514,7 +532,10 @@ class GrainPhase:
     rank). Rank 0 only: ``advance``, ``write`` and ``save``.
     """
 
-    def __init__(self, case: Case, comm: MPI.Comm, timer: StageTimer, out: Path):
+    def __init__(
+        self, case: Case, comm: MPI.Comm, timer: StageTimer, out: Path, build: bool = True
+    ):
+        """``build=False``: no grains yet (a restart puts them back, ``checkpoint``)."""
         self.case, self.comm, self.timer, self.out = case, comm, timer, out
         self.root = comm.rank == 0
         self.gs = case.grains
@@ -523,8 +544,8 @@ class GrainPhase:
         self.closure = closure_for(case)
         # the third law's scale: the buoyancy of every grain immersed (set with the grains)
         self.force_scale = 0.0
-        self.g = grains_for(case) if self.root else None
-        n = self.g.count if self.root else 0
+        self.g = grains_for(case) if self.root and build else None
+        n = self.g.count if self.g is not None else 0
         self.f_contact = np.zeros((n, 2))
         self.f_fluid = np.zeros((n, 2))
         self.age = np.zeros(n)  # time each grain has been in the fluid (self-induced correction)
@@ -533,16 +554,20 @@ class GrainPhase:
         self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
         self.volume0: float | None = None  # fluid volume of the first output
         self.series = SeriesWriter(out, "grains", "vtp") if case.output.vtk and self.root else None
-        if self.root:
+        if self.g is not None:
             r = self.g.r
-            g_abs = float(np.linalg.norm(self.gravity))
-            self.force_scale = case.fluid.density * g_abs * float(np.pi * (r**2).sum())
+            self.set_force_scale()
             c = self.closure
             how = "the paper's closure" if c == PAPER else (
                 f"kernel {c.kernel_radius:g} r, {c.drag_eps} voidage"
                 + (", self-induced correction" if c.self_induced else ""))  # fmt: skip
             print(f"  {n} grains, r in [{r.min():.4g}, {r.max():.4g}] m, {self.gs.drag} drag, "
                   f"{how}", flush=True)  # fmt: skip
+
+    def set_force_scale(self) -> None:
+        """Rank 0: the third law's scale, the buoyancy of every grain immersed."""
+        g_abs = float(np.linalg.norm(self.gravity))
+        self.force_scale = self.case.fluid.density * g_abs * float(np.pi * (self.g.r**2).sum())
 
     @property
     def immersed(self) -> float:
@@ -585,7 +610,7 @@ class GrainPhase:
                 )
                 self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
                 f = self.ex.fields
-            for name in ("eps", "K", "phi", "kappa", "v_hat", "q", "v"):
+            for name in ("eps", "K", "phi", "phi_c", "kappa", "v_hat", "q", "v"):
                 m = vmap if name in ("v_hat", "q", "v") else qmap
                 m.to_function(f[name] if f else None, solver.fields[name])
 

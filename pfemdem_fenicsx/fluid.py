@@ -140,7 +140,9 @@ def fluid_residual(
         dt=c["dt"],
         g=c["g"],
         dx=dx,
-        exchange=tuple(c[k] for k in ("K", "v_hat", "phi", "q", "kappa")) if "K" in c else None,
+        exchange=tuple(c[k] for k in ("K", "v_hat", "phi", "q", "kappa", "phi_c") if k in c)
+        if "K" in c
+        else None,
         dx_lumped=dx_lumped,
         explicit_drag=explicit_drag,
         ds_outflow=ds(FREE_TAGS + OPEN_TAGS) if dx_lumped is not None else None,
@@ -267,7 +269,7 @@ class FluidSolver:
             self._coeff_spaces.update(eps="Q", v="V")
         extra = {}
         if self.settings.grain_exchange:
-            self._coeff_spaces.update(K="Q", v_hat="V", phi="Q", q="V", kappa="Q")
+            self._coeff_spaces.update(K="Q", v_hat="V", phi="Q", q="V", kappa="Q", phi_c="Q")
             extra["dx_lumped"] = ufl.Measure(
                 "dx", domain=domain, metadata={"quadrature_rule": "vertex", "quadrature_degree": 1}
             )

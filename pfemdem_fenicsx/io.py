@@ -34,7 +34,14 @@ class CSVWriter:
         self.comm = comm
         self._fh = None
         self._writer = None
+        self._append = False
         self.columns: list[str] | None = None
+
+    def resume(self, columns: list[str] | None) -> None:
+        """Append to the file as it is (a restart): its header is ``columns`` (None: no
+        row was written yet, start afresh)."""
+        self.columns = list(columns) if columns is not None else None
+        self._append = columns is not None
 
     def write(self, row: Mapping[str, Any]) -> None:
         if self.columns is None:
@@ -44,9 +51,10 @@ class CSVWriter:
         if self.comm.rank != 0:
             return
         if self._fh is None:
-            self._fh = open(self.path, "w", newline="")
+            self._fh = open(self.path, "a" if self._append else "w", newline="")
             self._writer = csv.writer(self._fh)
-            self._writer.writerow(self.columns)
+            if not self._append:
+                self._writer.writerow(self.columns)
         self._writer.writerow([_fmt(row[c]) for c in self.columns])
         self._fh.flush()
 

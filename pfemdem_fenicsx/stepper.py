@@ -19,6 +19,8 @@ the fixed-mesh verification run (``verification``).
 
 from __future__ import annotations
 
+import dataclasses
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,7 +29,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from . import alpha_shape
+from . import alpha_shape, checkpoint
 from .build import fluid_solver_for, remesh_settings_for, walls_for
 from .case import Case
 from .coupling import GrainPhase
@@ -64,10 +66,16 @@ from .walls import WallSet, left_normals, project_crossings, wall_velocity
 __all__ = ["SimulationError", "run_case", "run_pfem"]
 
 
-def run_case(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
-    """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
+def run_case(
+    case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False, stop_at: int = 0
+) -> RunSummary:
+    """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``.
+    ``restart``: continue from the checkpoint in ``out`` (PFEM runs). ``stop_at``: stop as
+    a signal would, after that step (tests)."""
     if case.is_pfem:
-        return run_pfem(case, out, comm)
+        return run_pfem(case, out, comm, restart, stop_at)
+    if restart:
+        raise SimulationError("--restart: checkpoints are written by PFEM runs only")
     if case.is_dry:
         from .dry import run_grains
 
@@ -107,8 +115,11 @@ class PFEMRun:
     fluid solver (forms compiled once), the grains, the outputs and the area budget.
     Built on every rank (collective)."""
 
-    def __init__(self, case: Case, out: str | Path, comm: MPI.Comm):
+    def __init__(self, case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False):
         self.case, self.comm = case, comm
+        data = checkpoint.read(out, comm) if restart else None
+        if restart:
+            _check_same_case(case, data, comm)
         self.out = prepare_output(case, out, comm)
         self.timer = StageTimer()
         self.wall0 = time.perf_counter()
@@ -119,7 +130,8 @@ class PFEMRun:
         # the one-off initial fill and the form compilation under stages of their own, so
         # that the per-step stages (and benchmarks that difference two runs) do not carry them
         with self.timer("fill"):
-            parts = on_root(comm, initial_particles, case, self.walls, self.settings)
+            parts = None if restart else on_root(comm, initial_particles, case, self.walls,
+                                                 self.settings)  # fmt: skip
         with self.timer("compile"):
             self.solver = fluid_solver_for(case, comm)
         self.budget = AreaBudget()
@@ -128,12 +140,34 @@ class PFEMRun:
         self.progress = Progress(comm, case.output.progress_every, self.t_end)
         n = parts.n if parts is not None else 0
         say(comm, f"[{case.case.name}] PFEM: {n} particles, {comm.size} rank(s)")
-        self.grains = GrainPhase(case, comm, self.timer, self.out) if case.grains else None
-        if self.grains is not None:
-            self.grains.settle(self.walls)
+        self.grains = None
+        if case.grains:
+            self.grains = GrainPhase(case, comm, self.timer, self.out, build=not restart)
+            if not restart:
+                self.grains.settle(self.walls)
         self.output = PFEMOutput(case, self.out, comm, self.timer, self.solver, self.budget,
                                  self.grains, self.walls)  # fmt: skip
         self.state = StepState(t=0.0, dt=case.pfem.dt_max, parts=parts)
+        if restart:
+            checkpoint.restore(self, data)
+            say(comm, f"  restarted from step {self.state.step}, t = {self.state.t:.6g} s")
+        self.last_checkpoint = time.perf_counter()
+
+    def checkpoint_due(self, step: int) -> bool:
+        """Every ``output.checkpoint_every`` steps or ``output.checkpoint_minutes`` of wall
+        time (rank 0's clock decides for all)."""
+        o = self.case.output
+        by_steps = o.checkpoint_every > 0 and step % o.checkpoint_every == 0
+        late = o.checkpoint_minutes > 0 and (
+            time.perf_counter() - self.last_checkpoint > 60.0 * o.checkpoint_minutes
+        )
+        return by_steps or bool(self.comm.bcast(late, root=0))
+
+    def write_checkpoint(self) -> Path:
+        with self.timer("output"):
+            path = checkpoint.write(self)
+        self.last_checkpoint = time.perf_counter()
+        return path
 
     def close(self) -> None:
         """Close the files and free the solver; rank 0 writes timings.csv and the grains."""
@@ -151,13 +185,16 @@ class PFEMRun:
 
 
 # -- the loop (Figure 4) ------------------------------------------------------------------------
-def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+def run_pfem(
+    case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False, stop_at: int = 0
+) -> RunSummary:
     """The loop of the paper's Figure 4: remesh (adapt, triangulate, alpha-shape, colour),
     build the finite-element mesh, output, choose the time step, project the grains, solve
     the VANS step, solve the contacts with the fluid force on each grain, advect both
     phases."""
-    run = PFEMRun(case, out, comm)
+    run = PFEMRun(case, out, comm, restart)
     s, walls = run.state, run.walls
+    stop = checkpoint.StopRequest(comm).install()
     try:
         while True:
             walls.move_to(s.t)
@@ -180,11 +217,43 @@ def run_pfem(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             s.t += s.dt
             s.step += 1
             run.progress(s.step, s.t, s.dt, s.iterations)
+            signum = stop.requested() or (signal.SIGTERM if s.step == stop_at else 0)
+            if signum or run.checkpoint_due(s.step):
+                path = run.write_checkpoint()
+            if signum:
+                name = signal.Signals(signum).name
+                raise checkpoint.RunInterrupted(
+                    f"{name} at step {s.step}, t = {s.t:.6g} s: checkpoint {path}; continue "
+                    f"with pfemdem run CASE --restart {run.out}", signum
+                )  # fmt: skip
     except SolverError as e:
         raise SimulationError(f"step {s.step + 1} (t = {s.t:.6g} s): {e}") from e
     finally:
+        stop.close()
         run.close()
     return run.finish()
+
+
+def _check_same_case(case: Case, data: dict | None, comm: MPI.Comm) -> None:
+    """A restart continues the run the checkpoint was taken from: only ``time.end`` and the
+    ``[output]`` section may differ."""
+    problem = None
+    if comm.rank == 0:
+        old = dataclasses.asdict(data["case"])
+        new = dataclasses.asdict(case)
+        for d in (old, new):
+            d.pop("output", None)
+            d.pop("source", None)
+            d["time"].pop("end", None)
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if diff:
+            problem = (
+                f"--restart: the case differs from the checkpoint's in {diff} (only time.end "
+                f"and [output] may change)"
+            )
+    problem = comm.bcast(problem, root=0)
+    if problem:
+        raise SimulationError(problem)
 
 
 # -- the stages ---------------------------------------------------------------------------------

@@ -105,10 +105,15 @@ def test_kernel_projects_each_grain_area_and_stays_in_the_fluid(k, record_proper
     assert np.allclose(ex.volume, paper.volume, rtol=1e-14)
     assert ex.volume[2] == pytest.approx(0.5 * np.pi * r[2] ** 2, rel=1e-12)  # half out
     M = lumped_mass(x, cells)
-    solid = ((1 - ex.fields["eps"]) * M).sum()
-    err = abs(solid / ex.volume.sum() - 1)
+    err = np.abs(ex.ov.grain_area(4) / ex.volume - 1).max()  # the kernel's pieces
     record_property("measured", f"{err:.0e}")
     assert err < 1e-12
+    solid = ((1 - ex.fields["eps"]) * M).sum()  # the kernel's void fraction: no node covered
+    assert solid == pytest.approx(ex.volume.sum(), rel=1e-12)
+    # the grains' flux in the continuity equation stays on their own pieces (the paper's)
+    assert np.array_equal(ex.fields["phi_c"] > 0, paper.fields["phi_c"] > 0)
+    assert (M * ex.fields["phi_c"]).sum() == pytest.approx((ex.c_p * ex.volume).sum(), rel=1e-12)
+    assert np.array_equal(paper.fields["phi_c"], paper.fields["phi"])
     assert (M * ex.fields["K"]).sum() == pytest.approx(ex.K_p.sum(), rel=1e-12)
     # wider than the grain: the kernel reaches nodes the grain does not cover
     assert np.count_nonzero(ex.fields["K"]) > 4 * np.count_nonzero(paper.fields["K"])

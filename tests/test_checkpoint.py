@@ -1,0 +1,133 @@
+"""Issue 18: checkpoints and restarts of PFEM runs (``checkpoint``). A restarted run repeats
+the uninterrupted one's metrics.csv bit for bit on one rank (where the solve repeats: MUMPS),
+and SIGTERM stops a run cleanly with a checkpoint to continue from."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.checkpoint import RunInterrupted
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.stepper import run_case
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
+
+
+def _table(path: Path) -> list[str]:
+    return path.read_text().splitlines()
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("dam_break_water", ["time.end=0.08", "output.every=3"]),
+        ("dam_break_grains", ["time.end=0.04", "output.every=3"]),
+    ],
+)
+def test_restart_repeats_the_uninterrupted_run_bit_for_bit(tmp_path, name, overrides):
+    """The same case run straight through and stopped at step 17 (as SIGTERM would stop it:
+    a checkpoint, then RunInterrupted) then restarted: metrics.csv (and gauges.csv) are the
+    same text, every digit, on one rank with MUMPS; the grains case's too (contact warm
+    starts, Verlet list, the exchange's running fields)."""
+    comm = MPI.COMM_SELF
+    sets = [*overrides, *QUIET, "solver.kind=mumps"]
+    case = load_case(ROOT / "cases" / f"{name}.toml", sets)
+    run_case(case, tmp_path / "straight", comm)
+    with pytest.raises(RunInterrupted):
+        run_case(case, tmp_path / "stopped", comm, stop_at=17)
+    assert (tmp_path / "stopped" / "checkpoint.pkl").exists()
+    rows_at_stop = len(_table(tmp_path / "stopped" / "metrics.csv"))
+    run_case(case, tmp_path / "stopped", comm, restart=True)
+    a = _table(tmp_path / "straight" / "metrics.csv")
+    b = _table(tmp_path / "stopped" / "metrics.csv")
+    assert 2 < rows_at_stop < len(a)  # it did stop part-way
+    assert a == b
+
+
+def test_restart_refuses_a_changed_case_or_a_missing_checkpoint(tmp_path):
+    """Only time.end and [output] may change on a restart; without a checkpoint there is
+    nothing to restart from. Both say so."""
+    comm = MPI.COMM_SELF
+    sets = ["time.end=0.02", *QUIET]
+    case = load_case(ROOT / "cases" / "dam_break_water.toml", sets)
+    with pytest.raises(SimulationError, match="no checkpoint"):
+        run_case(case, tmp_path / "none", comm, restart=True)
+    with pytest.raises(RunInterrupted):
+        run_case(case, tmp_path / "a", comm, stop_at=3)
+    other = load_case(ROOT / "cases" / "dam_break_water.toml", [*sets, "fluid.viscosity=2e-3"])
+    with pytest.raises(SimulationError, match="differs"):
+        run_case(other, tmp_path / "a", comm, restart=True)
+    longer = load_case(ROOT / "cases" / "dam_break_water.toml", ["time.end=0.03", *QUIET])
+    summary = run_case(longer, tmp_path / "a", comm, restart=True)
+    assert summary.t == pytest.approx(0.03)
+
+
+@pytest.mark.slow
+def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
+    """``pfemdem run`` stopped by SIGTERM mid-run exits with 128 + 15 after writing a
+    checkpoint; ``--restart`` finishes the run, and its last metrics row is the
+    uninterrupted run's."""
+    exe = [
+        sys.executable,
+        "-m",
+        "pfemdem_fenicsx.cli",
+        "run",
+        str(ROOT / "cases" / "dam_break_water.toml"),
+    ]
+    sets = ["time.end=0.3", *QUIET, "solver.kind=mumps"]
+    args = [a for s in sets for a in ("--set", s)]
+    out = tmp_path / "run"
+    p = subprocess.Popen([*exe, *args, "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    while not (out / "metrics.csv").exists() or len(_table(out / "metrics.csv")) < 3:
+        time.sleep(0.2)
+        assert p.poll() is None, "the run finished before it could be stopped"
+    os.kill(p.pid, signal.SIGTERM)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 128 + signal.SIGTERM, err
+    assert "checkpoint" in err and (out / "checkpoint.pkl").exists()
+    done = subprocess.run([*exe, *args, "--restart", str(out)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    straight = tmp_path / "straight"
+    subprocess.run([*exe, *args, "--out", str(straight)], check=True, capture_output=True)
+    assert _table(out / "metrics.csv")[-1] == _table(straight / "metrics.csv")[-1]
+    assert np.isclose(float(_table(out / "metrics.csv")[-1].split(",")[0]), 0.3)
+
+
+@pytest.mark.mpi
+def test_restart_on_the_ranks_of_the_run(tmp_path):
+    """A restart on every rank of the run (two under ``mpiexec -n 2``): the checkpoint is
+    rank 0's, the other ranks rebuild their part from it. The restarted metrics.csv matches
+    the uninterrupted run's to round-off (1e-9 of each column's scale; on one rank with
+    MUMPS it is the same text, above)."""
+    from pfemdem_fenicsx.io import read_csv
+
+    comm = MPI.COMM_WORLD
+    solve = (
+        ["solver.kind=mumps"]
+        if comm.size == 1
+        else ['solver.petsc=["fieldsplit_p_pc_type=bjacobi"]']
+    )
+    case = load_case(
+        ROOT / "cases" / "dam_break_water.toml", ["time.end=0.06", "output.every=3", *QUIET, *solve]
+    )
+    base = Path(comm.bcast(str(tmp_path), root=0))
+    run_case(case, base / "straight", comm)
+    with pytest.raises(RunInterrupted):
+        run_case(case, base / "stopped", comm, stop_at=11)
+    run_case(case, base / "stopped", comm, restart=True)
+    comm.barrier()
+    a, b = read_csv(base / "straight" / "metrics.csv"), read_csv(base / "stopped" / "metrics.csv")
+    assert list(a) == list(b) and len(a["t"]) == len(b["t"])
+    for k in a:
+        scale = max(float(np.abs(a[k]).max()), 1e-300)
+        assert np.abs(a[k] - b[k]).max() <= 1e-9 * scale, (k, np.abs(a[k] - b[k]).max() / scale)
