@@ -105,7 +105,7 @@ def self_mobility(
     slip: np.ndarray,
     age: np.ndarray,
     screening: np.ndarray | float = 0.0,
-    points: int = 64,
+    points: int = 32,
 ) -> np.ndarray:
     """M of each grain (s/kg per unit depth): the velocity that its own force F puts on the
     fluid the grain samples, over F, for a force spread over a Gaussian kernel of variance
@@ -376,7 +376,7 @@ def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
     frac = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q]) / (np.pi * r[q] ** 2)
     full = np.pi * r**2  # the neighbours screen as a porous medium, wet or not
     und = slip
-    for _ in range(3):
+    for _ in range(2):
         gamma = drag_gamma(drag_eps, und, d, rho, eta, closure.drag_law)
         beta = drag_factor(gamma, volume, d, eta)
         screen = drag_factor(gamma, full, d, eta)[q] * frac
