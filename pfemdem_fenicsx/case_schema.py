@@ -425,6 +425,11 @@ class OutputSection:
     checkpoint_every: int = spec(
         0, nonnegative, "PFEM runs: a checkpoint (checkpoint.pkl) every this many steps (0: off)"
     )
+    keep_last_state: bool = spec(
+        True,
+        doc="PFEM runs: keep each step's starting state in memory, so that a step that fails "
+        "(a solver failure, a non-finite state) writes it as the checkpoint, with failure.json",
+    )
     checkpoint_minutes: float = spec(
         10.0,
         nonnegative,

@@ -70,14 +70,6 @@ class StopRequest:
         self._old.clear()
 
 
-def _rows_of(path: Path) -> int:
-    """Data rows of a CSV file written by ``io.CSVWriter`` (0 if there is none)."""
-    if not path.exists():
-        return 0
-    with open(path) as fh:
-        return max(sum(1 for _ in fh) - 1, 0)
-
-
 def capture(run) -> dict | None:
     """Rank 0: the state of a PFEM run (``stepper.PFEMRun``) between two steps; None on the
     other ranks."""
@@ -96,9 +88,9 @@ def capture(run) -> dict | None:
         "output": {
             "area0": out.area0,
             "metrics_columns": out.csv.columns,
-            "metrics_rows": _rows_of(out.csv.path),
+            "metrics_rows": out.csv.rows,
             "gauge_columns": out.gauges.columns if out.gauges is not None else None,
-            "gauge_rows": _rows_of(out.gauges.path) if out.gauges is not None else 0,
+            "gauge_rows": out.gauges.rows if out.gauges is not None else 0,
             "pvd": list(out.pvd.entries) if out.pvd is not None else None,
         },
         "grains": None,
@@ -206,9 +198,12 @@ def restore(run, data: dict | None) -> None:
         run.state = StepState(t=shared["t"], dt=shared["dt"], step=shared["step"])
     out.budget = run.budget
     out.area0 = shared["area0"]
-    out.csv.resume(shared["metrics_columns"])
+    rows = comm.bcast(
+        (data["output"]["metrics_rows"], data["output"]["gauge_rows"]) if root else None, root=0
+    )
+    out.csv.resume(shared["metrics_columns"], rows[0])
     if out.gauges is not None:
-        out.gauges.resume(shared["gauge_columns"])
+        out.gauges.resume(shared["gauge_columns"], rows[1])
     run.solver.fallbacks = shared["fallbacks"]
     totals, calls = shared["timer"]
     run.timer.totals.update(totals)

@@ -36,12 +36,14 @@ class CSVWriter:
         self._writer = None
         self._append = False
         self.columns: list[str] | None = None
+        self.rows = 0  # data rows written (rank 0)
 
-    def resume(self, columns: list[str] | None) -> None:
+    def resume(self, columns: list[str] | None, rows: int = 0) -> None:
         """Append to the file as it is (a restart): its header is ``columns`` (None: no
-        row was written yet, start afresh)."""
+        row was written yet, start afresh) and it holds ``rows`` rows."""
         self.columns = list(columns) if columns is not None else None
         self._append = columns is not None
+        self.rows = rows if columns is not None else 0
 
     def write(self, row: Mapping[str, Any]) -> None:
         if self.columns is None:
@@ -57,6 +59,7 @@ class CSVWriter:
                 self._writer.writerow(self.columns)
         self._writer.writerow([_fmt(row[c]) for c in self.columns])
         self._fh.flush()
+        self.rows += 1
 
     def close(self) -> None:
         if self._fh is not None:

@@ -20,6 +20,8 @@ the fixed-mesh verification run (``verification``).
 from __future__ import annotations
 
 import dataclasses
+import json
+import pickle
 import signal
 import time
 from dataclasses import dataclass
@@ -163,6 +165,29 @@ class PFEMRun:
         )
         return by_steps or bool(self.comm.bcast(late, root=0))
 
+    def remember_state(self) -> None:
+        """Rank 0: keep the state at the start of this step in memory (pickled), the last
+        good state a failure writes (``output.keep_last_state``)."""
+        if self.comm.rank == 0:
+            self.last_state = pickle.dumps(checkpoint.capture(self), pickle.HIGHEST_PROTOCOL)
+
+    def diagnose(self, stage: str, s: StepState, error: Exception) -> str:
+        """A step failed: write failure.json (the stage, step, time and error) and the last
+        good state as the checkpoint, then say so (collective)."""
+        comm = self.comm
+        report = {"stage": stage, "step": s.step + 1, "t": s.t, "dt": s.dt, "error": str(error)}
+        good = None
+        if comm.rank == 0:
+            (self.out / "failure.json").write_text(json.dumps(report, indent=2))
+            if getattr(self, "last_state", None) is not None:
+                good = self.out / checkpoint.FILE
+                good.write_bytes(self.last_state)
+        good = comm.bcast(good, root=0)
+        where = (f"; the last good state (step {s.step}, t = {s.t:.6g} s) is in {good}"
+                 if good else "")  # fmt: skip
+        return (f"step {s.step + 1} (t = {s.t:.6g} s), stage {stage}: {error}{where}; "
+                f"diagnosis in {self.out / 'failure.json'}")  # fmt: skip
+
     def write_checkpoint(self) -> Path:
         with self.timer("output"):
             path = checkpoint.write(self)
@@ -195,23 +220,35 @@ def run_pfem(
     run = PFEMRun(case, out, comm, restart)
     s, walls = run.state, run.walls
     stop = checkpoint.StopRequest(comm).install()
+    stage = "start"
     try:
         while True:
+            if case.output.keep_last_state:
+                run.remember_state()
+            stage = "remesh"
             walls.move_to(s.t)
             remesh(run, s)
+            stage = "mesh"
             fe = finite_elements(run, s)
             done = s.t >= run.t_end * (1 - 1e-12)
+            stage = "output"
             if run.output.due(s.step, done):
                 run.output.write(s, fe)
             if done:
                 break
             s.dt = time_step(run, s.t)
             if run.grains is not None:
+                stage = "coupling"
                 run.grains.project(s.parts, s.tri, s.dt, fe.vmap, fe.qmap, run.solver)
+            stage = "solve"
             u_new, p_new = solve_fluid(run, s, fe)
+            _collective(comm, on_root(comm, _finite, u_new, p_new))
             if run.grains is not None:
-                on_root(comm, run.grains.advance, s.parts, s.tri, u_new, p_new, s.t, s.dt, walls)
+                stage = "grains"
+                _collective(comm, on_root(comm, _try, run.grains.advance, s.parts, s.tri,
+                                          u_new, p_new, s.t, s.dt, walls))  # fmt: skip
             walls.move_to(s.t + s.dt)
+            stage = "advection"
             with run.timer("advection"):
                 s.parts = on_root(comm, advect_fluid, run, s, u_new, p_new)
             s.t += s.dt
@@ -219,6 +256,7 @@ def run_pfem(
             run.progress(s.step, s.t, s.dt, s.iterations)
             signum = stop.requested() or (signal.SIGTERM if s.step == stop_at else 0)
             if signum or run.checkpoint_due(s.step):
+                stage = "checkpoint"
                 path = run.write_checkpoint()
             if signum:
                 name = signal.Signals(signum).name
@@ -226,12 +264,34 @@ def run_pfem(
                     f"{name} at step {s.step}, t = {s.t:.6g} s: checkpoint {path}; continue "
                     f"with pfemdem run CASE --restart {run.out}", signum
                 )  # fmt: skip
-    except SolverError as e:
-        raise SimulationError(f"step {s.step + 1} (t = {s.t:.6g} s): {e}") from e
+    except (SolverError, SimulationError) as e:
+        raise SimulationError(run.diagnose(stage, s, e)) from e
     finally:
         stop.close()
         run.close()
     return run.finish()
+
+
+def _finite(u: np.ndarray, p: np.ndarray) -> str | None:
+    """Rank 0: why the solved velocity or pressure cannot go on (None: it can)."""
+    bad = [n for n, a in (("velocity", u), ("pressure", p)) if not np.isfinite(a).all()]
+    return f"non-finite {' and '.join(bad)} after the fluid solve" if bad else None
+
+
+def _try(f, *args) -> str | None:
+    """Rank 0: ``f(*args)``, its SimulationError as a message (None if it went through)."""
+    try:
+        f(*args)
+    except SimulationError as e:
+        return str(e)
+    return None
+
+
+def _collective(comm: MPI.Comm, problem: str | None) -> None:
+    """Raise rank 0's ``problem`` on every rank (a stage that only rank 0 runs failed)."""
+    problem = comm.bcast(problem, root=0)
+    if problem:
+        raise SimulationError(problem)
 
 
 def _check_same_case(case: Case, data: dict | None, comm: MPI.Comm) -> None:

@@ -131,3 +131,37 @@ def test_restart_on_the_ranks_of_the_run(tmp_path):
     for k in a:
         scale = max(float(np.abs(a[k]).max()), 1e-300)
         assert np.abs(a[k] - b[k]).max() <= 1e-9 * scale, (k, np.abs(a[k] - b[k]).max() / scale)
+
+
+def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monkeypatch):
+    """A step whose solve fails (here a SolverError injected at the 6th solve) stops the run
+    with the stage, step and time in the message; failure.json holds the same, and the
+    checkpoint is the state at the start of that step: a restart from it (with the solver
+    working again) repeats the uninterrupted run's metrics.csv bit for bit."""
+    import json
+
+    from pfemdem_fenicsx import stepper
+    from pfemdem_fenicsx.fluid import SolverError
+
+    comm = MPI.COMM_SELF
+    sets = ["time.end=0.05", "output.every=2", *QUIET, "solver.kind=mumps"]
+    case = load_case(ROOT / "cases" / "dam_break_grains.toml", sets)
+    run_case(case, tmp_path / "straight", comm)
+    real, calls = stepper.solve_fluid, []
+
+    def failing(run, s, fe):
+        calls.append(s.step)
+        if len(calls) == 6:
+            raise SolverError("GMRES diverged (injected)")
+        return real(run, s, fe)
+
+    monkeypatch.setattr(stepper, "solve_fluid", failing)
+    with pytest.raises(SimulationError, match=r"step 6 .*stage solve: GMRES diverged"):
+        run_case(case, tmp_path / "failed", comm)
+    report = json.loads((tmp_path / "failed" / "failure.json").read_text())
+    assert report["stage"] == "solve" and report["step"] == 6 and "injected" in report["error"]
+    monkeypatch.setattr(stepper, "solve_fluid", real)
+    run_case(case, tmp_path / "failed", comm, restart=True)
+    assert _table(tmp_path / "failed" / "metrics.csv") == _table(
+        tmp_path / "straight" / "metrics.csv"
+    )
