@@ -95,6 +95,26 @@ ROWS = [
         "3%",
     ),
     (
+        "test_closure.py::test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed",
+        "lone grain settling, fixed-width closure (h = 4d): terminal speed / the law's",
+        "within 5% (the paper's closure: > 7% fast)",
+    ),
+    (
+        "test_closure.py::test_self_mobility_at_rest_is_the_regularised_unsteady_stokeslet",
+        "self-induced correction: M at rest = ln(1 + nu t / sigma^2) / (8 pi eta)",
+        "1e-3",
+    ),
+    (
+        "test_checkpoint.py::test_restart_repeats_the_uninterrupted_run_bit_for_bit",
+        "stopped at step 17 and restarted: metrics.csv against the uninterrupted run",
+        "the same text (1 rank, MUMPS)",
+    ),
+    (
+        "test_pfem.py::test_wave_gauges_read_still_water_level",
+        "wave gauges in the tank at rest read the still-water level",
+        "h_min / 10",
+    ),
+    (
         "test_coupled.py::test_third_law_holds_against_the_assembled_fluid_residual",
         "Newton's third law against the residual dolfinx assembles (free-surface term in)",
         "1e-12 of sum \\|F\\|; off by > 1e-6 without the surface term",

@@ -355,7 +355,7 @@ def test_surface_elevation_reads_the_highest_free_surface_crossing():
 
 
 @pytest.mark.mpi
-def test_wave_gauges_read_still_water_level(tmp_path):
+def test_wave_gauges_read_still_water_level(tmp_path, record_property):
     """A ``[[gauges]]`` table writes gauges.csv: the free surface's height at each gauge and
     output. In the tank at rest every gauge reads the still-water level 0.1 m to h_min / 10
     (the flat-surface bound of the 5 s test), and a gauge outside the water reads NaN."""
@@ -371,8 +371,9 @@ def test_wave_gauges_read_still_water_level(tmp_path):
     g = read_csv(out / "gauges.csv")
     m = read_csv(out / "metrics.csv")
     assert len(g["t"]) == len(m["t"]) and np.allclose(g["t"], m["t"])
-    for name in ("left", "mid", "right"):
-        assert np.abs(g[name] - 0.1).max() < case.pfem.h_min / 10
+    dev = max(float(np.abs(g[name] - 0.1).max()) for name in ("left", "mid", "right"))
+    record_property("measured", f"{dev:.1e} m")
+    assert dev < case.pfem.h_min / 10
     assert np.isnan(g["outside"]).all()
 
 
