@@ -191,7 +191,7 @@ def test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed(regime, recor
     """Issue 16, the cheap cases of ``benchmarks/settling_grain.py`` (h = 4d): with the
     fixed-width closure (kernel of 8 radii, the surroundings' voidage, the self-induced
     correction) a lone grain settles within 5% of the drag law's terminal speed in unbounded
-    fluid (measured 0.964 at Re 0.2, 0.988 at Re 500), where the paper's closure is 44% and
+    fluid (measured 0.964 at Re 0.2, 0.986 at Re 500), where the paper's closure is 44% and
     8% fast (measured 1.444 and 1.084)."""
     v, law = settling_speed(regime, Closure(8.0))
     v_paper, _ = settling_speed(regime, PAPER)
