@@ -188,7 +188,8 @@ def settling_speed(regime: str, closure: Closure, h_over_d: float = 4.0) -> tupl
 
 @pytest.mark.parametrize("regime", ["viscous", "water"])
 def test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed(regime, record_property):
-    """Issue 16, the cheap cases of ``benchmarks/settling_grain.py`` (h = 4d): with the
+    """Issue 16, the cheap cases of ``benchmarks/settling_grain.py`` (h = 4d; the viscous one in
+    its former 0.04 m tank, as ``--tank-width 0.04``): with the
     fixed-width closure (kernel of 8 radii, the surroundings' voidage, the self-induced
     correction) a lone grain settles within 5% of the drag law's terminal speed in unbounded
     fluid (measured 0.964 at Re 0.2, 0.986 at Re 500), where the paper's closure is 44% and
