@@ -106,9 +106,12 @@ def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
 @pytest.mark.mpi
 def test_restart_on_the_ranks_of_the_run(tmp_path):
     """A restart on every rank of the run (two under ``mpiexec -n 2``): the checkpoint is
-    rank 0's, the other ranks rebuild their part from it. The restarted metrics.csv matches
-    the uninterrupted run's to round-off (1e-9 of each column's scale; on one rank with
-    MUMPS it is the same text, above)."""
+    rank 0's, the other ranks rebuild their part from it. The rows written before the
+    checkpoint are kept as they were, every digit, and the run goes on to the end. Against
+    the uninterrupted run the front x_f(t) agrees to a tenth of h_min. (On two ranks the
+    solve does not repeat bit for bit: two uninterrupted runs differed by up to 2e-9, and
+    the adaptive step can then change; on one rank with MUMPS the restart gives the same
+    text, above.)"""
     from pfemdem_fenicsx.io import read_csv
 
     comm = MPI.COMM_WORLD
@@ -124,13 +127,16 @@ def test_restart_on_the_ranks_of_the_run(tmp_path):
     run_case(case, base / "straight", comm)
     with pytest.raises(RunInterrupted):
         run_case(case, base / "stopped", comm, stop_at=11)
+    comm.barrier()
+    before = _table(base / "stopped" / "metrics.csv")
     run_case(case, base / "stopped", comm, restart=True)
     comm.barrier()
+    after = _table(base / "stopped" / "metrics.csv")
+    assert after[: len(before)] == before and len(after) > len(before)
     a, b = read_csv(base / "straight" / "metrics.csv"), read_csv(base / "stopped" / "metrics.csv")
-    assert list(a) == list(b) and len(a["t"]) == len(b["t"])
-    for k in a:
-        scale = max(float(np.abs(a[k]).max()), 1e-300)
-        assert np.abs(a[k] - b[k]).max() <= 1e-9 * scale, (k, np.abs(a[k] - b[k]).max() / scale)
+    assert list(a) == list(b) and b["t"][-1] == pytest.approx(0.06)
+    gap = np.abs(np.interp(b["t"], a["t"], a["front_x"]) - b["front_x"]).max()
+    assert gap < 0.1 * case.pfem.h_min, gap
 
 
 def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monkeypatch):
