@@ -306,6 +306,12 @@ class GrainsSection:
         "(3/4) Cd Re, Cd = (0.63 + 4.8 / sqrt(eps Re))^2, with the same eps^-2.8 (the peer's; "
         "half the paper's)",
     )
+    volume_factor: float = spec(
+        1.0,
+        in_range(0.05, 1.0),
+        "the grains' volume in the coupling over their discs' area (the peer uses 0.8, for the "
+        "2D-3D difference; docs/coupling.md)",
+    )
     closure: str = spec(
         "fixed-width",
         one_of("fixed-width", "paper"),

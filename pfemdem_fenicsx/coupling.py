@@ -180,6 +180,10 @@ class Closure:
       run stops (a wider kernel is needed), since the correction grows without limit as
       beta M -> 1.
     - ``drag_law``: gamma of eq (15), ``"paper"`` or ``"sphere"`` (``drag_gamma``).
+    - ``volume_factor``: the grains' volume in the coupling, relative to their discs' area
+      (the peer scales it by 0.8, "to account for 2D-3D discrepancies"): their projected
+      solid fraction, immersed volume (buoyancy, drag, flux) and the solid fraction their
+      drag's voidage counts. 1: the discs' area.
 
     ``PAPER`` is the paper's closure; the default is the one docs/coupling.md measures.
     """
@@ -190,6 +194,7 @@ class Closure:
     self_induced: bool = True
     max_beta_m: float = 0.5
     drag_law: str = "paper"
+    volume_factor: float = 1.0
 
     def __post_init__(self):
         if not self.kernel_radius >= 1.0:
@@ -202,6 +207,8 @@ class Closure:
             raise ValueError(f"max_beta_m must be in (0, 1), not {self.max_beta_m}")
         if self.drag_law not in DRAG_LAWS:
             raise ValueError(f"drag_law must be one of {DRAG_LAWS}, not {self.drag_law!r}")
+        if not 0.0 < self.volume_factor <= 1.0:
+            raise ValueError(f"volume_factor must be in (0, 1], not {self.volume_factor}")
 
 
 PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
@@ -210,11 +217,10 @@ PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
 def closure_for(case: Case) -> Closure:
     """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
     gs = case.grains
+    kw = dict(drag_law=gs.drag_law, volume_factor=gs.volume_factor)
     if gs.closure == "paper":
-        return Closure(1.0, "disc", gs.drag_eps_scale, False, drag_law=gs.drag_law)
-    return Closure(
-        gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, drag_law=gs.drag_law
-    )
+        return Closure(1.0, "disc", gs.drag_eps_scale, False, **kw)
+    return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, **kw)
 
 
 DRAG_SCHEMES = ("semi-implicit", "explicit")
@@ -294,7 +300,9 @@ def grain_exchange(
         own, ov = mesh_overlaps_of(y, [r, closure.kernel_radius * np.asarray(r)], x, cells)
     else:
         own = ov = mesh_overlaps(y, r, x, cells)
-    volume = own.grain_area(n)  # the grain's immersed area
+    if closure.volume_factor != 1.0:  # the grains' volume in the coupling (2D-3D)
+        own.area = own.area * closure.volume_factor
+    volume = own.grain_area(n)  # the grain's immersed area (times the volume factor)
     if closure.kernel_radius > 1.0:
         wide = ov.grain_area(n)
         scale = np.divide(volume, wide, out=np.zeros(n), where=wide > 0)
@@ -313,6 +321,8 @@ def grain_exchange(
     ub = grain_averages(ov, x, cells, u_n, n)
     if drag_eps is None:
         drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc")
+        if closure.volume_factor != 1.0:
+            drag_eps = 1.0 - closure.volume_factor * (1.0 - drag_eps)
     d = 2.0 * r
     slip = np.linalg.norm(ub - v, axis=1)
     beta = drag_factor(drag_gamma(drag_eps, slip, d, rho, eta, closure.drag_law), volume, d, eta)
@@ -635,7 +645,7 @@ class GrainPhase:
         if self.root:
             g, gs, mc = self.g, self.gs, self.case.metrics
             ov = mesh_overlaps(g.y, g.r, parts.x, tri.cells)
-            immersed = float(ov.area.sum())
+            immersed = float(ov.area.sum()) * self.closure.volume_factor
             bottom = g.y[:, 1] - g.r
             # the grain front: the furthest grain of the layer along the floor
             floor = bottom <= bottom.min() + mc.grain_front_layer * gs.radius

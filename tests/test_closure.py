@@ -225,3 +225,37 @@ def test_compiled_overlaps_equal_the_numpy_reference(k):
     # either code, and weighs nothing)
     moment = np.abs(a.area[ka, None] * (a.centroid[ka] - b.centroid[kb])).max()
     assert moment < 1e-12 * a.area.max() * 0.1
+
+
+@pytest.mark.parametrize(
+    "closure", [PAPER, Closure(8.0, self_induced=False)], ids=["paper", "kernel"]
+)
+def test_volume_factor_scales_the_grains_volume_in_the_coupling(closure, record_property):
+    """``grains.volume_factor`` (issue 17: the peer's 0.8 for the 2D-3D difference): with
+    f = 0.8 the projected solid integrates to 0.8 of the immersed area, and in hydrostatic
+    water a grain resting on its contacts receives 0.8 of its disc's buoyancy (to 1e-12:
+    a linear pressure, exact grain averages)."""
+    from dataclasses import replace
+
+    from pfemdem_fenicsx.coupling import fluid_force_on_grains
+
+    x, cells = structured_mesh(40, 0.1)
+    y, r = np.array([[0.05, 0.04], [0.03, 0.06]]), np.full(2, 2e-3)
+    rho, g = 1000.0, 9.81
+    m = 2500 * np.pi * r**2
+    f_contact = m[:, None] * np.array([0.0, g])  # resting: the contacts carry the weight
+    args = (y, r, m, np.zeros((2, 2)), f_contact, x, cells, np.zeros_like(x), rho, 1e-3, 1e-3,
+            [0.0, -g])  # fmt: skip
+    full = grain_exchange(*args, closure=closure)
+    ex = grain_exchange(*args, closure=replace(closure, volume_factor=0.8))
+    M = lumped_mass(x, cells)
+    assert ex.volume == pytest.approx(0.8 * full.volume, rel=1e-12)
+    solid = ((1 - ex.fields["eps"]) * M).sum()
+    assert solid == pytest.approx(0.8 * np.pi * (r**2).sum(), rel=1e-10)
+    p = rho * g * (0.1 - x[:, 1])  # hydrostatic
+    F = fluid_force_on_grains(ex, x, cells, np.zeros_like(x), p)
+    ratio = F[:, 1] / (ex.c_p * rho * g * np.pi * r**2)
+    record_property("measured", f"{np.abs(ratio - 0.8).max():.0e}")
+    assert np.allclose(ratio, 0.8, rtol=0, atol=1e-12) and np.abs(F[:, 0]).max() < 1e-12
+    with pytest.raises(ValueError, match="volume_factor"):
+        Closure(volume_factor=1.5)

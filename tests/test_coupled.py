@@ -78,7 +78,12 @@ def assembled_exchange(solver, u, p, drop_surface_term=False):
 
 @pytest.mark.parametrize(
     "scheme, closure",
-    [("semi-implicit", "paper"), ("explicit", "paper"), ("semi-implicit", "fixed-width")],
+    [
+        ("semi-implicit", "paper"),
+        ("explicit", "paper"),
+        ("semi-implicit", "fixed-width"),
+        ("semi-implicit", "fixed-width, volume 0.8"),
+    ],
 )
 @pytest.mark.parametrize("n", [6, 60])
 def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n, record_property):
@@ -91,7 +96,8 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     Leaving the free-surface term out of either side breaks it by far more than the bound
     (the grains' side without it; the fluid's with a test-local copy of the term removed).
     The same with the fixed-width closure (issue 16: kernel of 8 radii, cut by the walls and
-    the free surface, with the self-induced correction)."""
+    the free surface, with the self-induced correction), and with the grains' volume scaled
+    by 0.8 (``grains.volume_factor``)."""
     from pfemdem_fenicsx.coupling import PAPER, Closure, surface_loads
     from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
     from pfemdem_fenicsx.mesh import rectangle_mesh
@@ -122,7 +128,9 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     ex = grain_exchange(
         y, r, m, rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), x, cells, u_n,
         1000.0, 1e-3, 1e-3, [0.0, -9.81], scheme=scheme,
-        closure=PAPER if closure == "paper" else Closure(8.0), age=np.full(k, 0.01),
+        closure=PAPER if closure == "paper" else Closure(8.0, volume_factor=0.8 if "0.8" in closure
+                                                          else 1.0),
+        age=np.full(k, 0.01),
     )  # fmt: skip
     for name, arr in ex.fields.items():
         solver.fields[name].x.array[:] = np.ravel(arr)
