@@ -111,7 +111,9 @@ def capture(run) -> dict | None:
             "f_fluid": gp.f_fluid,
             "age": gp.age,
             "info": gp.info,
-            "ex": gp.ex,  # the last exchange: the next output's overshoot and beta M
+            # of the last exchange only what the next output reports (the exchange itself,
+            # its pieces and matrices, is rebuilt at the next step and would be most of it)
+            "ex_summary": gp.exchange_summary(),
             "balance": gp.balance,
             "volume0": gp.volume0,
             "series": list(gp.series.entries) if gp.series is not None else None,
@@ -218,6 +220,7 @@ def restore(run, data: dict | None) -> None:
             if d["same_list"]:  # the warm start matches by the Verlet list's identity
                 gp.g.last_contacts.listing = (id(gp.g.neighbours), gp.g.neighbours.builds)
             gp.f_contact, gp.f_fluid, gp.age = d["f_contact"], d["f_fluid"], d["age"]
-            gp.info, gp.ex, gp.balance = d["info"], d["ex"], d["balance"]
+            gp.info, gp.balance = d["info"], d["balance"]
+            gp.ex, gp._summary = None, d["ex_summary"]
             if gp.series is not None and d["series"] is not None:
                 gp.series.entries = list(d["series"])

@@ -579,6 +579,13 @@ class GrainPhase:
         g_abs = float(np.linalg.norm(self.gravity))
         self.force_scale = self.case.fluid.density * g_abs * float(np.pi * (self.g.r**2).sum())
 
+    def exchange_summary(self) -> dict:
+        """Rank 0: the last exchange's columns of metrics.csv (a restart keeps only these)."""
+        if self.ex is None:
+            return dict(getattr(self, "_summary", {"eps_overshoot": 0, "beta_m_max": 0.0}))
+        return {"eps_overshoot": self.ex.overshoot,
+                "beta_m_max": float(self.ex.beta_m.max(initial=0.0))}  # fmt: skip
+
     @property
     def immersed(self) -> float:
         """Rank 0: the grains' area inside this step's mesh (0 before the first projection)."""
@@ -663,8 +670,7 @@ class GrainPhase:
                 "dem_iterations": info.iterations if info else 0,
                 "dem_converged": int(info.converged) if info else 1,
                 "third_law_error": self.balance,
-                "eps_overshoot": self.ex.overshoot if self.ex else 0,
-                "beta_m_max": float(self.ex.beta_m.max(initial=0.0)) if self.ex else 0.0,
+                **self.exchange_summary(),
             }
             if mc.front_length > 0:
                 row["Z_grain"] = (row["front_grain_x"] - mc.front_origin) / mc.front_length
