@@ -71,14 +71,22 @@ def drag_factor(gamma: np.ndarray, volume: np.ndarray, d: np.ndarray, eta: float
     return np.asarray(volume) * np.asarray(gamma) * eta / np.asarray(d) ** 2
 
 
-def _neighbour_pairs(y: np.ndarray, reach: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ordered pairs (p, q), p != q, of grains whose centres are closer than ``reach``."""
-    ij = cKDTree(y).query_pairs(reach, output_type="ndarray")
-    return np.concatenate([ij[:, 0], ij[:, 1]]), np.concatenate([ij[:, 1], ij[:, 0]])
+def voidage_disc_overlaps(y: np.ndarray, r: np.ndarray, scale: float):
+    """Ordered pairs (p, q), p != q, of grains whose centres are closer than the voidage
+    disc's reach, and the area of grain q inside grain p's disc of ``scale * r_p``: what
+    the drag's voidage and the self-induced correction's screening both sum."""
+    R = scale * r
+    if len(y) < 2:
+        e = np.empty(0, dtype=np.int64)
+        return e, e, np.empty(0)
+    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
+    p = np.concatenate([ij[:, 0], ij[:, 1]])
+    q = np.concatenate([ij[:, 1], ij[:, 0]])
+    return p, q, lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
 
 
 def grain_void_fraction(
-    y: np.ndarray, r: np.ndarray, scale: float = 4.0, own: bool = True
+    y: np.ndarray, r: np.ndarray, scale: float = 4.0, own: bool = True, overlaps=None
 ) -> np.ndarray:
     """The void fraction each grain's drag law sees (eq 15), measured on the grains, not on
     the mesh. ``own=True`` (the paper's closure): 1 - (grain area inside the disc of radius
@@ -87,11 +95,10 @@ def grain_void_fraction(
     in that disc) / (the disc's area less the grain's); a lone grain sees 1, a grain inside
     a packing about the packing's void fraction. The paper does not say which eps enters
     eq (15); the mesh's projected eps falls to eps_min inside a grain once h < d, which would
-    make the drag depend on the mesh. These do not."""
+    make the drag depend on the mesh. These do not. ``overlaps``: the
+    ``voidage_disc_overlaps`` of (y, r, scale), if already computed."""
     R = scale * r
-    p, q = _neighbour_pairs(y, float(R.max() + r.max())) if len(y) > 1 else (
-        np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))  # fmt: skip
-    a = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
+    p, _, a = overlaps if overlaps is not None else voidage_disc_overlaps(y, r, scale)
     solid = np.bincount(p, a, minlength=len(y))
     if own:
         return 1.0 - (solid + np.pi * r**2) / (np.pi * R**2)
@@ -319,8 +326,9 @@ def grain_exchange(
     overshoot = int(np.count_nonzero(eps < -1e-12))
     eps = np.clip(eps, eps_min, 1.0)
     ub = grain_averages(ov, x, cells, u_n, n)
+    disc = voidage_disc_overlaps(y, r, closure.eps_scale)  # once: voidage and screening
     if drag_eps is None:
-        drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc")
+        drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc", disc)
         if closure.volume_factor != 1.0:
             drag_eps = 1.0 - closure.volume_factor * (1.0 - drag_eps)
     d = 2.0 * r
@@ -329,7 +337,7 @@ def grain_exchange(
     beta_m = np.zeros(n)
     if closure.self_induced and age is not None and n:
         beta, beta_m = _undisturbed_drag(
-            closure, y, r, d, volume, drag_eps, slip, rho, eta, np.asarray(age, dtype=float)
+            closure, y, r, d, volume, drag_eps, slip, rho, eta, np.asarray(age, dtype=float), disc
         )
     if scheme == "semi-implicit":
         a = m / dt
@@ -367,7 +375,7 @@ def grain_exchange(
     return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m, own)
 
 
-def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
+def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age, disc):
     """beta / (1 - beta M) and beta M (``Closure.self_induced``): the drag on the sampled
     velocity that gives the law's beta times the slip on the undisturbed one. The grain's
     own force F moves the fluid it samples by -M F, so u_sampled = u_undisturbed - M F and
@@ -381,9 +389,8 @@ def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age):
     n = len(y)
     sigma2 = (closure.kernel_radius * r) ** 2 / 4.0
     R = closure.eps_scale * r
-    p, q = _neighbour_pairs(y, float(R.max() + r.max())) if n > 1 else (
-        np.empty(0, dtype=np.int64), np.empty(0, dtype=np.int64))  # fmt: skip
-    frac = lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q]) / (np.pi * r[q] ** 2)
+    p, q, lens = disc  # voidage_disc_overlaps, shared with the voidage
+    frac = lens / (np.pi * r[q] ** 2)
     full = np.pi * r**2  # the neighbours screen as a porous medium, wet or not
     und = slip
     for _ in range(2):
