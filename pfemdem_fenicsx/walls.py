@@ -298,24 +298,28 @@ def project_crossings(
     step = np.linalg.norm(x1 - x0, axis=1)
     mid = 0.5 * (x0 + x1)
     sweep = walls.max_speed() * dt if dt > 0 and walls.moving.any() else 0.0
+    reach = float(step.max()) + 2 * sweep + 1e-12
     pi, si = walls.candidates(mid, float(step.max()) * 0.5 + sweep + 1e-12)
     if len(pi) == 0:
         return x1, none, none
     start = walls.carry(si, x0[pi], dt) if sweep > 0 else x0[pi]
     crosses, t = segment_crossings(start, x1[pi], walls.a[si], walls.b[si])
     pi, si, t = pi[crosses], si[crosses], t[crosses]
-    if len(pi) == 0:
-        return x1, none, none
     order = np.lexsort((t, pi))  # per particle, the first crossing along its path
-    first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]]
+    first = order[np.r_[True, pi[order][1:] != pi[order][:-1]]] if len(pi) else order
     hit, seg = pi[first], si[first]
     x1[hit], _ = closest_on_segments(x1[hit], walls.a[seg], walls.b[seg])
-    # a projection at a concave corner can land behind the other wall: put it on that one
-    reach = float(step.max()) + 2 * sweep + 1e-12
-    still = np.flatnonzero(in_solid(walls, x1[hit], reach))
-    if len(still):
-        _, s2, c2 = walls.nearest(x1[hit[still]], reach)
-        x1[hit[still]], seg[still] = c2, s2
+    # a particle that starts behind a wall by round-off (projected onto an inclined wall, it
+    # lies within 1e-17 of it on either side) and slides along it never meets the wall's
+    # line, and drifts into the solid step by step: put back every particle near a wall that
+    # ends behind it; and a projection at a concave corner can land behind the other wall
+    near = np.unique(np.concatenate([walls.candidates(x1, reach)[0], hit]))
+    behind = near[in_solid(walls, x1[near], reach)]
+    if len(behind):
+        _, s2, c2 = walls.nearest(x1[behind], reach)
+        x1[behind] = c2
+        hit, k = np.unique(np.concatenate([behind, hit]), return_index=True)
+        seg = np.concatenate([s2, seg])[k]  # where both: the wall it was put on last
     return x1, hit, seg
 
 
@@ -368,7 +372,16 @@ def crosses_walls(walls: WallSet, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
         t = (q[:, 0] * s_[:, 1] - q[:, 1] * s_[:, 0]) / denom
         u = (q[:, 0] * r[:, 1] - q[:, 1] * r[:, 0]) / denom
     eps = 1e-9
-    proper = (denom != 0) & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
+    # the edge's ends must lie on the two sides of the wall's line by more than round-off
+    # (the 1e-10 of its length that ``in_solid`` allows): an edge between two particles on
+    # an inclined wall, each within 1e-11 of it, meets its line at a t and u that are noise
+    L = np.linalg.norm(s_, axis=1)
+    d0, d1 = p0[pi] - walls.a[si], p1[pi] - walls.a[si]
+    side0 = (s_[:, 0] * d0[:, 1] - s_[:, 1] * d0[:, 0]) / L
+    side1 = (s_[:, 0] * d1[:, 1] - s_[:, 1] * d1[:, 0]) / L
+    tol = 1e-10 * L
+    across = ((side0 > tol) & (side1 < -tol)) | ((side0 < -tol) & (side1 > tol))
+    proper = across & (t > eps) & (t < 1 - eps) & (u > eps) & (u < 1 - eps)
     out[pi[proper]] = True
     return out
 

@@ -60,6 +60,42 @@ def test_water_at_rest_stays_at_rest_5s(tmp_path, pv):
     assert np.abs(top - 0.1).max() < case.pfem.h_min / 10
 
 
+@pytest.mark.mpi
+def test_water_at_rest_in_a_basin_with_sloping_shores(tmp_path):
+    """The tank at rest with 45-degree shores (a trapezoid 0.4 m wide at the surface, 0.2 m
+    at the floor, 0.1 m deep; the Lituya Bay case has such shores) stays at rest for 1 s:
+    speeds below 1e-3 sqrt(g H), area to 2e-3, no particle set free (measured: 3e-8 m/s and
+    5e-11). Until ``walls.crosses_walls`` asked the ends of an edge to lie on the two sides
+    of a wall by more than round-off, edges between particles on an inclined shore (each
+    within 1e-11 of it) counted as crossing it: the elements along the shore were removed,
+    the water pulled away from it at up to 5 m/s and lost 4% of its area."""
+    raw = tomllib.loads((ROOT / "cases" / "tank_at_rest.toml").read_text())
+    raw["pfem"]["region"] = [[0.1, 0.0], [0.3, 0.0], [0.4, 0.1], [0.0, 0.1]]
+    raw["walls"] = [{"name": "basin", "points": [[-0.1, 0.2], [0.1, 0.0], [0.3, 0.0], [0.5, 0.2]]}]
+    raw["time"]["end"] = 1.0
+    raw["output"].update(vtk=False)
+    case = case_from_dict(raw, str(ROOT / "cases" / "tank_at_rest.toml"))
+    out = MPI.COMM_WORLD.bcast(tmp_path / "basin", root=0)
+    run_case(case, out, MPI.COMM_WORLD)
+    MPI.COMM_WORLD.barrier()
+    check_rest(case, read_csv(out / "metrics.csv"))
+
+
+def test_edges_along_an_inclined_wall_do_not_cross_it():
+    """Two particles on a 45-degree wall, 1e-11 m to either side of it (round-off), are no
+    crossing; an edge from 1e-3 m inside the fluid to 1e-3 m inside the solid is, and so is
+    one that runs through the wall's middle at any angle."""
+    walls = WallSet([Wall("shore", [[0.3, 0.0], [0.5, 0.2]])])
+    q = np.sqrt(0.5)
+    n = np.array([-q, q])  # into the fluid
+    on = np.array([0.3, 0.0]) + np.array([[0.01, 0.01], [0.02, 0.02], [0.05, 0.05]])
+    p0 = np.array([on[0] - 1e-11 * n, on[1] + 1e-11 * n, on[2] + 1e-3 * n, [0.35, 0.1]])
+    p1 = np.array([on[1] + 1e-11 * n, on[2] - 1e-11 * n, on[2] - 1e-3 * n, [0.45, 0.1]])
+    from pfemdem_fenicsx.walls import crosses_walls
+
+    assert crosses_walls(walls, p0, p1).tolist() == [False, False, True, True]
+
+
 TRIANGULATORS = ["qhull", "gmsh", *(["triangle"] if alpha_shape.HAVE_TRIANGLE else [])]
 
 
@@ -357,11 +393,12 @@ def test_surface_elevation_reads_the_highest_free_surface_crossing():
 @pytest.mark.mpi
 def test_wave_gauges_read_still_water_level(tmp_path, record_property):
     """A ``[[gauges]]`` table writes gauges.csv: the free surface's height at each gauge and
-    output. In the tank at rest every gauge reads the still-water level 0.1 m to h_min / 10
-    (the flat-surface bound of the 5 s test), and a gauge outside the water reads NaN."""
+    ``output.gauges_every`` steps and at the end. In the tank at rest every gauge reads the
+    still-water level 0.1 m to h_min / 10 (the flat-surface bound of the 5 s test), and a
+    gauge outside the water reads NaN."""
     raw = tomllib.loads((ROOT / "cases" / "tank_at_rest.toml").read_text())
     raw["time"]["end"] = 0.2
-    raw["output"].update(every=5, vtk=False)
+    raw["output"].update(every=5, gauges_every=2, vtk=False)
     raw["gauges"] = [{"name": "left", "x": 0.02}, {"name": "mid", "x": 0.1},
                      {"name": "right", "x": 0.17}, {"name": "outside", "x": 0.3}]  # fmt: skip
     case = case_from_dict(raw, str(ROOT / "cases" / "tank_at_rest.toml"))
@@ -370,7 +407,9 @@ def test_wave_gauges_read_still_water_level(tmp_path, record_property):
     MPI.COMM_WORLD.barrier()
     g = read_csv(out / "gauges.csv")
     m = read_csv(out / "metrics.csv")
-    assert len(g["t"]) == len(m["t"]) and np.allclose(g["t"], m["t"])
+    steps = g["step"].astype(int)
+    assert (steps[:-1] % 2 == 0).all() and np.all(np.diff(steps[:-1]) == 2)
+    assert steps[-1] == int(m["step"][-1]) and np.isclose(g["t"][-1], m["t"][-1])
     dev = max(float(np.abs(g[name] - 0.1).max()) for name in ("left", "mid", "right"))
     record_property("measured", f"{dev:.1e} m")
     assert dev < case.pfem.h_min / 10
