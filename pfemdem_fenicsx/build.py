@@ -98,6 +98,7 @@ def grains_for(case: Case) -> grains_mod.Grains:
         mass=gs.mass or None,
         seed=gs.seed,
         packing=gs.packing,
+        direction=gs.packing_direction,
     )
 
 

@@ -5,6 +5,7 @@ default, check, unit and meaning (``spec``), and the consistency checks across s
 
 from __future__ import annotations
 
+import math
 import typing
 from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
@@ -262,6 +263,12 @@ class GrainsSection:
         "how the region is filled: each grain dropped to rest on two others (level: dropped "
         "over the deposit's lowest part), or a loose hexagonal lattice dropped straight down",
     )
+    packing_direction: list[float] = spec(
+        [0.0, -1.0],
+        doc="the direction the deposit packs the grains towards (the region turned so that "
+        "it points down, filled, turned back): towards a slope, for a slab that lies on it; "
+        "any length but zero",
+    )
     substep_fraction: float = spec(
         0.1, in_range(1e-3, 1.0), "sub-steps: a grain moves at most this fraction of d_min"
     )
@@ -358,6 +365,9 @@ class GrainsSection:
                 out.append(f"grains.backend: 'compiled' has gauss-seidel only, not {self.method!r}")
         if (self.count > 0) == (self.mass > 0):
             out.append("grains: give exactly one of grains.count and grains.mass")
+        d = self.packing_direction
+        if len(d) != 2 or not all(math.isfinite(v) for v in d) or math.hypot(*d) == 0:
+            out.append(f"grains.packing_direction: a non-zero 2D vector, got {d}")
         return out
 
 
@@ -425,6 +435,7 @@ class SolverSection:
 @dataclass(frozen=True)
 class OutputSection:
     every: int = spec(10, positive, "steps between outputs")
+    gauges_every: int = spec(1, positive, "steps between rows of gauges.csv ([[gauges]])")
     vtk: bool = spec(True, doc="write ParaView files (VTU + PVD)")
     png: bool = spec(True, doc="write PNG snapshots")
     progress_every: float = spec(5.0, nonnegative, "seconds between progress lines (0: off)")

@@ -274,10 +274,14 @@ class PFEMOutput:
                 row.update(grains.metrics(s.parts, s.tri, area, self.walls))
                 discs = on_root(comm, grains.write, s.t)
             self.csv.write(row)
-            if self.gauges is not None:
-                self.gauges.write(self.gauge_row(s))
             write_state(self.case, self.out, self.pvd, fe.msh, solver, fe.ft, s.t, s.step, comm,
                         discs, self.walls)  # fmt: skip
+
+    def write_gauges(self, s, done: bool) -> None:
+        """A row of gauges.csv every ``output.gauges_every`` steps and at the end."""
+        if self.gauges is not None and (s.step % self.case.output.gauges_every == 0 or done):
+            with self.timer("output"):
+                self.gauges.write(self.gauge_row(s))
 
     def gauge_row(self, s) -> dict:
         """A row of gauges.csv: the free surface's height at each gauge (rank 0's mesh)."""

@@ -115,6 +115,7 @@ def fill_polygon(
     mass: float | None = None,
     seed: int = 0,
     packing: str = "ballistic",
+    direction=(0.0, -1.0),
 ) -> Grains:
     """Discs of mean radius ``radius`` and polydispersity ``ratio`` in a polygon, bottom first.
 
@@ -126,9 +127,22 @@ def fill_polygon(
     ``"lattice"``: the centres sit on a hexagonal lattice of spacing 2 r_max, at least r_max
     from the polygon's edges, filled from the lowest row up and dropped straight down
     (``deposit``), a loose packing. Raises ``ValueError`` if the polygon holds fewer.
+    ``direction``: the way the deposit packs the grains (default down); the polygon is
+    turned so that it points down, filled, and the grains turned back (a slab on a slope
+    packs towards the slope, its top face level in the turned frame).
     Radii and drop points come from a seeded generator: the same call gives the same
     grains. Settle them (``settle``) to bring the column to rest.
     """
+    d = np.asarray(direction, dtype=float)
+    if d.shape != (2,) or not np.isfinite(d).all() or not np.hypot(*d) > 0:
+        raise ValueError(f"direction must be a non-zero 2D vector, got {direction}")
+    d = d / np.hypot(*d)
+    if not np.allclose(d, (0.0, -1.0), rtol=0, atol=1e-15):
+        turn = np.array([[-d[1], d[0]], [-d[0], -d[1]]])  # rows: new x, new y; turn @ d = (0, -1)
+        g = fill_polygon(np.asarray(polygon, dtype=float) @ turn.T, radius, density, ratio,
+                         count, mass, seed, packing)  # fmt: skip
+        return Grains.discs(g.y @ turn, g.r, density)
+
     if (count is None) == (mass is None):
         raise ValueError("give exactly one of count and mass")
     rng = np.random.default_rng(seed)

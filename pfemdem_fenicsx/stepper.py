@@ -234,6 +234,7 @@ def run_pfem(
             stage = "output"
             if run.output.due(s.step, done):
                 run.output.write(s, fe)
+            run.output.write_gauges(s, done)
             if done:
                 break
             s.dt = time_step(run, s.t)

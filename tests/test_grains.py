@@ -222,6 +222,29 @@ def test_fill_polygon_count_mass_and_seed():
         fill_polygon(BOX, 1e-3, 2500.0, count=100000)
 
 
+@pytest.mark.parametrize("packing", ["ballistic", "level"])
+def test_fill_polygon_packs_towards_a_given_direction(packing):
+    """A slab lying on a 45-degree slope, packed towards the slope (``direction``), is the
+    same deposit as the level box it is, turned: the centres agree to round-off with those
+    of the box turned by -45 degrees, the radii exactly; none overlaps, and all lie in the
+    slab. A zero or non-2D direction is refused."""
+    q = np.sqrt(0.5)
+    turn = np.array([[q, q], [-q, q]])  # -45 degrees (a proper rotation)
+    box = np.array([[0.0, 0.0], [0.2, 0.0], [0.2, 0.03], [0.0, 0.03]])
+    flat = fill_polygon(box, 1e-3, 2500.0, ratio=1.2, count=400, seed=2, packing=packing)
+    slab = box @ turn.T
+    tilted = fill_polygon(slab, 1e-3, 2500.0, ratio=1.2, count=400, seed=2, packing=packing,
+                          direction=turn @ [0.0, -1.0])  # fmt: skip
+    assert np.array_equal(tilted.r, flat.r)
+    assert np.abs(tilted.y - flat.y @ turn.T).max() < 1e-12
+    back = tilted.y @ turn  # in the box's frame: inside it, no overlaps
+    assert (back - tilted.r[:, None] > -1e-12).all() and (back[:, 0] + tilted.r < 0.2 + 1e-12).all()
+    assert max_overlap(tilted) < 1e-12
+    for bad in ([0.0, 0.0], [1.0, 0.0, 0.0], [np.nan, 1.0]):
+        with pytest.raises(ValueError, match="direction"):
+            fill_polygon(slab, 1e-3, 2500.0, count=10, direction=bad)
+
+
 def test_substeps_limit_motion_to_a_fraction_of_the_smallest_diameter():
     g = Grains.discs([[0.0, 0.0], [1.0, 0.0]], [1e-3, 2e-3], 2500.0)
     g.v[1] = [3.0, 0.0]

@@ -1,0 +1,132 @@
+"""Measures of a granular impulse wave, as pure functions over arrays of grains and of the
+free surface: the granular front, the runout of the contact network, the front's largest
+speed, the Froude number's regime and the wave's crest.
+
+The definitions are those of Leysens et al. (2025), section 5.2, which takes the regimes from
+Sarlin et al. (2021), its [35]:
+
+- the granular front is "the furthest grain at a height y = h0", the still-water level
+  (here: the farthest edge among the grains that cut the line y = h0);
+- the runout is "the position of the farthest grain still connected to the contact
+  network" (its [9]), here the farthest edge in the largest set of grains that touch;
+- Fr_f = v_fm / sqrt(g h0), with v_fm the largest horizontal speed of the front, and the
+  regimes Fr_f < 0.35 nonlinear transition wave, 0.35 to 0.87 solitary non-breaking wave,
+  above 0.87 transient bore.
+
+Arrays hold one row per grain or node and one column per space dimension; "horizontal" is
+the first column and "up" the last, so the functions serve 3D as they are.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .grains import Grains, main_body
+
+#: the bounds of Fr_f between the three regimes (Sarlin et al. 2021, in the paper, section 5.2)
+REGIME_BOUNDS = (0.35, 0.87)
+REGIMES = ("transition", "solitary", "bore")
+
+
+def regime(fr: float) -> str:
+    """The wave regime of a front Froude number: 'transition', 'solitary' or 'bore'."""
+    if not np.isfinite(fr) or fr < 0:
+        raise ValueError(f"a Froude number must be finite and non-negative, got {fr}")
+    return REGIMES[int(np.searchsorted(REGIME_BOUNDS, fr, side="right"))]
+
+
+def granular_front(y: np.ndarray, r: np.ndarray, level: float, depth: float = 0.05) -> float:
+    """The farthest edge, in x, of the grains (centres ``y``, radii ``r``) that cut the
+    horizontal line at height ``level`` by at least ``depth`` of their radius; NaN if none
+    does (the front "goes to zero"). The depth keeps out the grains that rest on a bed at
+    that level: they touch the line to the contact solver's tolerance, some on one side and
+    some on the other from one output to the next."""
+    y, r = np.asarray(y, dtype=float), np.asarray(r, dtype=float)
+    cut = np.abs(y[:, -1] - level) < (1 - depth) * r
+    return float((y[cut, 0] + r[cut]).max()) if cut.any() else np.nan
+
+
+def network_runout(y: np.ndarray, r: np.ndarray, gap: float) -> float:
+    """The farthest edge, in x, of the grains in the largest cluster of the contact network
+    (grains closer than ``gap``, ``grains.main_body``): grains thrown ahead of the mass, or
+    carried off by the water, do not count."""
+    y, r = np.asarray(y, dtype=float), np.asarray(r, dtype=float)
+    if len(r) == 0:
+        return np.nan
+    body = main_body(Grains.discs(y, r, 1.0), gap)
+    return float((y[body, 0] + r[body]).max())
+
+
+def largest_speed(t: np.ndarray, x: np.ndarray, window: float) -> float:
+    """The largest slope of ``x(t)`` fitted by least squares over any ``window`` of time with
+    at least three samples (NaNs skipped). A front moves by whole grains, one grain entering
+    or leaving the line, so a difference between two outputs would be noise."""
+    t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
+    ok = np.isfinite(t) & np.isfinite(x)
+    t, x = t[ok], x[ok]
+    best = np.nan
+    for k in range(len(t)):  # over the outputs, not in the time loop
+        sel = (t >= t[k]) & (t <= t[k] + window)
+        if sel.sum() >= 3:
+            s = np.polyfit(t[sel], x[sel], 1)[0]
+            best = s if not np.isfinite(best) else max(best, s)
+    return float(best)
+
+
+def push_phase(x: np.ndarray, retreat: float) -> np.ndarray:
+    """Mask of the samples of a front ``x`` (NaN: no front) before it first falls back by
+    more than ``retreat`` from the farthest it reached: the phase in which the grains push
+    the water. Once the mass is submerged, its top wavers about the still-water level and
+    the front at that level jumps back and forth by many grains (the paper, section 5.2:
+    the measure "does not lead to consistent results if grains are fully submerged")."""
+    x = np.asarray(x, dtype=float)
+    reach = np.fmax.accumulate(np.where(np.isfinite(x), x, -np.inf))
+    back = np.isfinite(x) & (reach - x > retreat)
+    end = int(np.argmax(back)) if back.any() else len(x)
+    return np.arange(len(x)) < end
+
+
+def crest(points: np.ndarray, ahead_of: float, level: float, rise: float) -> tuple[float, float]:
+    """The wave crest: the highest of the free-surface ``points`` beyond x = ``ahead_of``
+    (the grains' farthest edge), if it stands at least ``rise`` above ``level``; (NaN, NaN)
+    otherwise (before the wave forms, the highest point is anywhere on a flat surface)."""
+    p = np.asarray(points, dtype=float)
+    p = p[p[:, 0] > ahead_of]
+    if len(p) == 0 or p[:, -1].max() < level + rise:
+        return np.nan, np.nan
+    k = int(np.argmax(p[:, -1]))
+    return float(p[k, 0]), float(p[k, -1])
+
+
+def surface_crossings(x: np.ndarray, edges: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """How many free-surface edges (node pairs of ``x``) cross the vertical line at each
+    abscissa of ``at``. A single-valued surface over a bed crosses once; an overturning
+    crest, or a drop of its spray, more than once. Edges are taken half-open in x, so that
+    a line through a node counts the surface there once."""
+    at = np.atleast_1d(np.asarray(at, dtype=float))
+    if edges is None or len(edges) == 0:
+        return np.zeros(len(at), dtype=int)
+    xa, xb = x[edges[:, 0], 0], x[edges[:, 1], 0]
+    lo, hi = np.minimum(xa, xb), np.maximum(xa, xb)
+    return ((lo[None, :] <= at[:, None]) & (at[:, None] < hi[None, :])).sum(axis=1)
+
+
+def crossing_speeds(
+    t: np.ndarray, height: np.ndarray, speed: np.ndarray, level: float
+) -> np.ndarray:
+    """Each grain's speed when its centre first falls through ``level`` (the still-water
+    level: its impact speed), interpolated linearly in time between the two outputs that
+    bracket the crossing. ``height`` and ``speed`` have one row per output time ``t`` and
+    one column per grain; NaN for a grain that never crosses (or starts below)."""
+    h, v = np.asarray(height, dtype=float), np.asarray(speed, dtype=float)
+    below = h < level
+    out = np.full(h.shape[1], np.nan)
+    if len(h) < 2:
+        return out
+    crossed = below[1:] & ~below[:-1]  # above at output k, below at k + 1
+    has = crossed.any(axis=0) & ~below[0]
+    k = np.argmax(crossed, axis=0)[has]
+    j = np.flatnonzero(has)
+    w = (h[k, j] - level) / (h[k, j] - h[k + 1, j])  # the crossing's share of the interval
+    out[j] = (1 - w) * v[k, j] + w * v[k + 1, j]
+    return out
