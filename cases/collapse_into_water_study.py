@@ -9,10 +9,11 @@ Runs ``collapse_into_water_{1,2,3}.toml`` to 1 s and measures, from each run's o
   as the mass goes under), Fr_f = v_fm / sqrt(g h0) and the regime by the bounds 0.35 and
   0.87;
 - the runout of the contact network (the paper's more robust measure, its [9]);
-- the wave: the free surface's height at the gauges (gauges.csv, every step), the crest ahead
-  of the grains, its largest height A_m above h0, its speed while it runs freely against
-  sqrt(g (h0 + A_m)), and whether the surface overturns (a vertical line that crosses it more
-  than once: a breaking crest or its spray);
+- the wave: the free surface's height at the gauges (gauges.csv, every step) and the largest
+  elevation A_m above h0 they record; the crest ahead of the grains (the highest point of the
+  surface there, which also counts the jets of a breaking front), its speed while it runs
+  freely against sqrt(g (h0 + A_m)); and when the surface first overturns ahead of the
+  grains (a vertical line that crosses it more than once: a breaking crest or its spray);
 - the fluid's volume, in the run with the volume correction and in one without it.
 
 Writes into DIR: ``collapse_into_water.csv`` (one row per case, at the resolution the study
@@ -136,7 +137,7 @@ def measure(d: Path, case: int) -> dict:
     v_fm = waves.largest_speed(t[push], col["front_x"][push], WINDOW)
     fr = v_fm / np.sqrt(G * h0)
     cy, cx, gx = col["crest_y"], col["crest_x"], col["grains_x"]
-    A_m = float(np.nanmax(cy) - h0) if np.isfinite(cy).any() else np.nan
+    crest_top = float(np.nanmax(cy) - h0) if np.isfinite(cy).any() else np.nan
     free = np.isfinite(cx) & (cx > gx + 2 * h0) & (cx < x_end - 2 * h0)
     c = np.polyfit(t[free], cx[free], 1)[0] if free.sum() >= 3 else np.nan
     A_free = cy[free] - h0
@@ -144,15 +145,20 @@ def measure(d: Path, case: int) -> dict:
     dv = m["fluid_volume_change"]
     gauges = read_csv(d / "gauges.csv")
     names = [k for k in gauges if k not in ("t", "step")]
+    gauge_max = {k: float(np.nanmax(gauges[k]) - h0) for k in names}
+    # A_m: the largest elevation the gauges record, as the experiments' gauges do; the crest
+    # tracked over the whole surface also counts the jets and spray of a breaking front
+    A_m = max(gauge_max.values())
     return dict(
         case=case, h0=h0, rows=rows, gauges=gauges, gauge_names=names,
         v_fm=v_fm, Fr_f=float(fr), regime=waves.regime(fr) if np.isfinite(fr) else "no front",
-        A_m=A_m, A_max_over_h0=A_m / h0,
+        A_m=A_m, A_max_over_h0=A_m / h0, crest_top_over_h0=crest_top / h0,
         crest_speed=float(c), solitary_speed=float(np.sqrt(G * (h0 + A_m))),
         crest_spread=float(np.ptp(A_free) / A_free.mean()) if free.sum() >= 3 else np.nan,
-        gauge_max={k: float(np.nanmax(gauges[k]) - h0) for k in names},
+        gauge_max=gauge_max,
         runout_max=float(np.nanmax(col["runout"])),
         overturned=bool(col["overturned"].any()),
+        t_overturn=float(t[np.argmax(col["overturned"])]) if col["overturned"].any() else np.nan,
         above_h0_end=float(col["above_h0"][-1]),
         front_end=float(col["front_x"][-1]),
         volume_change=float(dv[np.argmax(np.abs(dv))]),
@@ -189,12 +195,14 @@ def print_case(res: dict, r: Run, wall: float, d: Path) -> None:
     print(f"  push phase until t = {res['push_end']:.3f} s; runout of the contact network: "
           f"{res['runout_max']:.3f} m; grains above h0 at the "
           f"end: {100 * res['above_h0_end']:.0f}%")  # fmt: skip
-    print(f"  wave: A_m / h0 = {res['A_max_over_h0']:.3f}; at the gauges "
+    print(f"  wave: A_m / h0 = {res['A_max_over_h0']:.3f} (highest crest anywhere ahead of "
+          f"the grains: {res['crest_top_over_h0']:.3f}); at the gauges "
           + ", ".join(f"{k} {v / res['h0']:.3f}" for k, v in res["gauge_max"].items())
           + f"; crest speed {res['crest_speed']:.3f} m/s vs sqrt(g (h0 + A_m)) = "
           f"{res['solitary_speed']:.3f}; crest height spread while free "
           f"{100 * res['crest_spread']:.0f}%; "
-          f"surface overturned: {'yes' if res['overturned'] else 'no'}")  # fmt: skip
+          f"surface first overturned ahead of the grains at t = {res['t_overturn']:.3f} s "
+          f"(nan: never)")  # fmt: skip
     print(f"  fluid volume: {100 * res['volume_change']:+.3f}% (largest change); third law "
           f"{res['third_law_error']:.1e}")  # fmt: skip
     print(study.stage_table(d))

@@ -1,0 +1,259 @@
+"""Lituya Bay 1958 (``lituya_bay.toml``; Leysens et al. 2025, section 6): the slide, its
+impact, the wave, the runup on the opposite shore.
+
+Runs the case to 80 s (continuing from its checkpoints if the study was stopped; a finished
+run is not run again), and a part-run without the volume correction, then measures from
+their outputs:
+
+- ``impact_speed``: the grains' mean speed as their centres fall through the still-water
+  level (each grain's speed interpolated at its crossing, ``waves.crossing_speeds``),
+  against the 110 m/s of Fritz et al. (2009), the paper's [17];
+- ``max_runup``: the highest point the water reaches on the opposite shore (its nodes on
+  the shore's wall, beyond the bay's floor), against the paper's 750 m and the 524 m
+  trimline observed in 1958; the shore is free-slip, as in the paper;
+- ``gauge_885_max``: the largest free-surface elevation at x = 885 m (gauges.csv, every
+  step), and the record in the dimensionless form of the paper's Figure 22;
+- ``volume_change`` and ``volume_change_uncorrected``: the fluid volume's largest relative
+  change in the two runs;
+- ``wall_s``: the wall time of the corrected run, and the per-stage table.
+
+Writes ``DIR/lituya.csv``, ``DIR/lituya_history.csv`` (t, runup, mean grain speed),
+``lituya_runup.png``, ``lituya_gauge.png``, ``lituya_snapshots.png`` (20, 40, 60, 80 s)
+and ``lituya.gif``.
+
+    python cases/lituya_study.py --out results/lituya
+    python cases/lituya_study.py --out results/lituya --report        # measure only
+    python cases/lituya_study.py --out results/lituya --set grains.count=400 ...
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE.parent))
+
+from pfemdem_fenicsx import study, waves  # noqa: E402
+from pfemdem_fenicsx.io import read_csv  # noqa: E402
+
+CASE = HERE / "lituya_bay.toml"
+G = 9.81
+H0 = 122.0  # m: the bay's depth
+GAUGE = "x885"
+PAPER_RUNUP, OBSERVED_RUNUP, IMPACT_SPEED = 750.0, 524.0, 110.0  # m, m, m/s
+COMMON = ["output.png=false", "output.checkpoint_minutes=5"]
+COLUMNS = ["t_end", "impact_speed", "max_runup", "gauge_885_max", "volume_change",
+           "volume_change_uncorrected", "wall_s"]  # fmt: skip
+
+
+def _frames(d: Path, name: str) -> list[tuple[float, Path]]:
+    root = ET.parse(d / f"{name}.pvd").getroot()
+    return [(float(e.get("timestep")), d / e.get("file")) for e in root.iter("DataSet")]
+
+
+def _shore(info: dict) -> tuple[np.ndarray, np.ndarray]:
+    """The opposite shore: the tank wall's last segment (its end points)."""
+    pts = np.asarray(info["walls"][0]["points"], dtype=float)
+    return pts[-2], pts[-1]
+
+
+def measure(d: Path) -> dict:
+    import pyvista as pv
+
+    info = json.loads((d / "case.json").read_text())
+    a, b = _shore(info)
+    tang = (b - a) / np.linalg.norm(b - a)
+    normal = np.array([-tang[1], tang[0]])
+    tol = 0.5 * info["pfem"]["h_min"]
+    T, runup, H, V = [], [], [], []
+    for t, f in _frames(d, "fluid"):
+        m = pv.read(f)
+        x = np.asarray(m.points[:, :2])
+        on = (np.abs((x - a) @ normal) < tol) & ((x - a) @ tang > 0)
+        T.append(t)
+        runup.append(float(x[on, 1].max()) if on.any() else np.nan)
+    for _t, f in _frames(d, "grains"):
+        g = pv.read(f)
+        H.append(np.asarray(g.points[:, 1]))
+        V.append(np.linalg.norm(np.asarray(g.point_data["velocity"])[:, :2], axis=1))
+    tg = np.array([t for t, _ in _frames(d, "grains")])
+    s = waves.crossing_speeds(tg, np.array(H), np.array(V), 0.0)
+    gauges = read_csv(d / "gauges.csv")
+    m = read_csv(d / "metrics.csv")
+    dv = m["fluid_volume_change"]
+    return dict(
+        t=np.array(T), runup=np.array(runup), grain_t=tg,
+        grain_speed=np.array(V).mean(axis=1), impact_speeds=s,
+        impact_speed=float(np.nanmean(s)) if np.isfinite(s).any() else np.nan,
+        impacted=float(np.isfinite(s).mean()),
+        max_runup=float(np.nanmax(runup)) if np.isfinite(runup).any() else np.nan,
+        gauges=gauges, gauge_max=float(np.nanmax(gauges[GAUGE])),
+        volume_change=float(dv[np.argmax(np.abs(dv))]), t_end=float(m["t"][-1]),
+        n_steps=int(m["step"][-1]), dt_min=float(m["dt"][1:].min()) if len(m["dt"]) > 1 else np.nan,
+    )  # fmt: skip
+
+
+def _mpl():
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plots(res: dict, d: Path, out: Path) -> None:
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(res["t"], res["runup"], "-", label="ours (free-slip shore)")
+    ax.axhline(PAPER_RUNUP, color="k", ls="--", lw=1, label="paper's largest, 750 m")
+    ax.axhline(OBSERVED_RUNUP, color="r", ls=":", lw=1, label="trimline 1958, 524 m")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("runup on the opposite shore (m)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "lituya_runup.png", dpi=110)
+    plt.close(fig)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    g = res["gauges"]
+    ax.plot(g["t"] * np.sqrt(G / H0), g[GAUGE] / H0, "-")
+    ax.set_xlabel("t sqrt(g / h0)")
+    ax.set_ylabel("eta / h0 at x = 885 m")
+    ax.set_title("the paper's Figure 22 in its dimensionless form", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "lituya_gauge.png", dpi=110)
+    plt.close(fig)
+    print(f"wrote {out / 'lituya_runup.png'}, {out / 'lituya_gauge.png'}")
+
+
+def _frame(ax, fluid_file, grain_file, t):
+    import pyvista as pv
+    from matplotlib.collections import PatchCollection
+    from matplotlib.patches import Circle
+
+    f = pv.read(fluid_file)
+    speed = np.linalg.norm(np.asarray(f.point_data["velocity"])[:, :2], axis=1)
+    tpc = ax.tripcolor(f.points[:, 0], f.points[:, 1], f.cells_dict[5], speed,
+                       shading="gouraud", cmap="Blues", vmin=0, vmax=60)  # fmt: skip
+    g = pv.read(grain_file)
+    discs = [Circle((x, y), r) for (x, y, _), r in zip(g.points, g.point_data["radius"])]
+    ax.add_collection(PatchCollection(discs, fc="#8a5a2b", ec="none"))
+    ax.set_aspect("equal")
+    ax.set_xlim(-700, 2100)
+    ax.set_ylim(-130, 900)
+    ax.set_title(f"t = {t:.0f} s", fontsize=9, loc="left")
+    return tpc
+
+
+def snapshots(d: Path, out: Path, times=(20.0, 40.0, 60.0, 80.0)) -> None:
+    plt = _mpl()
+    fluid, grains = _frames(d, "fluid"), _frames(d, "grains")
+    ft = np.array([t for t, _ in fluid])
+    fig, axes = plt.subplots(len(times), 1, figsize=(9, 2.6 * len(times)), sharex=True)
+    for ax, want in zip(axes, times):
+        k = int(np.argmin(np.abs(ft - want)))
+        tpc = _frame(ax, fluid[k][1], grains[k][1], ft[k])
+    fig.colorbar(tpc, ax=axes, label="water speed (m/s)", shrink=0.6)
+    fig.savefig(out / "lituya_snapshots.png", dpi=90, bbox_inches="tight")
+    plt.close(fig)
+    print(f"wrote {out / 'lituya_snapshots.png'}")
+
+
+def animation(d: Path, out: Path, every: float = 1.0) -> None:
+    """lituya.gif: a frame per ``every`` seconds of the run."""
+    plt = _mpl()
+    from PIL import Image
+
+    fluid, grains = _frames(d, "fluid"), _frames(d, "grains")
+    images, next_t = [], 0.0
+    for (t, ff), (_, gf) in zip(fluid, grains):
+        if t + 1e-9 < next_t:
+            continue
+        next_t = t + every
+        fig, ax = plt.subplots(figsize=(8, 3.2))
+        _frame(ax, ff, gf, t)
+        fig.canvas.draw()
+        images.append(Image.fromarray(np.asarray(fig.canvas.buffer_rgba())[..., :3]))
+        plt.close(fig)
+    if images:
+        images[0].save(out / "lituya.gif", save_all=True, append_images=images[1:],
+                       duration=100, loop=0)  # fmt: skip
+        print(f"wrote {out / 'lituya.gif'} ({len(images)} frames)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", required=True, type=Path)
+    ap.add_argument("--set", action="append", default=[], help="case overrides, section.key=value")
+    ap.add_argument("--uncorrected-end", type=float, default=40.0,
+                    help="end of the run without the volume correction (s; 0: none)")  # fmt: skip
+    ap.add_argument("--report", action="store_true", help="measure the finished runs only")
+    ap.add_argument("--runs", nargs="+", default=["corrected", "uncorrected"],
+                    choices=["corrected", "uncorrected"],
+                    help="which runs to make (two studies in one DIR can share them)")  # fmt: skip
+    ap.add_argument("--no-report", action="store_true", help="run only, measure nothing")
+    args = ap.parse_args()
+    if args.uncorrected_end < 0:
+        ap.error("--uncorrected-end must be non-negative")
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    main_dir, unc_dir = out / "corrected", out / "uncorrected"
+    sets = [*COMMON, *args.set]
+    unc_sets = [*sets, "pfem.volume_correction=false", f"time.end={args.uncorrected_end}"]
+    if not args.report:
+        if "corrected" in args.runs:
+            study.run_or_continue(CASE, sets, main_dir, out / "corrected.log", "Lituya Bay")
+        if "uncorrected" in args.runs and args.uncorrected_end > 0:
+            study.run_or_continue(CASE, unc_sets, unc_dir, out / "uncorrected.log",
+                                  "Lituya Bay without the volume correction")  # fmt: skip
+    if args.no_report:
+        return
+    res = measure(main_dir)
+    wall = study.wall_time(main_dir)
+    unc = np.nan
+    if (unc_dir / "metrics.csv").exists():
+        m = read_csv(unc_dir / "metrics.csv")
+        dv = m["fluid_volume_change"]
+        unc = float(dv[np.argmax(np.abs(dv))])
+        print(f"without the volume correction, to t = {m['t'][-1]:.1f} s: fluid volume "
+              f"{100 * unc:+.2f}% (largest change)")  # fmt: skip
+    row = dict(t_end=res["t_end"], impact_speed=round(res["impact_speed"], 2),
+               max_runup=round(res["max_runup"], 1), gauge_885_max=round(res["gauge_max"], 2),
+               volume_change=f"{res['volume_change']:.3e}",
+               volume_change_uncorrected=f"{unc:.3e}", wall_s=round(wall, 1))  # fmt: skip
+    with open(out / "lituya.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w.writeheader()
+        w.writerow(row)
+    with open(out / "lituya_history.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t", "runup"])
+        w.writerows(zip(res["t"], res["runup"]))
+    print(f"wrote {out / 'lituya.csv'}")
+    print(f"Lituya Bay to t = {res['t_end']:.1f} s in {res['n_steps']} steps, wall {wall:.0f} s "
+          f"({wall / 60:.1f} min); smallest step {res['dt_min']:.2e} s")  # fmt: skip
+    print(f"  impact: mean speed {res['impact_speed']:.1f} m/s over the "
+          f"{100 * res['impacted']:.0f}% of the grains that reached the water "
+          f"(Fritz et al. 2009: {IMPACT_SPEED:.0f} m/s; ratio "
+          f"{res['impact_speed'] / IMPACT_SPEED:.2f}); Fr = v / sqrt(g h0) = "
+          f"{res['impact_speed'] / np.sqrt(G * H0):.2f} (paper 3.18)")  # fmt: skip
+    print(f"  runup on the opposite shore (free slip): {res['max_runup']:.0f} m (paper "
+          f"{PAPER_RUNUP:.0f} m, trimline {OBSERVED_RUNUP:.0f} m)")  # fmt: skip
+    print(f"  gauge at 885 m: largest elevation {res['gauge_max']:.1f} m "
+          f"({res['gauge_max'] / H0:.2f} h0)")  # fmt: skip
+    print(f"  fluid volume {100 * res['volume_change']:+.3f}% (corrected run, largest change)")
+    print(study.stage_table(main_dir))
+    plots(res, main_dir, out)
+    snapshots(main_dir, out, [t for t in (20.0, 40.0, 60.0, 80.0) if t <= res["t_end"] + 1e-9])
+    animation(main_dir, out)
+
+
+if __name__ == "__main__":
+    main()
