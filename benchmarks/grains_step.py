@@ -16,6 +16,8 @@ installed the ratio is taken to the figures last measured in ../shared/notes, la
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
         [--method gauss-seidel] [--backend auto] [--peer-python ~/peer-venv/bin/python]
+    .venv/bin/python benchmarks/grains_step.py --case cases/lituya_bay.toml \
+        --out benchmarks/results/grains_step_lituya.csv    # the Lituya slab as released
 """
 
 from __future__ import annotations
@@ -72,7 +74,8 @@ def run_peer(python: str, path: Path, args) -> dict | None:
         return None
     cmd = [python, str(ROOT / "benchmarks" / "peer_collapse.py"), str(path),
            "--steps", str(args.steps), "--skip", str(args.skip), "--dt", str(args.dt),
-           "--tol", str(args.tol * R), "--mu", str(MU)]  # fmt: skip
+           "--tol", str(args.tol * getattr(args, "radius", R)),
+           "--mu", str(getattr(args, "mu", MU))]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         print(f"  the peer failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -121,16 +124,36 @@ def main() -> None:
     ap.add_argument("--convergence", default="change", choices=["change", "normal", "overlap"])
     ap.add_argument("--peer-python", default=str(Path.home() / "peer-venv" / "bin" / "python"))
     ap.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "grains_step.csv"))
+    ap.add_argument(
+        "--case",
+        help="instead of the columns: the grains and walls of this case "
+        "(its packing, radius and friction; e.g. the Lituya slab), released as packed",
+    )
     args = ap.parse_args()
-    law = ContactLaw(mu=MU, mu_wall=MU, tol=args.tol * R, method=args.method, backend=args.backend,
-                     queue=not args.no_queue, criterion=args.convergence)  # fmt: skip
+    mu, radius = MU, R
+    if args.case:
+        from pfemdem_fenicsx.build import grains_for, walls_for
+        from pfemdem_fenicsx.case import load_case
+
+        case = load_case(args.case)
+        mu, radius = case.grains.friction, case.grains.radius
+        args.mu, args.radius = mu, radius
+        args.grains = [case.grains.count]
+    law = ContactLaw(mu=mu, mu_wall=mu, tol=args.tol * radius, method=args.method,
+                     backend=args.backend, queue=not args.no_queue,
+                     criterion=args.convergence)  # fmt: skip
     rows = []
     for n in args.grains:
         t0 = time.perf_counter()
-        g, held, free = column(n)
+        if args.case:
+            g = grains_for(case)
+            held = free = walls_for(case)
+        else:
+            g, held, free = column(n)
         t_deposit = time.perf_counter() - t0
-        t_relax = relax(g, held, law, args.dt, args.relax)
-        path = ROOT / "benchmarks" / "results" / f"column_{n}.npz"
+        t_relax = relax(g, held, law, args.dt, args.relax) if not args.case else 0.0
+        name = Path(args.case).stem if args.case else f"column_{n}"
+        path = ROOT / "benchmarks" / "results" / f"{name}.npz"
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, y=g.y, r=g.r, m=g.m, wall_a=free.a, wall_b=free.b)
         for _ in range(args.skip):

@@ -64,7 +64,7 @@ PICK = {1: 0.003, 2: 0.003, 3: 0.003}
 #: the settings of the sensitivity study, one for all three cases
 SENSITIVITY = {
     "wall-mu-0.45": ["grains.wall_friction=0.45"],
-    "volume-0.8": ["grains.volume_factor=0.8"],
+    "volume-1.0": ["grains.volume_factor=1.0"],
 }
 COMMON = ["output.every=5", "output.png=false", "output.checkpoint_minutes=5"]
 CSV_COLUMNS = ["case", "h_min", "Fr_f", "regime", "A_max_over_h0", "volume_change", "wall_s"]
@@ -244,14 +244,22 @@ def plot_histories(results: dict[int, dict], out: Path) -> None:
     print(f"wrote {out / 'collapse_into_water_histories.png'}")
 
 
-def plot_froude(results: dict[int, dict], out: Path) -> None:
+def plot_froude(results: dict[int, dict], out: Path, scatter: dict | None = None) -> None:
+    """Fr_f case by case: the experiment, the paper's simulation and ours (with the range over
+    the seeds, if they were run)."""
     plt = _mpl()
     cases = sorted(results)
     x = np.arange(len(cases))
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.bar(x - 0.27, [EXPERIMENT[c] for c in cases], 0.27, label="experiment (Sarlin et al.)")
     ax.bar(x, [PAPER[c] for c in cases], 0.27, label="paper's PFEM-DEM")
-    ax.bar(x + 0.27, [results[c]["Fr_f"] for c in cases], 0.27, label="ours")
+    ours = np.array([results[c]["Fr_f"] for c in cases])
+    err = None
+    if scatter:
+        lo = np.array([scatter.get(c, (f, f))[0] for c, f in zip(cases, ours)])
+        hi = np.array([scatter.get(c, (f, f))[1] for c, f in zip(cases, ours)])
+        err = np.vstack([ours - lo, hi - ours])
+    ax.bar(x + 0.27, ours, 0.27, yerr=err, capsize=3, label="ours (bar: range over seeds)")
     for b in waves.REGIME_BOUNDS:
         ax.axhline(b, color="k", ls=":", lw=1)
     ax.set_xticks(x, [f"case {c}" for c in cases])
@@ -330,6 +338,8 @@ def main() -> None:
     ap.add_argument("--end", type=float, default=1.0, help="end time of the runs (s)")
     ap.add_argument("--mesh-study", action="store_true", help="also h_min x2 and / 2")
     ap.add_argument("--sensitivity", action="store_true", help=f"also {', '.join(SENSITIVITY)}")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="also grains.seed = 2 .. SEEDS: the scatter of the front")  # fmt: skip
     ap.add_argument(
         "--no-uncorrected", action="store_true", help="skip the runs without the volume correction"
     )
@@ -354,14 +364,21 @@ def main() -> None:
             runs += [Run(c, f"h{1e3 * f * h:g}mm", f * h, end=args.end) for f in (2.0, 0.5)]
         if args.sensitivity:
             runs += [Run(c, name, h, sets, args.end) for name, sets in SENSITIVITY.items()]
+        runs += [Run(c, f"seed{k}", h, [f"grains.seed={k}"], args.end)
+                 for k in range(2, args.seeds + 1)]  # fmt: skip
     if not args.report:
-        # the longest first, so that two jobs finish together: finer meshes, then more grains
-        order = sorted(runs, key=lambda r: (r.h_min, -r.case))
+        # the finest meshes first (the longest), then the main figures, the mesh study, the
+        # model choices and the seeds (the last can be left for another day)
+        rank = {"main": 1, "uncorrected": 2}
+        order = sorted(runs, key=lambda r: (0 if r.h_min < PICK[r.case] else
+                                            rank.get(r.variant, 3 if r.variant[0] == "h" else
+                                                     5 if r.variant.startswith("seed") else 4),
+                                            -r.case))  # fmt: skip
         with ThreadPoolExecutor(args.jobs) as pool:
             list(pool.map(lambda r: run(r, out), order))
 
     results: dict[int, dict] = {}
-    main_rows, mesh_rows, sens_rows = [], [], []
+    main_rows, mesh_rows, sens_rows, seed_rows = [], [], [], []
     for r in runs:
         d = r.dir(out)
         res, wall = measure(d, r.case), study.wall_time(d)
@@ -377,6 +394,8 @@ def main() -> None:
                   f"{100 * res['volume_change']:+.2f}% (largest change), "
                   f"Fr_f {res['Fr_f']:.3f}")  # fmt: skip
             results[r.case]["volume_change_uncorrected"] = res["volume_change"]
+        elif r.variant.startswith("seed"):
+            seed_rows.append({"seed": int(r.variant[4:]), **row})
         elif r.variant.startswith("h"):
             print_case(res, r, wall, d)
             mesh_rows.append({**row, "wall_per_s": wall / res["t_end"]})
@@ -412,8 +431,19 @@ def main() -> None:
                 f"setting {name}: |Fr_f / experiment - 1| = "
                 + ", ".join(f"{100 * e:.0f}%" for e in err)
             )
+    scatter = {}
+    if seed_rows:
+        rows = [{"seed": 1, **row} for row in main_rows] + seed_rows
+        _write_csv(out / "collapse_into_water_seeds.csv", rows)
+        for c in args.cases:
+            fr = np.array([r["Fr_f"] for r in rows if r["case"] == c])
+            am = np.array([r["A_max_over_h0"] for r in rows if r["case"] == c])
+            scatter[c] = (fr.min(), fr.max())
+            print(f"case {c}, {len(fr)} seeds: Fr_f {fr.mean():.3f} (from {fr.min():.3f} to "
+                  f"{fr.max():.3f}, spread {100 * np.ptp(fr) / fr.mean():.0f}%), A_m/h0 "
+                  f"{am.mean():.3f} (spread {100 * np.ptp(am) / am.mean():.0f}%)")  # fmt: skip
     plot_histories(results, out)
-    plot_froude(results, out)
+    plot_froude(results, out, scatter)
     for c in results:
         snapshots(runs[[r.case for r in runs].index(c)].dir(out), c, [0.1, 0.25, 0.5, 1.0], out)
 

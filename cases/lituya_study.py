@@ -97,6 +97,7 @@ def measure(d: Path) -> dict:
         gauges=gauges, gauge_max=float(np.nanmax(gauges[GAUGE])),
         volume_change=float(dv[np.argmax(np.abs(dv))]), t_end=float(m["t"][-1]),
         n_steps=int(m["step"][-1]), dt_min=float(m["dt"][1:].min()) if len(m["dt"]) > 1 else np.nan,
+        dt=m["dt"], substeps=m["substeps"], dt_max=float(info["pfem"]["dt_max"]),
     )  # fmt: skip
 
 
@@ -249,6 +250,11 @@ def main() -> None:
     print(f"  gauge at 885 m: largest elevation {res['gauge_max']:.1f} m "
           f"({res['gauge_max'] / H0:.2f} h0)")  # fmt: skip
     print(f"  fluid volume {100 * res['volume_change']:+.3f}% (corrected run, largest change)")
+    at_max = float(np.mean(res["dt"][1:] >= res["dt_max"] * (1 - 1e-9)))
+    print(f"  time step: dt_max {res['dt_max']:g} s in {100 * at_max:.0f}% of the outputs, the "
+          f"fluid's CFL (0.5 h_min / max |u|) in the rest, down to {res['dt_min']:.2e} s; "
+          f"grain sub-steps per step: mean {np.mean(res['substeps'][1:]):.1f}, "
+          f"largest {int(np.max(res['substeps']))}")  # fmt: skip
     print(study.stage_table(main_dir))
     plots(res, main_dir, out)
     snapshots(main_dir, out, [t for t in (20.0, 40.0, 60.0, 80.0) if t <= res["t_end"] + 1e-9])

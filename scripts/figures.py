@@ -1,6 +1,6 @@
 """Make every figure of README.md and docs/ (docs/img/*.png) from the commands of the repo.
 
-    make figures                                    # all of them (about an hour on 2 cores)
+    make figures                                    # all of them (hours on 2 cores)
     .venv/bin/python scripts/figures.py demo flap   # some of them
 
 Each figure is listed with the command that makes it; the docs name that command under the
@@ -67,6 +67,20 @@ FIGURES = {
         [("collapse_study.png", "collapse_study.png"),
          (lambda d: snapshot_at(d / "a2", 0.2), "collapse_a2_t0.2.png"),
          (lambda d: snapshot_at(d / "a2", 1e9), "collapse_a2_final.png")],
+    ),
+    "collapse_into_water": (
+        [PY, "cases/collapse_into_water_study.py", "--mesh-study", "--sensitivity", "--seeds", "3",
+         "--jobs", "2", "--out", "{out}"],
+        [("collapse_into_water_froude.png", "collapse_into_water_froude.png"),
+         ("collapse_into_water_histories.png", "collapse_into_water_histories.png"),
+         ("collapse_into_water_cost.png", "collapse_into_water_cost.png"),
+         *[(f"collapse_into_water_{c}_snapshots.png", f"collapse_into_water_{c}_snapshots.png")
+           for c in (1, 2, 3)]],
+    ),
+    "lituya": (
+        [PY, "cases/lituya_study.py", "--out", "{out}"],
+        [("lituya_snapshots.png", "lituya_snapshots.png"), ("lituya_runup.png", "lituya_runup.png"),
+         ("lituya_gauge.png", "lituya_gauge.png")],
     ),
     "grains_step_cost": (
         [PY, "benchmarks/grains_step.py", "--out", "{out}/grains_step.csv"],
