@@ -381,6 +381,9 @@ def main() -> None:
     main_rows, mesh_rows, sens_rows, seed_rows = [], [], [], []
     for r in runs:
         d = r.dir(out)
+        if not (d / study.BOOK).exists() or not (d / "metrics.csv").exists():
+            print(f"case {r.case} {r.variant}: not run (in {d})")
+            continue
         res, wall = measure(d, r.case), study.wall_time(d)
         row = _row(res, r, wall)
         if r.variant == "main":

@@ -189,6 +189,36 @@ def animation(d: Path, out: Path, every: float = 1.0) -> None:
         print(f"wrote {out / 'lituya.gif'} ({len(images)} frames)")
 
 
+#: the test-size slab (400 grains, the slab filled to about the same height) and mesh
+SMALL = ["grains.count=400", "grains.radius=5.26", "pfem.h_min=8.0", "pfem.h_max=24.0"]
+
+
+def paper_slab() -> str:
+    """grains.region for the paper's position of the slab: its lower end 230 m above the
+    water on the 45-degree slope (970 m long, 92 m thick)."""
+    q = np.sqrt(0.5)
+    s1 = 230.0 / q
+    a, d = np.array([-s1 * q, s1 * q]), np.array([-(s1 + 970) * q, (s1 + 970) * q])
+    n = 92.0 * np.array([q, q])
+    pts = [a, a + n, d + n, d]
+    return "grains.region=[" + ", ".join(f"[{x:.3f}, {y:.3f}]" for x, y in pts) + "]"
+
+
+def calibrate(out: Path, end: float) -> None:
+    """The impact speed of the test-size slab at the paper's position and at the case's (the
+    runs to ``end``): how the slope's length was chosen."""
+    for name, extra in (("paper-position", [paper_slab()]), ("case-position", [])):
+        d = out / f"calibrate_{name}"
+        sets = [*COMMON, *SMALL, *extra, f"time.end={end}", "output.every=5"]
+        study.run_or_continue(CASE, sets, d, out / f"calibrate_{name}.log", f"calibration {name}")
+        res = measure(d)
+        info = json.loads((d / "case.json").read_text())
+        yc = np.mean([p[1] for p in info["grains"]["region"]])
+        print(f"  {name}: slab centroid {yc:.0f} m above the water; mean impact speed "
+              f"{res['impact_speed']:.1f} m/s over the {100 * res['impacted']:.0f}% of the "
+              f"grains that reached the water by t = {res['t_end']:.0f} s")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, type=Path)
@@ -200,11 +230,17 @@ def main() -> None:
                     choices=["corrected", "uncorrected"],
                     help="which runs to make (two studies in one DIR can share them)")  # fmt: skip
     ap.add_argument("--no-report", action="store_true", help="run only, measure nothing")
+    ap.add_argument("--calibrate", type=float, metavar="END",
+                    help="only the test-size slab at the paper's position and at the case's, "
+                    "to END s: their impact speeds")  # fmt: skip
     args = ap.parse_args()
     if args.uncorrected_end < 0:
         ap.error("--uncorrected-end must be non-negative")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
+    if args.calibrate:
+        calibrate(out, args.calibrate)
+        return
     main_dir, unc_dir = out / "corrected", out / "uncorrected"
     sets = [*COMMON, *args.set]
     unc_sets = [*sets, "pfem.volume_correction=false", f"time.end={args.uncorrected_end}"]
