@@ -116,8 +116,8 @@ def test_collapse_into_water_case_2_to_0_3_s(tmp_path, record_property):
     """The paper's case 2 (cases/collapse_into_water_2.toml: the column 0.29 m x 0.1 m into
     8 cm of water, Table 1's Fr_f 0.83 simulated, 0.65 measured) to t = 0.3 s, at the study's
     resolution: the front at y = h0 already moves in the solitary regime (0.35 <= Fr_f <
-    0.87; the study's full run: 0.71); the volume correction holds the fluid's volume to
-    0.1% (the study's full runs: within 1e-5); Newton's third law between the phases holds
+    0.87; the study's full run: 0.70); the volume correction holds the fluid's volume to
+    0.1% (the study's full runs: within 4e-4); Newton's third law between the phases holds
     at every step to round-off (1e-13; measured about 1e-15); a wave rises ahead of the
     grains."""
     sys.path.insert(0, str(ROOT / "cases"))
