@@ -79,6 +79,7 @@ def equilibrium_forces(
     slab: int = 500,
     cone_margin: float = 0.9,
     progress: Callable[[int, int], None] | None = None,
+    time_limit: float = 60.0,
 ) -> tuple[np.ndarray, np.ndarray, StaticsInfo]:
     """Normal and tangential contact forces (N, T per contact; the force on body j is
     N n + T t, t = (-n_y, n_x), and -that on body i; the torque -r T on both, the
@@ -88,7 +89,9 @@ def equilibrium_forces(
     as lever arm, so its torque balance is the sum of -T); ``height`` orders the bodies
     into slabs (the highest first). ``progress(slab, slabs)`` is called after each slab.
     Raises ``StaticsError`` if a slab has no solution (a disc that touches nothing that can
-    hold it, or one that its loads would roll off its supports)."""
+    hold it, or one that its loads would roll off its supports), or if its linear
+    programme takes longer than ``time_limit`` seconds (HiGHS stalled for minutes on one
+    664-disc deposit that took others 2 s)."""
     t_start = time.perf_counter()
     nb, k = len(force), len(i)
     if not 0.0 < cone_margin <= 1.0:
@@ -144,8 +147,13 @@ def equilibrium_forces(
         b[2::3] = -torque[bodies]
         res = linprog(
             np.ones(2 * len(cand)), A_eq=A, b_eq=b, bounds=(0, None), method="highs",
-            options={"primal_feasibility_tolerance": 1e-10},
+            options={"primal_feasibility_tolerance": 1e-10, "time_limit": time_limit},
         )  # fmt: skip
+        if res.status == 1:
+            raise StaticsError(
+                f"the linear programme of slab {s + 1} of {count} did not finish in "
+                f"{time_limit:g} s ({res.message})"
+            )
         if res.status != 0 or res.x is None:
             low = bodies[np.argmin(np.asarray(height)[bodies])]
             raise StaticsError(

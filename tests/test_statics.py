@@ -37,6 +37,16 @@ def test_a_disc_in_a_frictionless_v_carries_its_weight_on_both_walls():
     assert info.residual < 1e-9
 
 
+def test_a_linear_programme_that_does_not_finish_in_time_is_an_error():
+    """HiGHS stalled for minutes on one deposit (case 1 of the collapse into water, seed 3)
+    where the others take seconds: past ``time_limit`` the statics raise, so that the
+    settling falls back to the dynamic one, with the reason, instead of hanging."""
+    n = np.array([[1.0, -1.0], [-1.0, -1.0]]) / math.sqrt(2)
+    with pytest.raises(StaticsError, match="did not finish in 0 s"):
+        equilibrium_forces(np.array([0, 0]), np.array([-1, -1]), n, np.zeros(2),
+                           np.array([[0.0, -2.0 * G]]), np.zeros(1), time_limit=0.0)  # fmt: skip
+
+
 def test_a_stack_passes_the_weight_down_and_a_disc_on_a_slope_rolls():
     """Three discs stacked on a floor: the contacts carry 1, 2 and 3 weights. A lone disc on
     a 30-degree slope has no static forces whatever its friction (mu 2 > tan 30): the
