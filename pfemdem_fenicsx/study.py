@@ -36,12 +36,25 @@ def run_or_continue(case_file: str | Path, sets: list[str], out: str | Path, log
     out.mkdir(parents=True, exist_ok=True)
     wall = float(state.get("wall_s", 0.0)) if restart else 0.0
     print(f"[study] {'continue' if restart else 'start'} {label or out}", flush=True)
+
+    def write_book(wall_s: float, done: bool) -> None:
+        book.write_text(json.dumps({"case": str(case_file), "args": list(sets),
+                                    "wall_s": wall_s, "done": done}))  # fmt: skip
+
+    # Booked before the run starts: a study killed during the run (a session's end, a
+    # SIGKILL) must find the book and continue from the checkpoint, not start anew.
+    write_book(wall, False)
     t0 = time.perf_counter()
     with open(log, "a" if restart else "w") as fh:
-        code = subprocess.call(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT)
+        while True:
+            try:
+                code = proc.wait(timeout=60.0)
+                break
+            except subprocess.TimeoutExpired:
+                write_book(wall + time.perf_counter() - t0, False)
     wall += time.perf_counter() - t0
-    book.write_text(json.dumps({"case": str(case_file), "args": list(sets), "wall_s": wall,
-                                "done": code == 0}))  # fmt: skip
+    write_book(wall, code == 0)
     if code != 0:
         raise RuntimeError(f"{label or out} failed (exit {code}): see {log}")
     print(f"[study] done {label or out}: {wall:.0f} s", flush=True)
