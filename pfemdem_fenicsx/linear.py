@@ -30,6 +30,23 @@ class SolverError(RuntimeError):
     """The linear solve failed (divergence, breakdown, non-finite solution)."""
 
 
+def repeatable_vector_kernels() -> None:
+    """Make PETSc's ``VecMDot`` (GMRES's Gram-Schmidt) sum in one order whatever the heap.
+
+    PETSc >= 3.21 forms ``VecMDot`` with one BLAS gemv when the Krylov vectors happen to sit
+    next to one another in memory (``-vec_mdot_use_gemv``, on by default) and with its own
+    loops otherwise; the two sum in different orders, and which one runs depends on where
+    malloc put the vectors, which changes from process to process. Identical systems then gave
+    solutions differing in the last bits in some runs, which remeshing amplifies into different
+    runs (docs/solvers.md, "Repeatability"). The option is read when a vector is created, so
+    it is set here, before the solver's vectors exist, unless the user has set it.
+    """
+    opts = PETSc.Options()
+    for name in ("vec_mdot_use_gemv", "vec_maxpy_use_gemv"):
+        if not opts.hasName(name):
+            opts[name] = 0
+
+
 class BlockLinearSolver:
     """PETSc solver for the 2x2 (velocity, pressure) block system, with a unique options prefix.
 
@@ -39,6 +56,7 @@ class BlockLinearSolver:
     """
 
     def __init__(self, comm: MPI.Comm, settings: SolverSettings, prefix: str | None = None):
+        repeatable_vector_kernels()
         self.comm = comm
         self.settings = settings
         self.prefix = prefix or f"pfemdem_fluid{next(_counter)}_"

@@ -1,6 +1,8 @@
 """Issue 18: checkpoints and restarts of PFEM runs (``checkpoint``). A restarted run repeats
-the uninterrupted one's metrics.csv bit for bit on one rank (where the solve repeats: MUMPS),
-and SIGTERM stops a run cleanly with a checkpoint to continue from."""
+the uninterrupted one's metrics.csv bit for bit on one rank, with the runs' own solver
+(GMRES with the fieldsplit; repeatable since ``linear.repeatable_vector_kernels``) and with
+MUMPS, and to 1e-12 on two ranks; SIGTERM stops a run cleanly with a checkpoint to continue
+from."""
 
 import os
 import signal
@@ -32,15 +34,16 @@ def _table(path: Path) -> list[str]:
     [
         ("dam_break_water", ["time.end=0.08", "output.every=3"]),
         ("dam_break_grains", ["time.end=0.04", "output.every=3"]),
+        ("dam_break_grains", ["time.end=0.04", "output.every=3", "solver.kind=mumps"]),
     ],
 )
 def test_restart_repeats_the_uninterrupted_run_bit_for_bit(tmp_path, name, overrides):
     """The same case run straight through and stopped at step 17 (as SIGTERM would stop it:
     a checkpoint, then RunInterrupted) then restarted: metrics.csv (and gauges.csv) are the
-    same text, every digit, on one rank with MUMPS; the grains case's too (contact warm
-    starts, Verlet list, the exchange's running fields)."""
+    same text, every digit, on one rank, with the default GMRES and with MUMPS; the grains
+    case's too (contact warm starts, Verlet list, the exchange's running fields)."""
     comm = MPI.COMM_SELF
-    sets = [*overrides, *QUIET, "solver.kind=mumps"]
+    sets = [*overrides, *QUIET]
     case = load_case(ROOT / "cases" / f"{name}.toml", sets)
     run_case(case, tmp_path / "straight", comm)
     with pytest.raises(RunInterrupted):
@@ -84,7 +87,7 @@ def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
         "run",
         str(ROOT / "cases" / "dam_break_water.toml"),
     ]
-    sets = ["time.end=0.3", *QUIET, "solver.kind=mumps"]
+    sets = ["time.end=0.3", *QUIET]
     args = [a for s in sets for a in ("--set", s)]
     out = tmp_path / "run"
     p = subprocess.Popen([*exe, *args, "--out", str(out)], stderr=subprocess.PIPE, text=True)
@@ -105,38 +108,37 @@ def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
 
 @pytest.mark.mpi
 def test_restart_on_the_ranks_of_the_run(tmp_path):
-    """A restart on every rank of the run (two under ``mpiexec -n 2``): the checkpoint is
-    rank 0's, the other ranks rebuild their part from it. The rows written before the
-    checkpoint are kept as they were, every digit, and the run goes on to the end. Against
-    the uninterrupted run the front x_f(t) agrees to a tenth of h_min. (On two ranks the
-    solve does not repeat bit for bit: two uninterrupted runs differed by up to 2e-9, and
-    the adaptive step can then change; on one rank with MUMPS the restart gives the same
-    text, above.)"""
+    """Issue 18's restart criterion on every rank of the run (two under ``mpiexec -n 2``):
+    the coupled grains dam break runs 2k steps straight through, and again stopped at step k
+    and restarted (the checkpoint is rank 0's; the other ranks rebuild their part from it).
+    The rows written before the checkpoint are kept as they were, every digit, and every
+    column of every row after it agrees with the uninterrupted run's to 1e-12 of the
+    column's scale (measured: bit for bit). Before ``linear.repeatable_vector_kernels`` two
+    uninterrupted two-rank runs differed by up to 2e-9 and this compared only the front."""
     from pfemdem_fenicsx.io import read_csv
 
     comm = MPI.COMM_WORLD
-    solve = (
-        ["solver.kind=mumps"]
-        if comm.size == 1
-        else ['solver.petsc=["fieldsplit_p_pc_type=bjacobi"]']
-    )
     case = load_case(
-        ROOT / "cases" / "dam_break_water.toml", ["time.end=0.06", "output.every=3", *QUIET, *solve]
+        ROOT / "cases" / "dam_break_grains.toml", ["time.end=0.04", "output.every=3", *QUIET]
     )
     base = Path(comm.bcast(str(tmp_path), root=0))
     run_case(case, base / "straight", comm)
+    a = read_csv(base / "straight" / "metrics.csv")
+    k = int(a["step"][-1]) // 2
     with pytest.raises(RunInterrupted):
-        run_case(case, base / "stopped", comm, stop_at=11)
+        run_case(case, base / "stopped", comm, stop_at=k)
     comm.barrier()
     before = _table(base / "stopped" / "metrics.csv")
     run_case(case, base / "stopped", comm, restart=True)
     comm.barrier()
     after = _table(base / "stopped" / "metrics.csv")
-    assert after[: len(before)] == before and len(after) > len(before)
-    a, b = read_csv(base / "straight" / "metrics.csv"), read_csv(base / "stopped" / "metrics.csv")
-    assert list(a) == list(b) and b["t"][-1] == pytest.approx(0.06)
-    gap = np.abs(np.interp(b["t"], a["t"], a["front_x"]) - b["front_x"]).max()
-    assert gap < 0.1 * case.pfem.h_min, gap
+    assert after[: len(before)] == before and 2 < len(before) < len(after)
+    b = read_csv(base / "stopped" / "metrics.csv")
+    assert list(a) == list(b) and len(a["t"]) == len(b["t"])
+    for col in a:
+        x, y = np.asarray(a[col], float), np.asarray(b[col], float)
+        scale = max(np.abs(x).max(), 1e-300)
+        assert np.abs(x - y).max() <= 1e-12 * scale, (col, np.abs(x - y).max(), scale)
 
 
 def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monkeypatch):
