@@ -37,7 +37,6 @@ import csv
 import itertools
 import json
 import sys
-import xml.etree.ElementTree as ET
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,8 +47,7 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE.parent))
 
 from pfemdem_fenicsx import study, waves  # noqa: E402
-from pfemdem_fenicsx.io import read_csv  # noqa: E402
-from pfemdem_fenicsx.tags import Boundary  # noqa: E402
+from pfemdem_fenicsx.io import free_surface, pvd_frames, read_csv  # noqa: E402
 
 G = 9.81
 WINDOW = 0.08  # s: the front's speed is fitted over this long: at 0.6 m/s it runs 10 grain
@@ -94,18 +92,6 @@ def run(r: Run, root: Path) -> float:
     return study.run_or_continue(case_file, r.args(), d, log, f"case {r.case} {r.variant}")
 
 
-def _frames(d: Path, name: str) -> list[tuple[float, Path]]:
-    root = ET.parse(d / f"{name}.pvd").getroot()
-    return [(float(e.get("timestep")), d / e.get("file")) for e in root.iter("DataSet")]
-
-
-def _free_surface(f) -> tuple[np.ndarray, np.ndarray]:
-    """The nodes and the edges (node pairs) of the free surface of a fluid VTU."""
-    lines = f.cells_dict.get(3, np.empty((0, 2), dtype=int))
-    tags = np.asarray(f.cell_data["boundary"])[np.asarray(f.celltypes) == 3]
-    return np.asarray(f.points[:, :2]), lines[tags == int(Boundary.FREE_SURFACE)]
-
-
 def measure(d: Path, case: int) -> dict:
     """The figures of one finished run (see the module's text)."""
     import pyvista as pv
@@ -115,12 +101,12 @@ def measure(d: Path, case: int) -> dict:
     x_end = max(p[0] for p in info["pfem"]["region"])
     r_min = info["grains"]["radius"] / info["grains"]["polydispersity"]
     rows = []
-    for (t, ffile), (tg, gfile) in zip(_frames(d, "fluid"), _frames(d, "grains")):
+    for (t, ffile), (tg, gfile) in zip(pvd_frames(d, "fluid"), pvd_frames(d, "grains")):
         assert abs(t - tg) < 1e-12, "fluid and grain outputs out of step"
         g = pv.read(gfile)
         y, r = np.asarray(g.points[:, :2]), np.asarray(g.point_data["radius"])
         x_any = float((y[:, 0] + r).max())
-        x, edges = _free_surface(pv.read(ffile))
+        x, edges = free_surface(pv.read(ffile))
         cx, cy = waves.crest(x[np.unique(edges)], x_any, h0, 0.05 * h0)
         ahead = np.linspace(x_any + 0.5 * h0, x_end - 0.5 * h0, 200)
         crossings = waves.surface_crossings(x, edges, ahead) if len(ahead) else np.zeros(1)
@@ -304,7 +290,7 @@ def snapshots(d: Path, case: int, times: list[float], out: Path) -> None:
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle
 
-    fluid, grains = _frames(d, "fluid"), _frames(d, "grains")
+    fluid, grains = pvd_frames(d, "fluid"), pvd_frames(d, "grains")
     ft = np.array([t for t, _ in fluid])
     fig, axes = plt.subplots(len(times), 1, figsize=(9, 2.0 * len(times)), sharex=True)
     for ax, want in zip(np.atleast_1d(axes), times):

@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import csv
 import time
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 from mpi4py import MPI
@@ -34,8 +33,8 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.io import free_surface, pvd_frames
 from pfemdem_fenicsx.stepper import run_case
-from pfemdem_fenicsx.tags import Boundary
 
 HERE = Path(__file__).parent
 CASE = HERE / "landslide_water.toml"
@@ -43,28 +42,20 @@ G = 9.81
 WINDOW = 0.04  # s: the grain front's speed is fitted over this long (see ``measure``)
 
 
-def _frames(out: Path, name: str) -> list[tuple[float, Path]]:
-    root = ET.parse(out / f"{name}.pvd").getroot()
-    return [(float(d.get("timestep")), out / d.get("file")) for d in root.iter("DataSet")]
-
-
 def measure(out: Path, h0: float, x_end: float) -> dict:
     """The grain front at y = h0, the wave crest, and the fits (see the module's text)."""
     import pyvista as pv
 
     rows = []
-    for (t, ffile), (tg, gfile) in zip(_frames(out, "fluid"), _frames(out, "grains")):
+    for (t, ffile), (tg, gfile) in zip(pvd_frames(out, "fluid"), pvd_frames(out, "grains")):
         assert abs(t - tg) < 1e-12, "fluid and grain outputs out of step"
         g = pv.read(gfile)
         y, r = np.asarray(g.points[:, :2]), np.asarray(g.point_data["radius"])
         cut = np.abs(y[:, 1] - h0) < r
         x_f = float((y[cut, 0] + r[cut]).max()) if cut.any() else np.nan
         x_any = float((y[:, 0] + r).max())
-        f = pv.read(ffile)
-        lines = f.cells_dict.get(3, np.empty((0, 2), dtype=int))
-        tags = np.asarray(f.cell_data["boundary"])[np.asarray(f.celltypes) == 3]
-        surf = np.unique(lines[tags == int(Boundary.FREE_SURFACE)])
-        p = np.asarray(f.points[surf, :2])
+        x, edges = free_surface(pv.read(ffile))
+        p = x[np.unique(edges)]
         ahead = p[p[:, 0] > x_any]
         # a crest is a rise of at least 5% of h0 (before the wave forms, the highest node
         # ahead of the grains is anywhere on the flat surface)
@@ -181,7 +172,7 @@ def snapshots(out: Path, times: list[float], xlim: tuple[float, float], ylim: tu
     from matplotlib.collections import PatchCollection
     from matplotlib.patches import Circle
 
-    fluid, grains = _frames(out, "fluid"), _frames(out, "grains")
+    fluid, grains = pvd_frames(out, "fluid"), pvd_frames(out, "grains")
     ft = np.array([t for t, _ in fluid])
     fig, axes = plt.subplots(len(times), 1, figsize=(9, 1.9 * len(times)), sharex=True)
     for ax, want in zip(np.atleast_1d(axes), times):

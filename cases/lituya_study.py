@@ -32,7 +32,6 @@ import argparse
 import csv
 import json
 import sys
-import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
@@ -41,7 +40,7 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE.parent))
 
 from pfemdem_fenicsx import study, waves  # noqa: E402
-from pfemdem_fenicsx.io import read_csv  # noqa: E402
+from pfemdem_fenicsx.io import free_surface, pvd_frames, read_csv  # noqa: E402
 
 CASE = HERE / "lituya_bay.toml"
 G = 9.81
@@ -51,11 +50,6 @@ PAPER_RUNUP, OBSERVED_RUNUP, IMPACT_SPEED = 750.0, 524.0, 110.0  # m, m, m/s
 COMMON = ["output.png=false", "output.checkpoint_minutes=5"]
 COLUMNS = ["t_end", "impact_speed", "max_runup", "gauge_885_max", "volume_change",
            "volume_change_uncorrected", "wall_s"]  # fmt: skip
-
-
-def _frames(d: Path, name: str) -> list[tuple[float, Path]]:
-    root = ET.parse(d / f"{name}.pvd").getroot()
-    return [(float(e.get("timestep")), d / e.get("file")) for e in root.iter("DataSet")]
 
 
 def _shore(info: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -72,24 +66,35 @@ def measure(d: Path) -> dict:
     tang = (b - a) / np.linalg.norm(b - a)
     normal = np.array([-tang[1], tang[0]])
     tol = 0.5 * info["pfem"]["h_min"]
-    T, runup, H, V = [], [], [], []
-    for t, f in _frames(d, "fluid"):
-        m = pv.read(f)
-        x = np.asarray(m.points[:, :2])
-        on = (np.abs((x - a) @ normal) < tol) & ((x - a) @ tang > 0)
-        T.append(t)
-        runup.append(float(x[on, 1].max()) if on.any() else np.nan)
-    for _t, f in _frames(d, "grains"):
+    T, runup, H, V, G_at = [], [], [], [], {}
+    for t, f in pvd_frames(d, "grains"):
         g = pv.read(f)
         H.append(np.asarray(g.points[:, 1]))
         V.append(np.linalg.norm(np.asarray(g.point_data["velocity"])[:, :2], axis=1))
-    tg = np.array([t for t, _ in _frames(d, "grains")])
+        G_at[round(t, 9)] = (np.asarray(g.points[:, :2]), np.asarray(g.point_data["radius"]))
+    overturn = []
+    for t, f in pvd_frames(d, "fluid"):
+        x, edges = free_surface(pv.read(f))
+        on = (np.abs((x - a) @ normal) < tol) & ((x - a) @ tang > 0)
+        T.append(t)
+        runup.append(float(x[on, 1].max()) if on.any() else np.nan)
+        # Breaking: the wave's front face, from its crest (the highest free-surface point over
+        # the bay's floor) to the opposite shore's foot, folds over air above the still water.
+        surf = x[np.unique(edges)] if len(edges) else x[:0]
+        bay = surf[surf[:, 0] < a[0]]
+        if len(bay):
+            crest_x = float(bay[np.argmax(bay[:, 1]), 0])
+            gx, gr = G_at.get(round(t, 9), (None, None))
+            overturn.append(waves.front_overturn(x, edges, (crest_x, a[0]), gx, gr, level=0.0))
+        else:
+            overturn.append(np.nan)
+    tg = np.array([t for t, _ in pvd_frames(d, "grains")])
     s = waves.crossing_speeds(tg, np.array(H), np.array(V), 0.0)
     gauges = read_csv(d / "gauges.csv")
     m = read_csv(d / "metrics.csv")
     dv = m["fluid_volume_change"]
     return dict(
-        t=np.array(T), runup=np.array(runup), grain_t=tg,
+        t=np.array(T), runup=np.array(runup), grain_t=tg, overturn_x=np.array(overturn),
         grain_speed=np.array(V).mean(axis=1), impact_speeds=s,
         impact_speed=float(np.nanmean(s)) if np.isfinite(s).any() else np.nan,
         impacted=float(np.isfinite(s).mean()),
@@ -155,7 +160,7 @@ def _frame(ax, fluid_file, grain_file, t):
 
 def snapshots(d: Path, out: Path, times=(20.0, 40.0, 60.0, 80.0)) -> None:
     plt = _mpl()
-    fluid, grains = _frames(d, "fluid"), _frames(d, "grains")
+    fluid, grains = pvd_frames(d, "fluid"), pvd_frames(d, "grains")
     ft = np.array([t for t, _ in fluid])
     fig, axes = plt.subplots(len(times), 1, figsize=(9, 2.6 * len(times)), sharex=True)
     for ax, want in zip(axes, times):
@@ -172,7 +177,7 @@ def animation(d: Path, out: Path, every: float = 1.0) -> None:
     plt = _mpl()
     from PIL import Image
 
-    fluid, grains = _frames(d, "fluid"), _frames(d, "grains")
+    fluid, grains = pvd_frames(d, "fluid"), pvd_frames(d, "grains")
     images, next_t = [], 0.0
     for (t, ff), (_, gf) in zip(fluid, grains):
         if t + 1e-9 < next_t:
@@ -271,8 +276,8 @@ def main() -> None:
         w.writerow(row)
     with open(out / "lituya_history.csv", "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["t", "runup"])
-        w.writerows(zip(res["t"], res["runup"]))
+        w.writerow(["t", "runup", "overturn_x"])
+        w.writerows(zip(res["t"], res["runup"], res["overturn_x"]))
     print(f"wrote {out / 'lituya.csv'}")
     print(f"Lituya Bay to t = {res['t_end']:.1f} s in {res['n_steps']} steps, wall {wall:.0f} s "
           f"({wall / 60:.1f} min); smallest step {res['dt_min']:.2e} s")  # fmt: skip
@@ -283,6 +288,14 @@ def main() -> None:
           f"{res['impact_speed'] / np.sqrt(G * H0):.2f} (paper 3.18)")  # fmt: skip
     print(f"  runup on the opposite shore (free slip): {res['max_runup']:.0f} m (paper "
           f"{PAPER_RUNUP:.0f} m, trimline {OBSERVED_RUNUP:.0f} m)")  # fmt: skip
+    ov = np.isfinite(res["overturn_x"])
+    if ov.any():
+        k = int(np.argmax(ov))
+        print(f"  the wave breaks: its front face first folds over air at "
+              f"t = {res['t'][k]:.1f} s, x = {res['overturn_x'][k]:.0f} m; overturned in "
+              f"{int(ov.sum())} of {len(ov)} outputs")  # fmt: skip
+    else:
+        print("  the wave does not break: its front face never folds over air")
     print(f"  gauge at 885 m: largest elevation {res['gauge_max']:.1f} m "
           f"({res['gauge_max'] / H0:.2f} h0)")  # fmt: skip
     print(f"  fluid volume {100 * res['volume_change']:+.3f}% (corrected run, largest change)")

@@ -99,6 +99,27 @@ def read_csv(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def pvd_frames(out: str | Path, name: str) -> list[tuple[float, Path]]:
+    """The (time, file) pairs of the ParaView series ``out/name.pvd`` (``fluid``, ``grains``),
+    in the order written."""
+    import xml.etree.ElementTree as ET
+
+    out = Path(out)
+    root = ET.parse(out / f"{name}.pvd").getroot()
+    return [(float(e.get("timestep")), out / e.get("file")) for e in root.iter("DataSet")]
+
+
+def free_surface(fluid: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The node coordinates (N, 2) and the free-surface edges (node pairs) of a fluid VTU
+    read back (a pyvista mesh of ``write_vtu``'s output: its boundary lines carry the
+    ``boundary`` tag)."""
+    from .tags import Boundary
+
+    lines = fluid.cells_dict.get(3, np.empty((0, 2), dtype=int))
+    tags = np.asarray(fluid.cell_data["boundary"])[np.asarray(fluid.celltypes) == 3]
+    return np.asarray(fluid.points[:, :2]), lines[tags == int(Boundary.FREE_SURFACE)]
+
+
 # -- gathering a P1 state on rank 0 -----------------------------------------------------------
 def gather_p1(
     msh: dolfinx.mesh.Mesh,

@@ -111,6 +111,42 @@ def surface_crossings(x: np.ndarray, edges: np.ndarray, at: np.ndarray) -> np.nd
     return ((lo[None, :] <= at[:, None]) & (at[:, None] < hi[None, :])).sum(axis=1)
 
 
+def front_overturn(
+    x: np.ndarray,
+    edges: np.ndarray,
+    bounds: tuple[float, float],
+    grains: np.ndarray | None = None,
+    radii: np.ndarray | None = None,
+    level: float = -np.inf,
+    n: int = 400,
+) -> float:
+    """Where the free surface overturns between the abscissae ``bounds`` (e.g. the wave's
+    front face, from its crest to the far shore): the first of ``n`` verticals there that
+    crosses the surface more than once, with the air under the fold (between its lowest and
+    second-lowest crossings) reaching above ``level`` (the still-water level) and no grain
+    (centres ``grains``, ``radii``) reaching above its lowest crossing; NaN if none does. A
+    plunging crest folds the surface over air above the still water; a cavity below it (a
+    slide's impact crater) and water lifted over grains that break through are not
+    counted."""
+    lo, hi = bounds
+    if edges is None or len(edges) == 0 or not lo < hi:
+        return np.nan
+    at = np.linspace(lo, hi, n)
+    a, b = x[edges[:, 0]], x[edges[:, 1]]
+    left, right = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
+    hit = (left[None, :] <= at[:, None]) & (at[:, None] < right[None, :])
+    dx = np.where(b[:, 0] == a[:, 0], 1.0, b[:, 0] - a[:, 0])
+    y = a[None, :, -1] + (at[:, None] - a[None, :, 0]) / dx[None, :] * (b - a)[None, :, -1]
+    ys = np.sort(np.where(hit, y, np.inf), axis=1)
+    lowest = ys[:, 0]
+    folded = (hit.sum(axis=1) > 1) & (ys[:, min(1, ys.shape[1] - 1)] > level)
+    if grains is not None and len(grains):
+        near = np.abs(grains[None, :, 0] - at[:, None]) < radii[None, :]
+        top = np.where(near, grains[None, :, -1] + radii[None, :], -np.inf).max(axis=1)
+        folded &= top < lowest
+    return float(at[np.argmax(folded)]) if folded.any() else np.nan
+
+
 def crossing_speeds(
     t: np.ndarray, height: np.ndarray, speed: np.ndarray, level: float
 ) -> np.ndarray:

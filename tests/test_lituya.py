@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from pfemdem_fenicsx.case import load_case
-from pfemdem_fenicsx.io import read_csv
+from pfemdem_fenicsx.io import pvd_frames, read_csv
 from pfemdem_fenicsx.stepper import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ def test_lituya_bay_at_test_size(tmp_path, record_property):
         return
     res = lituya_study.measure(out)
     m = read_csv(out / "metrics.csv")
-    frames = lituya_study._frames(out, "grains")
+    frames = pvd_frames(out, "grains")
     rho = case.grains.density
     t, ke, pe = [], [], []
     for tt, f in frames:

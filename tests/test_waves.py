@@ -97,6 +97,27 @@ def test_crest_and_crossings_of_a_surface():
     assert n.tolist() == [1, 3, 3, 1]
 
 
+def test_front_overturn_finds_a_plunging_lip_and_not_grains_breaking_through():
+    """A surface that folds over air between x = 0.9 and 1.2 overturns there (the first
+    vertical in the fold); the same surface over a grain whose top reaches above the fold's
+    lower branch does not count, nor a fold whose air lies below the still-water level; a
+    single-valued surface, or a fold outside the bounds, gives NaN."""
+    fold = np.array([[0.0, 0.1], [1.2, 0.15], [0.9, 0.2], [2.0, 0.21]])
+    fe = np.array([[0, 1], [1, 2], [2, 3]])
+    at = waves.front_overturn(fold, fe, (0.0, 2.0), n=201)
+    assert 0.9 <= at <= 0.91
+    assert np.isnan(waves.front_overturn(fold, fe, (1.3, 2.0)))
+    grain = np.array([[1.05, 0.1]])
+    assert np.isnan(waves.front_overturn(fold, fe, (0.0, 2.0), grain, np.array([0.3])))
+    # a small grain deep under the fold does not hide it
+    assert np.isfinite(waves.front_overturn(fold, fe, (0.0, 2.0), grain, np.array([0.01])))
+    # the same fold under the still-water level (a cavity): not a breaking crest
+    assert np.isnan(waves.front_overturn(fold, fe, (0.0, 2.0), level=0.25))
+    assert np.isfinite(waves.front_overturn(fold, fe, (0.0, 2.0), level=0.12))
+    flat = np.array([[0.0, 0.1], [1.0, 0.1], [2.0, 0.1]])
+    assert np.isnan(waves.front_overturn(flat, np.array([[0, 1], [1, 2]]), (0.0, 2.0)))
+
+
 def test_crossing_speeds_of_falling_grains():
     """Grains dropped from rest at heights 5, 20 and 80 m above the water level reach it at
     sqrt(2 g h) (sampled every 0.05 s, interpolated between the outputs that bracket the
