@@ -117,8 +117,14 @@ def main() -> None:
         t0 = time.perf_counter()
         stand = tight
         its = []
-        for _ in range(round(args.hold_time / args.dt)):
+        n_stand = round(args.hold_time / args.dt)
+        for k in range(n_stand):
             its.append(step(g, args.dt, GRAVITY, held, stand).iterations)
+            if (k + 1) % max(1, n_stand // 10) == 0 and k + 1 < n_stand:
+                eta = (time.perf_counter() - t0) / (k + 1) * (n_stand - k - 1)
+                print(f"  {n} grains standing: t = {(k + 1) * args.dt:.3f} s, drift "
+                      f"{np.abs(g.y - y0).max() / rmin:.1e} r_min, {np.mean(its):.1f} sweeps "
+                      f"per step, ETA {eta:.0f} s", flush=True)  # fmt: skip
         t_stand = time.perf_counter() - t0
         drift = float(np.abs(g.y - y0).max())
         row = {
