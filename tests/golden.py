@@ -20,14 +20,12 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 DATA = Path(__file__).resolve().parent / "data"
 QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
-# How the PFEM goldens solve, by the number of ranks: a solve that repeats bit for bit.
-# GMRES with the fieldsplit preconditioner does not, here: the same matrix, right-hand side
-# and guess gave solutions differing in the last bits in about one run of five (GAMG on the
-# pressure; with block Jacobi the water repeats, the grains case still does not), and the
-# remeshing amplifies such bits into different meshes within 20 steps. MUMPS repeats on one
-# rank (10 runs of 10, water; 6 of 6, grains) but not on two, where block Jacobi comes
-# closest (see HORIZON).
-SOLVE = {1: ["solver.kind=mumps"], 2: ['solver.petsc=["fieldsplit_p_pc_type=bjacobi"]']}
+# How the PFEM goldens solve, by the number of ranks: with the runs' own solver (GMRES with
+# the fieldsplit) on both. Until linear.repeatable_vector_kernels it did not repeat bit for
+# bit (PETSc's VecMDot summed in an order that depended on where malloc put the Krylov
+# vectors), and the goldens solved with MUMPS on one rank and compared two-rank runs only up
+# to a horizon; docs/solvers.md, "Repeatability".
+SOLVE: dict[int, list[str]] = {1: [], 2: []}
 
 #: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3, the
 #: grains dam break to 0.1 s, and a dry collapse (300 grains, settled) for 200 steps.
@@ -43,11 +41,8 @@ RUNS = {
     ),
 }
 
-#: On two ranks no solve here repeats bit for bit (the same code gave three different water
-#: dam breaks in four runs, the first differing row at t = 0.088 s; one grains run in four
-#: differed from t = 0.03 s): the two-rank goldens are compared up to these times. For the
-#: grains that is the first row only (the settled grains, the first mesh and projection).
-HORIZON = {2: {"dam_break_water": 0.06, "dam_break_grains": 0.0}}
+#: Times past which a golden is not compared, by ranks and run (none: every row is).
+HORIZON: dict[int, dict[str, float]] = {}
 
 #: Columns that measure round-off: compared as "both below the bound", not digit by digit.
 ROUND_OFF = {"third_law_error": 1e-10}

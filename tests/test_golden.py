@@ -1,8 +1,7 @@
 """Behaviour kept: three short runs reproduce their stored metrics.csv (tests/golden.py) to
 1e-12 of each column's scale, on one rank and on two (each against its own golden file: the
-two-rank runs differ from the serial ones at round-off, which the remeshing amplifies; and
-two-rank PFEM runs are compared up to ``golden.HORIZON``, the time up to which repeated
-two-rank runs of the same code agree)."""
+two-rank runs differ from the serial ones at round-off, which the remeshing amplifies). The
+runs solve with the runs' own GMRES, which repeats bit for bit on one rank and on two."""
 
 from mpi4py import MPI
 
