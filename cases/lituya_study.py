@@ -79,13 +79,14 @@ def measure(d: Path) -> dict:
         T.append(t)
         runup.append(float(x[on, 1].max()) if on.any() else np.nan)
         # Breaking: the wave's front face, from its crest (the highest free-surface point over
-        # the bay's floor) to the opposite shore's foot, folds over air above the still water.
+        # the bay's floor) on, up the opposite shore too, folds over air above the still water.
         surf = x[np.unique(edges)] if len(edges) else x[:0]
         bay = surf[surf[:, 0] < a[0]]
         if len(bay):
             crest_x = float(bay[np.argmax(bay[:, 1]), 0])
             gx, gr = G_at.get(round(t, 9), (None, None))
-            overturn.append(waves.front_overturn(x, edges, (crest_x, a[0]), gx, gr, level=0.0))
+            front = (crest_x, float(x[:, 0].max()))
+            overturn.append(waves.front_overturn(x, edges, front, gx, gr, level=0.0, n=1500))
         else:
             overturn.append(np.nan)
     tg = np.array([t for t, _ in pvd_frames(d, "grains")])
@@ -95,6 +96,7 @@ def measure(d: Path) -> dict:
     dv = m["fluid_volume_change"]
     return dict(
         t=np.array(T), runup=np.array(runup), grain_t=tg, overturn_x=np.array(overturn),
+        shore_foot=float(a[0]),
         grain_speed=np.array(V).mean(axis=1), impact_speeds=s,
         impact_speed=float(np.nanmean(s)) if np.isfinite(s).any() else np.nan,
         impacted=float(np.isfinite(s).mean()),
@@ -291,9 +293,16 @@ def main() -> None:
     ov = np.isfinite(res["overturn_x"])
     if ov.any():
         k = int(np.argmax(ov))
-        print(f"  the wave breaks: its front face first folds over air at "
-              f"t = {res['t'][k]:.1f} s, x = {res['overturn_x'][k]:.0f} m; overturned in "
-              f"{int(ov.sum())} of {len(ov)} outputs")  # fmt: skip
+        xo, foot = res["overturn_x"][k], res["shore_foot"]
+        where = (
+            "in the bay" if xo < foot else f"on the opposite shore, {xo - foot:.0f} m past its foot"
+        )
+        first_runup = res["t"][np.argmax(np.nan_to_num(res["runup"], nan=-np.inf) > 1.0)]
+        print(f"  the wave breaks: its front face first folds over air at t = {res['t'][k]:.1f} s,"
+              f" x = {xo:.0f} m ({where}; the water first climbs the shore at "
+              f"{first_runup:.1f} s); overturned in {int(ov.sum())} of {len(ov)} outputs "
+              f"(the paper: the wave hits the opposite shore before breaking, as in Fritz et "
+              f"al. 2009)")  # fmt: skip
     else:
         print("  the wave does not break: its front face never folds over air")
     print(f"  gauge at 885 m: largest elevation {res['gauge_max']:.1f} m "
