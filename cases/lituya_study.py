@@ -79,13 +79,16 @@ def measure(d: Path) -> dict:
         T.append(t)
         runup.append(float(x[on, 1].max()) if on.any() else np.nan)
         # Breaking: the wave's front face, from its crest (the highest free-surface point over
-        # the bay's floor) on, up the opposite shore too, folds over air above the still water.
+        # the bay's floor) and the slide's leading grain on, up the opposite shore too, folds
+        # over air above the still water.
         surf = x[np.unique(edges)] if len(edges) else x[:0]
         bay = surf[surf[:, 0] < a[0]]
         if len(bay):
             crest_x = float(bay[np.argmax(bay[:, 1]), 0])
             gx, gr = G_at.get(round(t, 9), (None, None))
-            front = (crest_x, float(x[:, 0].max()))
+            # ahead of the slide too: at impact the highest water is the splash over it
+            lead = float((gx[:, 0] + gr).max()) if gx is not None and len(gx) else crest_x
+            front = (max(crest_x, lead), float(x[:, 0].max()))
             overturn.append(waves.front_overturn(x, edges, front, gx, gr, level=0.0, n=1500))
         else:
             overturn.append(np.nan)
