@@ -193,6 +193,11 @@ def mesh_overlaps_of(
         lam = None
         if compiled:
             grain, cell = grain0, cell0
+            if np.any(r < big):  # a smaller radius than the search's: drop the far candidates
+                # first (the kernel decides the near ones exactly; the margin covers the two
+                # distance computations' round-off)
+                near = pairs["v"] < (r[grain0] + own[cell0]) * (1.0 + 1e-9)
+                grain, cell = grain0[near], cell0[near]
             area, centroid, lam = overlap_kernels.candidate_pieces(y, r, tri, cen, own, grain, cell)
         else:
             near = pairs["v"] < r[grain0] + own[cell0]
