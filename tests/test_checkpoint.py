@@ -38,16 +38,19 @@ def _table(path: Path) -> list[str]:
     ],
 )
 def test_restart_repeats_the_uninterrupted_run_bit_for_bit(tmp_path, name, overrides):
-    """The same case run straight through and stopped at step 17 (as SIGTERM would stop it:
-    a checkpoint, then RunInterrupted) then restarted: metrics.csv (and gauges.csv) are the
+    """The same case run straight through (2k steps) and stopped at step k (as SIGTERM would
+    stop it: a checkpoint, then RunInterrupted) then restarted: metrics.csv (and gauges.csv) are the
     same text, every digit, on one rank, with the default GMRES and with MUMPS; the grains
     case's too (contact warm starts, Verlet list, the exchange's running fields)."""
+    from pfemdem_fenicsx.io import read_csv
+
     comm = MPI.COMM_SELF
     sets = [*overrides, *QUIET]
     case = load_case(ROOT / "cases" / f"{name}.toml", sets)
     run_case(case, tmp_path / "straight", comm)
+    k = int(read_csv(tmp_path / "straight" / "metrics.csv")["step"][-1]) // 2  # 2k steps
     with pytest.raises(RunInterrupted):
-        run_case(case, tmp_path / "stopped", comm, stop_at=17)
+        run_case(case, tmp_path / "stopped", comm, stop_at=k)
     assert (tmp_path / "stopped" / "checkpoint.pkl").exists()
     rows_at_stop = len(_table(tmp_path / "stopped" / "metrics.csv"))
     run_case(case, tmp_path / "stopped", comm, restart=True)
