@@ -39,7 +39,7 @@ test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
 
 demo: $(STAMP)
-	$(VENV)/bin/pfemdem run cases/demo.toml --out $(DEMO_OUT)
+	$(VENV)/bin/pfemdem run cases/demo.toml --out $(DEMO_OUT) --overwrite
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

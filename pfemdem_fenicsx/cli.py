@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from . import __version__
 from .case import CaseError, load_case
@@ -37,6 +38,11 @@ def _parser() -> argparse.ArgumentParser:
                 "--restart",
                 metavar="DIR",
                 help="continue the run whose output (and checkpoint.pkl) is in DIR",
+            )
+            sp.add_argument(
+                "--overwrite",
+                action="store_true",
+                help="with --out: start anew over a directory that holds a checkpoint",
             )
     return p
 
@@ -72,6 +78,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("error: give --out DIR (or --restart DIR)", file=sys.stderr)
         return 2
     args.out = args.out or args.restart
+    if not args.restart and not args.overwrite and (Path(args.out) / "checkpoint.pkl").exists():
+        print(
+            f"error: {args.out} holds the checkpoint of an earlier run: continue it with "
+            f"--restart {args.out}, or start anew over its outputs with --overwrite",
+            file=sys.stderr,
+        )
+        return 2
     comm = MPI.COMM_WORLD
     try:
         run_case(case, args.out, comm, restart=bool(args.restart))

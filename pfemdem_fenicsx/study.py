@@ -32,7 +32,7 @@ def run_or_continue(case_file: str | Path, sets: list[str], out: str | Path, log
     cmd = [sys.executable, "-m", "pfemdem_fenicsx.cli", "run", str(case_file)]
     for s in sets:
         cmd += ["--set", s]
-    cmd += ["--restart", str(out)] if restart else ["--out", str(out)]
+    cmd += ["--restart", str(out)] if restart else ["--out", str(out), "--overwrite"]
     out.mkdir(parents=True, exist_ok=True)
     wall = float(state.get("wall_s", 0.0)) if restart else 0.0
     print(f"[study] {'continue' if restart else 'start'} {label or out}", flush=True)

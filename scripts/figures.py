@@ -36,12 +36,12 @@ def snapshot_at(run: Path, t: float) -> Path:
 #: name -> (command, [(file it writes, or a callable of the run directory), docs/img name])
 FIGURES = {
     "demo": (
-        [str(BIN / "pfemdem"), "run", "cases/demo.toml", "--out", "{out}"],
+        [str(BIN / "pfemdem"), "run", "cases/demo.toml", "--out", "{out}", "--overwrite"],
         [(lambda d: snapshot_at(d, 0.16), "demo_dam_break_grains.png"),
          ("front.png", "demo_grains_front.png")],
     ),
     "flap": (
-        [str(BIN / "pfemdem"), "run", "cases/flap_wavemaker.toml", "--out", "{out}"],
+        [str(BIN / "pfemdem"), "run", "cases/flap_wavemaker.toml", "--out", "{out}", "--overwrite"],
         [(lambda d: snapshot_at(d, 0.4), "flap_wavemaker.png")],
     ),
     "dam_break_mesh_study": (

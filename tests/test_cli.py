@@ -85,6 +85,21 @@ def test_out_must_be_a_directory(tmp_path):
     assert r.returncode == 1 and "not a directory" in r.stderr
 
 
+def test_out_over_a_checkpoint_is_refused_without_overwrite(tmp_path):
+    """``--out DIR`` over the checkpoint of an earlier run would start anew over its
+    outputs: refused (exit 2, nothing written) unless ``--overwrite`` says so."""
+    out = tmp_path / "earlier"
+    out.mkdir()
+    (out / "checkpoint.pkl").write_bytes(b"state")
+    r = run_tank(out, "mesh.h=0.1", "time.end=0.01")
+    assert r.returncode == 2 and "--restart" in r.stderr and "--overwrite" in r.stderr
+    assert not (out / "metrics.csv").exists()
+    r = pfemdem("run", TANK, "--out", out, "--overwrite", "--set", "mesh.h=0.1",
+                "--set", "time.end=0.01")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert (out / "metrics.csv").exists()
+
+
 def test_gmres_failure_falls_back_to_mumps(tmp_path):
     out = tmp_path / "fallback"
     r = run_tank(out, "solver.max_it=1", "solver.rtol=1e-14", "mesh.h=0.1", "time.end=0.02")

@@ -24,7 +24,8 @@ def test_a_run_killed_midway_is_continued_from_its_checkpoint(tmp_path, monkeypa
             calls.append(cmd)
             # While the run goes on, the book names it, unfinished.
             book = json.loads((out / study.BOOK).read_text())
-            assert book["args"] == cmd[cmd.index("--set") + 1 : -2] and book["done"] is False
+            sets = [cmd[i + 1] for i, a in enumerate(cmd) if a == "--set"]
+            assert book["args"] == sets and book["done"] is False
 
         def wait(self, timeout=None):
             if len(calls) == 1:
@@ -35,7 +36,7 @@ def test_a_run_killed_midway_is_continued_from_its_checkpoint(tmp_path, monkeypa
     monkeypatch.setattr(subprocess, "Popen", FakeRun)
     with pytest.raises(_Killed):
         study.run_or_continue("case.toml", ["a.b=1"], out, log)
-    assert "--out" in calls[0]
+    assert "--out" in calls[0] and "--overwrite" in calls[0]
     study.run_or_continue("case.toml", ["a.b=1"], out, log)
     assert calls[1][calls[1].index("--restart") + 1] == str(out)
     assert json.loads((out / study.BOOK).read_text())["done"] is True
