@@ -106,8 +106,14 @@ ROWS = [
     ),
     (
         "test_checkpoint.py::test_restart_repeats_the_uninterrupted_run_bit_for_bit",
-        "stopped at step 17 and restarted: metrics.csv against the uninterrupted run",
-        "the same text (1 rank, MUMPS)",
+        "2k steps straight, and stopped at step k and restarted: metrics.csv against the "
+        "uninterrupted run (water and grains dam breaks; GMRES, and MUMPS for the grains)",
+        "the same text (1 rank)",
+    ),
+    (
+        "test_checkpoint.py::test_restart_on_the_ranks_of_the_run",
+        "the coupled grains dam break, 2k steps, stopped at k and restarted on the run's ranks",
+        "every metric to 1e-12 of its scale",
     ),
     (
         "test_pfem.py::test_wave_gauges_read_still_water_level",
