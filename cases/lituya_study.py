@@ -66,9 +66,10 @@ def measure(d: Path) -> dict:
     tang = (b - a) / np.linalg.norm(b - a)
     normal = np.array([-tang[1], tang[0]])
     tol = 0.5 * info["pfem"]["h_min"]
-    T, runup, H, V, G_at = [], [], [], [], {}
+    T, runup, H, V, G_at, tg = [], [], [], [], {}, []
     for t, f in pvd_frames(d, "grains"):
         g = pv.read(f)
+        tg.append(t)
         H.append(np.asarray(g.points[:, 1]))
         V.append(np.linalg.norm(np.asarray(g.point_data["velocity"])[:, :2], axis=1))
         G_at[round(t, 9)] = (np.asarray(g.points[:, :2]), np.asarray(g.point_data["radius"]))
@@ -92,7 +93,7 @@ def measure(d: Path) -> dict:
             overturn.append(waves.front_overturn(x, edges, front, gx, gr, level=0.0, n=1500))
         else:
             overturn.append(np.nan)
-    tg = np.array([t for t, _ in pvd_frames(d, "grains")])
+    tg = np.array(tg)
     s = waves.crossing_speeds(tg, np.array(H), np.array(V), 0.0)
     gauges = read_csv(d / "gauges.csv")
     m = read_csv(d / "metrics.csv")

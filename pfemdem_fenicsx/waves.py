@@ -106,9 +106,18 @@ def surface_crossings(x: np.ndarray, edges: np.ndarray, at: np.ndarray) -> np.nd
     at = np.atleast_1d(np.asarray(at, dtype=float))
     if edges is None or len(edges) == 0:
         return np.zeros(len(at), dtype=int)
-    xa, xb = x[edges[:, 0], 0], x[edges[:, 1], 0]
-    lo, hi = np.minimum(xa, xb), np.maximum(xa, xb)
-    return ((lo[None, :] <= at[:, None]) & (at[:, None] < hi[None, :])).sum(axis=1)
+    return _crossings(x, edges, at)[0].sum(axis=1)
+
+
+def _crossings(x: np.ndarray, edges: np.ndarray, at: np.ndarray):
+    """Which edges cross each vertical line x = at (verticals, edges; half-open in x), and
+    the height where they do (inf where they do not)."""
+    a, b = x[edges[:, 0]], x[edges[:, 1]]
+    left, right = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
+    hit = (left[None, :] <= at[:, None]) & (at[:, None] < right[None, :])
+    dx = np.where(b[:, 0] == a[:, 0], 1.0, b[:, 0] - a[:, 0])
+    y = a[None, :, -1] + (at[:, None] - a[None, :, 0]) / dx[None, :] * (b - a)[None, :, -1]
+    return hit, np.where(hit, y, np.inf)
 
 
 def front_overturn(
@@ -132,17 +141,16 @@ def front_overturn(
     if edges is None or len(edges) == 0 or not lo < hi:
         return np.nan
     at = np.linspace(lo, hi, n)
-    a, b = x[edges[:, 0]], x[edges[:, 1]]
-    left, right = np.minimum(a[:, 0], b[:, 0]), np.maximum(a[:, 0], b[:, 0])
-    hit = (left[None, :] <= at[:, None]) & (at[:, None] < right[None, :])
-    dx = np.where(b[:, 0] == a[:, 0], 1.0, b[:, 0] - a[:, 0])
-    y = a[None, :, -1] + (at[:, None] - a[None, :, 0]) / dx[None, :] * (b - a)[None, :, -1]
-    ys = np.sort(np.where(hit, y, np.inf), axis=1)
+    hit, y = _crossings(x, edges, at)
+    ys = np.sort(y, axis=1)
     lowest = ys[:, 0]
     folded = (hit.sum(axis=1) > 1) & (ys[:, min(1, ys.shape[1] - 1)] > level)
     if grains is not None and len(grains):
-        near = np.abs(grains[None, :, 0] - at[:, None]) < radii[None, :]
-        top = np.where(near, grains[None, :, -1] + radii[None, :], -np.inf).max(axis=1)
+        # only the grains that reach into the bounds (a slide's thousands stay behind)
+        g = (grains[:, 0] + radii >= lo) & (grains[:, 0] - radii <= hi)
+        gy, gr = grains[g], radii[g]
+        near = np.abs(gy[None, :, 0] - at[:, None]) < gr[None, :]
+        top = np.where(near, gy[None, :, -1] + gr[None, :], -np.inf).max(axis=1, initial=-np.inf)
         folded &= top < lowest
     return float(at[np.argmax(folded)]) if folded.any() else np.nan
 
