@@ -17,18 +17,20 @@ drag law's, in three regimes (issue 16).
 
 Meshes h = 4d, d and d/4 (``--h-over-d``), crossed rectangles, stepped by
 ``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) with the
-closure ``--closure`` (``paper``, the default, or ``fixed-width``: a top-hat kernel of
-``--kernel-radius`` radii, the voidage ``--drag-eps``, and the self-induced correction
-unless ``--no-self-induced``; ``coupling.Closure``, docs/coupling.md). The reference is the
+closure ``--closure`` (``paper``, the default, or ``fixed-width``: a kernel of
+``--kernel-radius`` radii, the smooth bump at the nodes or the exact top-hat (``--kernel``),
+the voidage ``--drag-eps``, and the self-induced correction unless ``--no-self-induced``;
+``coupling.Closure``, docs/coupling.md). The reference is the
 drag law's terminal speed for a lone grain in unbounded fluid (eps = 1): buoyant weight =
 beta(eps = 1, v) v. Also printed: the law's speed at the void fraction the lone grain sees
 in the run, the fluid velocity at the grain and beta M of the correction. Writes
-benchmarks/results/settling_grain_<regime>[_kernel<k>][_noself][_w<W>][_<law>].csv
+benchmarks/results/settling_grain_<regime>[_kernel<k>[_tophat]][_noself][_w<W>][_<law>].csv
 (columns h_over_d, v_end, v_law, ratio, ...); ``--regime peer`` also runs the peer's own
-solver on the same meshes when its Python is there (``--peer-python``).
+solver on the same meshes when its Python is there (``--peer-python``; ``--no-peer`` not).
 
     .venv/bin/python benchmarks/settling_grain.py [--regime viscous|peer|water]
         [--h-over-d 4 1 0.25] [--closure paper|fixed-width] [--kernel-radius 8]
+        [--kernel bump|top-hat] [--no-peer]
         [--drag-eps surroundings|disc] [--no-self-induced] [--tank-width W]
         [--drag-law paper|sphere]
 """
@@ -82,6 +84,13 @@ ap.add_argument(
     help="fixed-width: the top-hat kernel's radius in grain radii",
 )
 ap.add_argument(
+    "--kernel",
+    choices=coupling.KERNELS,
+    default="bump",
+    help="fixed-width: the kernel's shape (the bump at the nodes, or the exact top-hat)",
+)
+ap.add_argument("--no-peer", action="store_true", help="regime peer: do not run the peer")
+ap.add_argument(
     "--drag-eps",
     choices=("surroundings", "disc"),
     default="surroundings",
@@ -108,7 +117,12 @@ CLOSURE = (
     coupling.Closure(1.0, "disc", 4.0, False, drag_law=LAW)
     if args.closure == "paper"
     else coupling.Closure(
-        args.kernel_radius, args.drag_eps, 4.0, not args.no_self_induced, drag_law=LAW
+        args.kernel_radius,
+        args.drag_eps,
+        4.0,
+        not args.no_self_induced,
+        drag_law=LAW,
+        kernel=args.kernel,
     )
 )
 rho, eta, rho_s, d, TANK_W, TANK_H, DT, T_END, START = REGIMES[args.regime]
@@ -178,6 +192,7 @@ for f in args.h_over_d:
             "regime": args.regime,
             "closure": args.closure,
             "kernel_radius": CLOSURE.kernel_radius,
+            "kernel": CLOSURE.kernel if args.closure == "fixed-width" else "own pieces",
             "drag_eps": CLOSURE.drag_eps,
             "self_induced": CLOSURE.self_induced,
             "drag_law": LAW,
@@ -203,7 +218,7 @@ for f in args.h_over_d:
 def run_peer(h: float) -> dict | None:
     """The peer's solver on its own falling-disc case, a mesh of size h (benchmarks/
     peer_falling_disc.py with the peer's Python); None if the peer is not installed."""
-    if not Path(args.peer_python).exists():
+    if args.no_peer or not Path(args.peer_python).exists():
         return None
     cmd = [
         args.peer_python,
@@ -245,7 +260,8 @@ ratios = np.array([r["ratio"] for r in rows])
 print(f"spread over the meshes: {ratios.max() / ratios.min() - 1:.1%}")
 tag = ""
 if args.closure == "fixed-width":
-    tag = f"_kernel{CLOSURE.kernel_radius:g}" + ("_disc" if CLOSURE.drag_eps == "disc" else "")
+    tag = f"_kernel{CLOSURE.kernel_radius:g}" + ("_tophat" if CLOSURE.kernel == "top-hat" else "")
+    tag += "_disc" if CLOSURE.drag_eps == "disc" else ""
     tag += "" if CLOSURE.self_induced else "_noself"
 tag += "" if args.tank_width is None else f"_w{args.tank_width:g}"
 tag += "" if args.drag_law is None else f"_{args.drag_law}"

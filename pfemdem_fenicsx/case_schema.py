@@ -332,8 +332,15 @@ class GrainsSection:
     kernel_radius: float = spec(
         8.0,
         in_range(1.0, 50.0),
-        "closure fixed-width: radius of the top-hat kernel each grain is spread over, in grain "
-        "radii",
+        "closure fixed-width: the width of the kernel each grain is spread over, in grain "
+        "radii: the top-hat's radius, or the top-hat radius with the bump's second moment (its "
+        "support is sqrt 2 times that)",
+    )
+    kernel: str = spec(
+        "bump",
+        one_of("bump", "top-hat"),
+        "closure fixed-width: the kernel's shape, a smooth bump taken at the nodes (cheap) or "
+        "the exact pieces of a top-hat disc (docs/coupling.md)",
     )
     drag_eps: str = spec(
         "surroundings",

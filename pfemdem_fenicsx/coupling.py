@@ -9,6 +9,7 @@ walls, grains, fluid) do not import it; the stepper does.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -18,12 +19,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import grains as grains_mod
+from . import overlap_kernels
 from .build import contact_law_for, grains_for, settle_grains
 from .case import Case
 from .errors import SimulationError
 from .io import SeriesWriter, write_disc_frame
 from .overlaps import (
     Overlaps,
+    Projection,
+    bump_projection,
     grain_averages,
     lens_area,
     lumped_mass,
@@ -31,7 +35,6 @@ from .overlaps import (
     mesh_overlaps_of,
     nodal_gradient,
     per_area,
-    project_solid_fraction,
 )
 from .tags import Boundary
 from .timing import StageTimer
@@ -79,9 +82,12 @@ def voidage_disc_overlaps(y: np.ndarray, r: np.ndarray, scale: float):
     if len(y) < 2:
         e = np.empty(0, dtype=np.int64)
         return e, e, np.empty(0)
-    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
-    p = np.concatenate([ij[:, 0], ij[:, 1]])
-    q = np.concatenate([ij[:, 1], ij[:, 0]])
+    if overlap_kernels.HAVE_NUMBA:  # the pairs whose lens is not empty, in compiled loops
+        return overlap_kernels.lens_pairs(y, R, r)
+    else:
+        ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
+        p = np.concatenate([ij[:, 0], ij[:, 1]])
+        q = np.concatenate([ij[:, 1], ij[:, 0]])
     return p, q, lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
 
 
@@ -105,6 +111,11 @@ def grain_void_fraction(
     return 1.0 - solid / (np.pi * (R**2 - r**2))
 
 
+@functools.cache
+def _gauss_legendre(points: int) -> tuple[np.ndarray, np.ndarray]:
+    return np.polynomial.legendre.leggauss(points)
+
+
 def self_mobility(
     sigma2: np.ndarray,
     nu: np.ndarray | float,
@@ -112,7 +123,8 @@ def self_mobility(
     slip: np.ndarray,
     age: np.ndarray,
     screening: np.ndarray | float = 0.0,
-    points: int = 32,
+    points: int = 8,
+    compiled: bool | None = None,
 ) -> np.ndarray:
     """M of each grain (s/kg per unit depth): the velocity that its own force F puts on the
     fluid the grain samples, over F, for a force spread over a Gaussian kernel of variance
@@ -134,8 +146,10 @@ def self_mobility(
     in ``benchmarks/settling_grain.py``, the disturbance of the runs is this near part, to
     a few percent of the grain's speed, at Re 0.2 to 500; docs/coupling.md.) At rest M is
     ln(1 + nu age / sigma2) / (8 pi eta), the slow growth of the Stokes paradox. The
-    integral is taken with ``points`` trapezoids in s = ln(1 + tau / t0), t0 the shorter of
-    sigma2 / nu and sigma / slip."""
+    integral is taken with ``points`` Gauss-Legendre nodes in s = ln(1 + tau / t0), t0 the
+    shorter of sigma2 / nu and sigma / slip (8 nodes: 6e-12 of the closed form at rest,
+    where 32 trapezoids gave 9e-5). ``compiled``: the same sum in one loop of
+    ``overlap_kernels`` (numba); None: where numba is installed."""
     sigma2, nu, rho, slip, age, screening = np.broadcast_arrays(
         *(np.asarray(v, dtype=float) for v in (sigma2, nu, rho, slip, age, screening))
     )
@@ -145,12 +159,21 @@ def self_mobility(
     if not live.any():
         return out
     s2, w, T, lam = sigma2[live], slip[live], memory[live], screening[live]
+    xg, wg = _gauss_legendre(points)
+    if compiled is None:
+        compiled = overlap_kernels.HAVE_NUMBA
+    if compiled:
+        res = np.empty(len(s2))
+        overlap_kernels._mobility(s2, w, T, lam, np.ascontiguousarray(nu[live]),
+                                  np.ascontiguousarray(rho[live]), xg, wg, res)  # fmt: skip
+        out[live] = res
+        return out
     nu, rho = nu[live][:, None], rho[live]
     # tau = t0 (e^s - 1), s uniform: t0 the first time scale (diffusion across the kernel or
     # crossing its width), so that the integrand varies smoothly in s (at rest it is constant)
     t0 = np.minimum(s2 / nu[:, 0], np.sqrt(s2) / np.maximum(w, 1e-300))
     top = np.log1p(T / t0)
-    sg = np.linspace(0.0, 1.0, points)[None, :] * top[:, None]
+    sg = 0.5 * (xg[None, :] + 1.0) * top[:, None]
     tau = t0[:, None] * np.expm1(sg)
     a = s2[:, None] + nu * tau
     x = (w[:, None] * tau) ** 2 / (4.0 * a)
@@ -158,18 +181,25 @@ def self_mobility(
     big = x > 1e-12
     phi[big] = -np.expm1(-x[big]) / x[big]
     g = np.exp(-lam[:, None] * tau) * phi / a * (t0[:, None] + tau)  # d tau = (t0 + tau) ds
-    step = top / (points - 1)
-    out[live] = 0.5 * (g[:, 1:] + g[:, :-1]).sum(axis=1) * step / (8 * np.pi * rho)
+    out[live] = 0.5 * top * (g @ wg) / (8 * np.pi * rho)
     return out
+
+
+KERNELS = ("bump", "top-hat")
+BUMP_SUPPORT = np.sqrt(2.0)  # the bump's support over the top-hat radius of equal moment
 
 
 @dataclass(frozen=True)
 class Closure:
     """How the grains' fluid force is closed on the mesh (issue 16, docs/coupling.md).
 
-    - ``kernel_radius``: each grain's drag is spread over the mesh as a top-hat disc of
-      this many radii (the drag force the fluid receives and the fluid velocity the drag
-      sees); the pieces of the wider disc are scaled so that the grain still projects
+    - ``kernel_radius``: each grain's drag is spread over the mesh by a kernel of this many
+      radii (the drag force the fluid receives and the fluid velocity the drag sees).
+      ``kernel``: ``"bump"`` (the default), the smooth bump (1 - rho^2 / H^2)^2 taken at the
+      cell centroids (``overlaps.bump_projection``), with support H = sqrt 2 kernel_radius r
+      so that its second moment is the top-hat's; or ``"top-hat"``, the exact pieces of the disc of
+      kernel_radius r (issue 16's first kernel: eleven times the grain's own pieces, the
+      coupling's largest cost). Either is scaled so that the grain still projects
       exactly its immersed area (near a wall or the free surface the kernel's weight stays
       in the fluid); so are its void fraction and pressure share in the momentum equation
       (at rest the fluid is hydrostatic only where eps and phi come from the same pieces).
@@ -202,8 +232,11 @@ class Closure:
     max_beta_m: float = 0.5
     drag_law: str = "paper"
     volume_factor: float = 1.0
+    kernel: str = "bump"
 
     def __post_init__(self):
+        if self.kernel not in KERNELS:
+            raise ValueError(f"kernel must be one of {KERNELS}, not {self.kernel!r}")
         if not self.kernel_radius >= 1.0:
             raise ValueError(f"kernel_radius must be >= 1, not {self.kernel_radius}")
         if self.drag_eps not in ("surroundings", "disc"):
@@ -224,7 +257,7 @@ PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
 def closure_for(case: Case) -> Closure:
     """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
     gs = case.grains
-    kw = dict(drag_law=gs.drag_law, volume_factor=gs.volume_factor)
+    kw = dict(drag_law=gs.drag_law, volume_factor=gs.volume_factor, kernel=gs.kernel)
     if gs.closure == "paper":
         return Closure(1.0, "disc", gs.drag_eps_scale, False, **kw)
     return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, **kw)
@@ -241,7 +274,7 @@ class Exchange:
     of the continuity equation). Nodes without cells (particles outside the mesh) carry
     eps = 1 and no exchange."""
 
-    ov: Overlaps
+    ov: Overlaps | Projection  # the momentum's projection (the kernel's, or the own pieces)
     mass: np.ndarray  # lumped nodal mass
     volume: np.ndarray  # immersed area of each grain (its pieces)
     beta: np.ndarray  # drag factor of eq (15), kg/s per unit depth
@@ -303,28 +336,27 @@ def grain_exchange(
     if scheme not in DRAG_SCHEMES:
         raise ValueError(f"drag scheme must be one of {DRAG_SCHEMES}, not {scheme!r}")
     n = len(y)
-    if closure.kernel_radius > 1.0:
+    wide = closure.kernel_radius > 1.0
+    if wide and closure.kernel == "top-hat":
         own, ov = mesh_overlaps_of(y, [r, closure.kernel_radius * np.asarray(r)], x, cells)
     else:
         own = ov = mesh_overlaps(y, r, x, cells)
     if closure.volume_factor != 1.0:  # the grains' volume in the coupling (2D-3D)
         own.area = own.area * closure.volume_factor
     volume = own.grain_area(n)  # the grain's immersed area (times the volume factor)
-    if closure.kernel_radius > 1.0:
-        wide = ov.grain_area(n)
-        scale = np.divide(volume, wide, out=np.zeros(n), where=wide > 0)
+    mass = lumped_mass(x, cells)
+    if wide and closure.kernel == "top-hat":
+        wide_area = ov.grain_area(n)
+        scale = np.divide(volume, wide_area, out=np.zeros(n), where=wide_area > 0)
         ov.area = ov.area * scale[ov.grain]  # each grain projects its immersed area
         keep = ov.area > 0
         lam = ov.weights(x, cells)[keep]
         ov = Overlaps(ov.grain[keep], ov.cell[keep], ov.area[keep], ov.centroid[keep], n)
         ov._lam = lam
-    mass = lumped_mass(x, cells)
+    elif wide:
+        H = BUMP_SUPPORT * closure.kernel_radius * np.asarray(r)
+        ov = bump_projection(y, H, volume, x, cells, fallback=own)
     has = mass > 0
-    solid = project_solid_fraction(x, cells, ov)
-    eps = np.ones(len(x))
-    eps[has] = 1.0 - solid[has] / mass[has]
-    overshoot = int(np.count_nonzero(eps < -1e-12))
-    eps = np.clip(eps, eps_min, 1.0)
     ub = grain_averages(ov, x, cells, u_n, n)
     disc = voidage_disc_overlaps(y, r, closure.eps_scale)  # once: voidage and screening
     if drag_eps is None:
@@ -347,17 +379,23 @@ def grain_exchange(
         K_p, c_p, v_hat = beta.copy(), np.ones(n), v.copy()
     safe_mass = np.where(has, mass, 1.0)  # nodes without cells receive nothing anyway
     kappa_p = c_p * dt * volume / m if scheme == "semi-implicit" else np.zeros(n)
-    # the projections: P times the per-grain columns [beta s, beta s v_hat, c_p] for the
-    # momentum (drag and pressure share, on the kernel's pieces) and [c_p, c_p v_hat,
-    # kappa_p, v] for the grains' flux in the continuity equation (on the grain's own pieces)
+    # the projections: P times the per-grain columns [beta s, beta s v_hat, c_p, 1] for the
+    # momentum (drag, pressure share and the solid of eq 16, on the kernel's pieces) and
+    # [c_p, c_p v_hat, kappa_p, v, 1] for the grains' flux in the continuity equation (on
+    # the grain's own pieces)
     b = per_area(ov, np.asarray(K_p, dtype=float))
     gd = v.shape[1]
-    momentum = ov.matrix(x, cells, n) @ np.column_stack([b, b[:, None] * v_hat, c_p])
-    flux_cols = np.column_stack([c_p, c_p[:, None] * v_hat, kappa_p, v])
-    flux_out = own.matrix(x, cells, n) @ flux_cols if own is not ov else None
-    out = np.column_stack([momentum[:, :-1], flux_out if flux_out is not None else
-                           ov.matrix(x, cells, n) @ flux_cols])  # fmt: skip
-    phi_momentum = momentum[:, -1] / np.where(has, mass, 1.0)
+    ones = np.ones(n)
+    momentum = ov.matrix(x, cells, n) @ np.column_stack([b, b[:, None] * v_hat, c_p, ones])
+    flux_cols = np.column_stack([c_p, c_p[:, None] * v_hat, kappa_p, v, ones])
+    flux_out = (own if own is not ov else ov).matrix(x, cells, n) @ flux_cols
+    solid, solid_own = momentum[:, -1], flux_out[:, -1]
+    eps = np.ones(len(x))
+    eps[has] = 1.0 - solid[has] / mass[has]
+    overshoot = int(np.count_nonzero(eps < -1e-12))
+    eps = np.clip(eps, eps_min, 1.0)
+    out = np.column_stack([momentum[:, : 1 + gd], flux_out[:, :-1]])
+    phi_momentum = momentum[:, 1 + gd] / np.where(has, mass, 1.0)
     bw, bv = out[:, 0], out[:, 1 : 1 + gd]
     with np.errstate(invalid="ignore", divide="ignore"):
         vh = np.where(bw[:, None] > 0, bv / bw[:, None], 0.0)
@@ -367,7 +405,6 @@ def grain_exchange(
     kappa = out[:, 2 + 2 * gd] / safe_mass
     flux = out[:, 3 + 2 * gd :]
     v_nodal = np.zeros_like(flux)
-    solid_own = solid if own is ov else project_solid_fraction(x, cells, own)
     on = solid_own > 0
     v_nodal[on] = flux[on] / solid_own[on, None]
     fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi_momentum, "q": q, "kappa": kappa,
@@ -439,6 +476,7 @@ def fluid_force_on_grains(
     p: np.ndarray,
     grad_p: np.ndarray | None = None,
     surface: np.ndarray | None = None,
+    loads: np.ndarray | None = None,
 ) -> np.ndarray:
     """F_p = K_p (u_p - v_hat_p) - c_p [V_p (grad p)_p - (P^T M^-1 S)_p] per grain (N per
     unit depth), with u the velocity the fluid solve used in the drag (u^{n+1} for the
@@ -450,18 +488,25 @@ def fluid_force_on_grains(
     which is -int (grad p) over its immersed part plus int p n over the cut. The fluid's
     form moves the same share, phi p n, off the fluid (``forms.vans_form``, ``ds_outflow``).
     The grain averages use the same pieces and weights as the fluid's exchange terms, so
-    the fluid receives exactly -sum_p F_p. ``grad_p``: the ``nodal_gradient`` of p if
-    already computed."""
+    the fluid receives exactly -sum_p F_p. ``grad_p``: the ``nodal_gradient`` of p, and
+    ``loads``: the ``surface_loads`` of p on ``surface``, if already computed."""
     n = len(ex.K_p)
     if grad_p is None:
         grad_p = nodal_gradient(x, cells, p, ex.mass)
-    ub = grain_averages(ex.ov, x, cells, u, n)
-    gp = grain_averages(ex.ov, x, cells, grad_p, n)
+    gd = u.shape[1]
+    cols = [u, grad_p]
+    if loads is None and surface is not None and len(surface):
+        loads = surface_loads(x, surface, p)
+    if loads is not None:
+        cols.append(loads / np.where(ex.mass > 0, ex.mass, 1.0)[:, None])
+    # the grain averages of u and grad p and the grains' share of M^-1 S: one product
+    PT_f = ex.ov.transposed(x, cells, n) @ np.column_stack(cols)
+    area = ex.ov.grain_area(n)
+    inv = np.divide(1.0, area, out=np.zeros(n), where=area > 0)[:, None]
+    ub, gp = PT_f[:, :gd] * inv, PT_f[:, gd : 2 * gd] * inv
     F = ex.K_p[:, None] * (ub - ex.v_hat) - (ex.c_p * ex.volume)[:, None] * gp
-    if surface is not None and len(surface):
-        S = surface_loads(x, surface, p)
-        safe = np.where(ex.mass > 0, ex.mass, 1.0)
-        F += ex.c_p[:, None] * (ex.ov.matrix(x, cells, n).T @ (S / safe[:, None]))
+    if loads is not None:
+        F += ex.c_p[:, None] * PT_f[:, 2 * gd :]
     return F
 
 
@@ -473,20 +518,24 @@ def force_on_fluid(
     p: np.ndarray,
     grad_p: np.ndarray | None = None,
     surface: np.ndarray | None = None,
+    loads: np.ndarray | None = None,
 ) -> np.ndarray:
     """The total force (per unit depth) the grains' exchange terms put on the fluid in its
     momentum equation, evaluated as the forms integrate them: -sum_i M_ii K_i (u_i - v_hat_i)
     (vertex quadrature) + sum_i phi_i int phi_i grad p - sum_i phi_i S_i on the free
     surface. Newton's third law: it equals minus the sum of ``fluid_force_on_grains`` (a
-    run's diagnostic; the tests check it against the vector dolfinx assembles)."""
+    run's diagnostic; the tests check it against the vector dolfinx assembles). ``grad_p``,
+    ``loads``: as ``fluid_force_on_grains``."""
     f = ex.fields
     if grad_p is None:
         grad_p = nodal_gradient(x, cells, p, ex.mass)
     drag = -(ex.mass * f["K"])[:, None] * (u - f["v_hat"])
     press = f["phi"][:, None] * ex.mass[:, None] * grad_p
     total = (drag + press).sum(axis=0)
-    if surface is not None and len(surface):
-        total -= (f["phi"][:, None] * surface_loads(x, surface, p)).sum(axis=0)
+    if loads is None and surface is not None and len(surface):
+        loads = surface_loads(x, surface, p)
+    if loads is not None:
+        total -= (f["phi"][:, None] * loads).sum(axis=0)
     return total
 
 
@@ -523,8 +572,9 @@ def step_grains_in_fluid(
     with timer("coupling"):
         u_drag = u_n if ex.scheme == "explicit" else u
         gp = nodal_gradient(x, cells, p, ex.mass)
-        F = fluid_force_on_grains(ex, x, cells, u_drag, p, gp, surface)
-        back = force_on_fluid(ex, x, cells, u_drag, p, gp, surface)
+        S = surface_loads(x, surface, p) if surface is not None and len(surface) else None
+        F = fluid_force_on_grains(ex, x, cells, u_drag, p, gp, loads=S)
+        back = force_on_fluid(ex, x, cells, u_drag, p, gp, loads=S)
         scale = max(float(np.abs(F).sum()), force_scale)
         mismatch = float(np.abs(back + F.sum(axis=0)).max()) / scale if scale > 0 else 0.0
     with timer("dem"):
@@ -634,9 +684,10 @@ class GrainPhase:
                 )
                 self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
                 f = self.ex.fields
-            for name in ("eps", "K", "phi", "phi_c", "kappa", "v_hat", "q", "v"):
-                m = vmap if name in ("v_hat", "q", "v") else qmap
-                m.to_function(f[name] if f else None, solver.fields[name])
+            for names, m in ((("eps", "K", "phi", "phi_c", "kappa"), qmap),
+                             (("v_hat", "q", "v"), vmap)):  # fmt: skip
+                m.to_functions([f[k] for k in names] if f else None,
+                               [solver.fields[k] for k in names])  # fmt: skip
 
     def advance(self, parts, tri, u_new: np.ndarray, p_new: np.ndarray, t: float, dt: float,
                 walls: WallSet) -> None:  # fmt: skip

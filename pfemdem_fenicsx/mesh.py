@@ -503,6 +503,18 @@ class ParticleMap:
         mine = self.comm.scatter(parts, root=self.root)
         f.x.array[:] = mine.ravel()
 
+    def to_functions(self, values: list[np.ndarray] | None, fs: list[dolfinx.fem.Function]) -> None:
+        """``to_function`` of several per-particle arrays (given on ``root``) in one scatter."""
+        if self.comm.rank == self.root:
+            vs = [np.asarray(v).reshape(len(v), -1) for v in values]
+            parts = [[v[p] for v in vs] for p in self._particles]
+        else:
+            parts = None
+        # one rank: nothing to send (a scatter would pickle the arrays)
+        mine = parts[0] if self.comm.size == 1 else self.comm.scatter(parts, root=self.root)
+        for m, f in zip(mine, fs):
+            f.x.array[:] = m.ravel()
+
     def from_function(self, f: dolfinx.fem.Function, out: np.ndarray | None) -> None:
         """Write the owned nodal values of f into ``out`` (N, bs) or (N,) on ``root``."""
         vals = f.x.array.reshape(-1, self.bs)[: self.n_owned]

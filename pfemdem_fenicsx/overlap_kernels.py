@@ -19,10 +19,13 @@ from .contact_kernels import HAVE_NUMBA, numba
 
 def _edge_piece(px, py, qx, qy, R):
     """Signed area and first moment of disc(0, R) cut by the triangle (0, p, q)."""
+    R2 = R * R
+    if px * px + py * py <= R2 and qx * qx + qy * qy <= R2:  # the edge inside: no sector
+        tri = 0.5 * (px * qy - py * qx)
+        return tri, tri * (px + qx) / 3.0, tri * (py + qy) / 3.0
     dx, dy = qx - px, qy - py
     a = dx * dx + dy * dy
     b = px * dx + py * dy
-    R2 = R * R
     disc = b * b - a * (px * px + py * py - R2)
     s1 = 0.0
     s2 = 0.0
@@ -36,11 +39,16 @@ def _edge_piece(px, py, qx, qy, R):
     ux, uy = px + s1 * dx, py + s1 * dy
     vx, vy = px + s2 * dx, py + s2 * dy
     tri = 0.5 * (ux * vy - uy * vx)
-    theta = math.atan2(px * uy - py * ux, px * ux + py * uy)
-    theta += math.atan2(vx * qy - vy * qx, vx * qx + vy * qy)
+    # the two sectors' angles, p to u and v to q, as one: the argument of conj(p) u conj(v) q
+    # (each is below pi and they turn the same way, so their sum is too)
+    ar, ai = px * ux + py * uy, px * uy - py * ux
+    br, bi = vx * qx + vy * qy, vx * qy - vy * qx
+    theta = math.atan2(ar * bi + ai * br, ar * br - ai * bi)
     area = tri + 0.5 * R2 * theta
     n_p, n_q = math.hypot(px, py), math.hypot(qx, qy)
-    n_u, n_v = math.hypot(ux, uy), math.hypot(vx, vy)
+    # a cut point is on the circle; else u is p, and v is q (chord to q) or p (no chord)
+    n_u = R if s1 > 0.0 else n_p
+    n_v = n_q if s2 >= 1.0 else (R if s2 > 0.0 else n_p)
     ip = 1.0 / n_p if n_p > 0.0 else 1.0
     iq = 1.0 / n_q if n_q > 0.0 else 1.0
     iu = 1.0 / n_u if n_u > 0.0 else 1.0
@@ -53,6 +61,31 @@ def _edge_piece(px, py, qx, qy, R):
 
 if HAVE_NUMBA:
     _edge_piece = numba.njit(cache=True)(_edge_piece)
+
+
+def _misses(cx, cy, R, tx, ty):
+    """True if the disc (c, R) and the triangle (tx, ty) do not meet: the centre is outside
+    the triangle and every edge's nearest point to it is farther than R (then no point of
+    the triangle is nearer: exact)."""
+    pos = False
+    neg = False
+    for e in range(3):
+        f = (e + 1) % 3
+        ax, ay = tx[e] - cx, ty[e] - cy
+        dx, dy = tx[f] - tx[e], ty[f] - ty[e]
+        side = ax * dy - ay * dx  # the centre's side of edge e (its sign)
+        pos = pos or side > 0.0
+        neg = neg or side < 0.0
+        L = dx * dx + dy * dy
+        t = min(max(-(ax * dx + ay * dy) / L, 0.0), 1.0) if L > 0.0 else 0.0
+        px, py = ax + t * dx, ay + t * dy
+        if px * px + py * py <= R * R:
+            return False
+    return pos and neg  # on both sides of some edges: outside the triangle
+
+
+if HAVE_NUMBA:
+    _misses = numba.njit(cache=True)(_misses)
 
 
 def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy, lam):
@@ -77,6 +110,12 @@ def _candidates(y, R, tx, ty, cen, own, grain, cell, area, gx, gy, lam):
             if ex * ex + ey * ey > Rp * Rp:
                 inside = False
                 break
+        if not inside and _misses(cx, cy, Rp, tx[c], ty[c]):
+            area[k] = 0.0
+            gx[k] = cx
+            gy[k] = cy
+            lam[k, 0] = lam[k, 1] = lam[k, 2] = 0.0
+            continue
         if inside:
             a = 0.5 * abs((tx[c, 1] - tx[c, 0]) * (ty[c, 2] - ty[c, 0])
                           - (ty[c, 1] - ty[c, 0]) * (tx[c, 2] - tx[c, 0]))  # fmt: skip
@@ -123,17 +162,368 @@ if HAVE_NUMBA:
     _candidates = numba.njit(cache=True)(_candidates)
 
 
-def candidate_pieces(y, R, tri, cen, own, grain, cell):
+def candidate_pieces(y, R, tx, ty, cen, own, grain, cell):
     """Area, centroid and P1 weights at the centroid of every candidate pair (zero area where
-    the disc misses the cell): the work of ``overlaps.mesh_overlaps`` after its k-d tree,
-    in one compiled loop."""
+    the disc misses the cell): the work of ``overlaps.mesh_overlaps`` after its candidate
+    search, in one compiled loop. (tx, ty, cen, own): ``cell_geometry``."""
     k = len(grain)
     area, gx, gy = np.empty(k), np.empty(k), np.empty(k)
     lam = np.empty((k, 3))
-    tx = np.ascontiguousarray(tri[:, :, 0])
-    ty = np.ascontiguousarray(tri[:, :, 1])
-    _candidates(np.ascontiguousarray(y, dtype=float), np.ascontiguousarray(R, dtype=float),
-                tx, ty, np.ascontiguousarray(cen), np.ascontiguousarray(own),
-                np.ascontiguousarray(grain), np.ascontiguousarray(cell), area, gx, gy,
-                lam)  # fmt: skip
+    _candidates(np.ascontiguousarray(y[:, :2], dtype=float), np.ascontiguousarray(R, dtype=float),
+                tx, ty, cen, own, np.ascontiguousarray(grain), np.ascontiguousarray(cell),
+                area, gx, gy, lam)  # fmt: skip
     return area, np.column_stack([gx, gy]), lam
+
+
+def _cell_geometry(x, cells, tx, ty, cen, own, area):
+    for c in range(len(cells)):
+        sx = 0.0
+        sy = 0.0
+        for e in range(3):
+            tx[c, e] = x[cells[c, e], 0]
+            ty[c, e] = x[cells[c, e], 1]
+            sx += tx[c, e]
+            sy += ty[c, e]
+        cen[c, 0] = sx / 3.0
+        cen[c, 1] = sy / 3.0
+        far = 0.0
+        for e in range(3):
+            dx, dy = tx[c, e] - cen[c, 0], ty[c, e] - cen[c, 1]
+            far = max(far, dx * dx + dy * dy)
+        own[c] = math.sqrt(far)
+        area[c] = 0.5 * abs((tx[c, 1] - tx[c, 0]) * (ty[c, 2] - ty[c, 0])
+                            - (ty[c, 1] - ty[c, 0]) * (tx[c, 2] - tx[c, 0]))  # fmt: skip
+
+
+if HAVE_NUMBA:
+    _cell_geometry = numba.njit(cache=True)(_cell_geometry)
+
+
+def cell_geometry(x, cells):
+    """(tx, ty, cen, reach, area) of the triangles x[cells]: vertex coordinates (cells, 3)
+    each, centroids (cells, 2), each centroid's distance to its farthest vertex and the
+    areas, in one loop."""
+    n = len(cells)
+    tx, ty, cen, own = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 2)), np.empty(n)
+    area = np.empty(n)
+    _cell_geometry(np.ascontiguousarray(x), np.ascontiguousarray(cells, dtype=np.int64), tx, ty,
+                   cen, own, area)  # fmt: skip
+    return tx, ty, cen, own, area
+
+
+def _near_pairs(a, ra, b, rb, order, start, lo_x, lo_y, size, nbx, nby, skip_self):
+    """Every pair (i, j) with |a_i - b_j| < ra_i + rb_j, b found through its bins (size no
+    smaller than the largest ra + rb: the 3 x 3 around a_i), point by point of a, in one
+    pass (into an array sized by the bins' counts, a bound)."""
+    n = len(a)
+    rng = np.empty((n, 4), dtype=np.int64)  # each point's bin range
+    bound = 0
+    for i in range(n):
+        bx = math.floor((a[i, 0] - lo_x) / size)
+        by = math.floor((a[i, 1] - lo_y) / size)
+        rng[i, 0], rng[i, 1] = max(bx - 1, 0), min(bx + 2, nbx)
+        rng[i, 2], rng[i, 3] = max(by - 1, 0), min(by + 2, nby)
+        for p in range(rng[i, 0], rng[i, 1]):
+            bound += start[p * nby + rng[i, 3]] - start[p * nby + rng[i, 2]]
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    out = np.empty(bound, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        cx, cy = a[i, 0], a[i, 1]
+        for p in range(rng[i, 0], rng[i, 1]):
+            # the bins of a row p are contiguous: one range of order
+            for s in range(start[p * nby + rng[i, 2]], start[p * nby + rng[i, 3]]):
+                j = order[s]
+                dx, dy = b[j, 0] - cx, b[j, 1] - cy
+                reach = ra[i] + rb[j]
+                if dx * dx + dy * dy < reach * reach and not (skip_self and j == i):
+                    out[k] = j
+                    k += 1
+        indptr[i + 1] = k
+    return indptr, out[:k]
+
+
+if HAVE_NUMBA:
+    _near_pairs = numba.njit(cache=True)(_near_pairs)
+
+
+def _sort_into_bins(b, lo_x, lo_y, hi_x, hi_y, size, nbx, nby):
+    """Counting sort of the points of b inside [lo, hi] into nbx x nby bins of ``size``:
+    (order, start), the points of bin k being order[start[k]:start[k + 1]]."""
+    key = np.full(len(b), -1, dtype=np.int64)
+    start = np.zeros(nbx * nby + 1, dtype=np.int64)
+    for j in range(len(b)):
+        if lo_x <= b[j, 0] <= hi_x and lo_y <= b[j, 1] <= hi_y:
+            i = min(int((b[j, 0] - lo_x) / size), nbx - 1)
+            k = min(int((b[j, 1] - lo_y) / size), nby - 1)
+            key[j] = i * nby + k
+            start[key[j] + 1] += 1
+    for k in range(nbx * nby):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    order = np.empty(start[nbx * nby], dtype=np.int64)
+    for j in range(len(b)):
+        if key[j] >= 0:
+            order[fill[key[j]]] = j
+            fill[key[j]] += 1
+    return order, start
+
+
+if HAVE_NUMBA:
+    _sort_into_bins = numba.njit(cache=True)(_sort_into_bins)
+
+
+def _bins(a, b, size, lo, hi, count):
+    """Uniform bins of ``b``'s points inside [lo, hi] (those outside reach no point of a),
+    of at least ``size``, widened until they are no more than 4 x ``count``."""
+    ex, ey = float(hi[0] - lo[0]), float(hi[1] - lo[1])
+    while (ex // size + 1) * (ey // size + 1) > 4 * count:
+        size *= 2.0
+    nbx, nby = int(ex // size) + 1, int(ey // size) + 1
+    order, start = _sort_into_bins(b, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]),
+                                   size, nbx, nby)  # fmt: skip
+    return order, start, size, nbx, nby
+
+
+def near_pairs(a, ra, b, rb, skip_self: bool = False):
+    """(i, j) of every pair of points a_i, b_j closer than ra_i + rb_j, sorted by i then in
+    bin order (a k-d tree's ``sparse_distance_matrix`` for per-point reaches, in one
+    compiled loop over uniform bins of b). ``skip_self``: a and b are the same points, and
+    (i, i) is left out."""
+    a = np.ascontiguousarray(a[:, :2], dtype=float)
+    b = np.ascontiguousarray(b[:, :2], dtype=float)
+    ra = np.ascontiguousarray(ra, dtype=float)
+    rb = np.ascontiguousarray(rb, dtype=float)
+    if len(a) == 0 or len(b) == 0:
+        e = np.empty(0, dtype=np.int64)
+        return e, e
+    size = float(ra.max() + rb.max())
+    lo, hi = a.min(axis=0) - size, a.max(axis=0) + size
+    order, start, size, nbx, nby = _bins(a, b, size, lo, hi, len(a) + len(b))
+    indptr, j = _near_pairs(a, ra, b, rb, order, start, float(lo[0]), float(lo[1]), size,
+                            nbx, nby, skip_self)  # fmt: skip
+    return np.repeat(np.arange(len(a)), np.diff(indptr)), j
+
+
+def _lens(y, p, q, R, r, out):
+    """``overlaps.lens_area`` of disc (y_p, R_p) and disc (y_q, r_q), pair by pair."""
+    for k in range(len(p)):
+        a, b = R[p[k]], r[q[k]]
+        dd = math.hypot(y[q[k], 0] - y[p[k], 0], y[q[k], 1] - y[p[k], 1])
+        if dd <= abs(a - b):
+            out[k] = math.pi * min(a, b) ** 2
+        elif dd < a + b:
+            c1 = min(max((dd * dd + a * a - b * b) / (2 * dd * a), -1.0), 1.0)
+            c2 = min(max((dd * dd + b * b - a * a) / (2 * dd * b), -1.0), 1.0)
+            kk = (-dd + a + b) * (dd + a - b) * (dd - a + b) * (dd + a + b)
+            out[k] = a * a * math.acos(c1) + b * b * math.acos(c2) - 0.5 * math.sqrt(max(kk, 0.0))
+        else:
+            out[k] = 0.0
+
+
+if HAVE_NUMBA:
+    _lens = numba.njit(cache=True)(_lens)
+
+
+def lens_pairs(y, R, r):
+    """Ordered pairs (p, q), p != q, whose discs (y_p, R_p) and (y_q, r_q) meet, and the area
+    of the lens between them (``coupling.voidage_disc_overlaps``), in compiled loops."""
+    y = np.ascontiguousarray(y[:, :2], dtype=float)
+    p, q = near_pairs(y, R, y, r, skip_self=True)
+    out = np.empty(len(p))
+    _lens(y, p, q, np.ascontiguousarray(R, dtype=float), np.ascontiguousarray(r, dtype=float),
+          out)  # fmt: skip
+    return p, q, out
+
+
+def _piece_matrix(cells, cell, grain, lam, area, n_nodes, n_grains):
+    """CSR over the nodes of P_ig = sum over the pieces of grain g in the cells around node
+    i of lam_i area (duplicates summed in piece order; grains unsorted within a row)."""
+    rows = np.zeros(n_nodes + 1, dtype=np.int64)
+    for k in range(len(cell)):
+        for v in range(3):
+            rows[cells[cell[k], v] + 1] += 1
+    for i in range(n_nodes):
+        rows[i + 1] += rows[i]
+    fill = rows[:-1].copy()
+    g_raw = np.empty(rows[n_nodes], dtype=np.int64)
+    d_raw = np.empty(rows[n_nodes])
+    for k in range(len(cell)):
+        for v in range(3):
+            i = cells[cell[k], v]
+            g_raw[fill[i]] = grain[k]
+            d_raw[fill[i]] = lam[k, v] * area[k]
+            fill[i] += 1
+    marker = np.full(n_grains, -1, dtype=np.int64)
+    indptr = np.zeros(n_nodes + 1, dtype=np.int64)
+    indices = np.empty(rows[n_nodes], dtype=np.int64)
+    data = np.empty(rows[n_nodes])
+    out = 0
+    for i in range(n_nodes):
+        first = out
+        for s in range(rows[i], rows[i + 1]):
+            g = g_raw[s]
+            if marker[g] >= first:
+                data[marker[g]] += d_raw[s]
+            else:
+                marker[g] = out
+                indices[out] = g
+                data[out] = d_raw[s]
+                out += 1
+        indptr[i + 1] = out
+    return data[:out], indices[:out], indptr
+
+
+if HAVE_NUMBA:
+    _piece_matrix = numba.njit(cache=True)(_piece_matrix)
+
+
+def piece_matrix(cells, cell, grain, lam, area, n_nodes, n_grains):
+    """(data, indices, indptr) of the projection matrix of ``overlaps.Overlaps.matrix``, in
+    compiled loops (a counting sort by node, the duplicates of a node summed)."""
+    return _piece_matrix(np.ascontiguousarray(cells, dtype=np.int64),
+                         np.ascontiguousarray(cell, dtype=np.int64),
+                         np.ascontiguousarray(grain, dtype=np.int64),
+                         np.ascontiguousarray(lam, dtype=float),
+                         np.ascontiguousarray(area, dtype=float), n_nodes, n_grains)  # fmt: skip
+
+
+def _mobility(s2, w, T, lam, nu, rho, xg, wg, out):
+    """``coupling.self_mobility``'s Gauss-Legendre sum, grain by grain (its numpy form is
+    the reference)."""
+    for k in range(len(s2)):
+        t0 = min(s2[k] / nu[k], math.sqrt(s2[k]) / max(w[k], 1e-300))
+        top = math.log1p(T[k] / t0)
+        acc = 0.0
+        for i in range(len(xg)):
+            tau = t0 * math.expm1(0.5 * (xg[i] + 1.0) * top)
+            a = s2[k] + nu[k] * tau
+            x = (w[k] * tau) ** 2 / (4.0 * a)
+            phi = -math.expm1(-x) / x if x > 1e-12 else 1.0
+            acc += wg[i] * math.exp(-lam[k] * tau) * phi / a * (t0 + tau)
+        out[k] = 0.5 * top * acc / (8.0 * math.pi * rho[k])
+
+
+if HAVE_NUMBA:
+    _mobility = numba.njit(cache=True)(_mobility)
+
+
+def _nodal_gradient(x, cells, p, mass, out):
+    """``overlaps.nodal_gradient``, cell by cell (its numpy form is the reference)."""
+    out[:] = 0.0
+    for c in range(len(cells)):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        ax, ay = x[j, 0] - x[i, 0], x[j, 1] - x[i, 1]
+        bx, by = x[k, 0] - x[i, 0], x[k, 1] - x[i, 1]
+        d1, d2 = p[j] - p[i], p[k] - p[i]
+        det = ax * by - ay * bx
+        s = (1.0 if det > 0 else (-1.0 if det < 0 else 0.0)) / 6.0
+        gx, gy = s * (d1 * by - d2 * ay), s * (ax * d2 - bx * d1)
+        for v in (i, j, k):
+            out[v, 0] += gx
+            out[v, 1] += gy
+    for v in range(len(mass)):
+        if mass[v] > 0:
+            out[v, 0] /= mass[v]
+            out[v, 1] /= mass[v]
+        else:
+            out[v, 0] = 0.0
+            out[v, 1] = 0.0
+
+
+if HAVE_NUMBA:
+    _nodal_gradient = numba.njit(cache=True)(_nodal_gradient)
+
+
+def _lumped_mass(x, cells, out):
+    """``overlaps.lumped_mass``, cell by cell: a third of each triangle's area to each node."""
+    for c in range(len(cells)):
+        i, j, k = cells[c, 0], cells[c, 1], cells[c, 2]
+        a = abs((x[j, 0] - x[i, 0]) * (x[k, 1] - x[i, 1])
+                - (x[j, 1] - x[i, 1]) * (x[k, 0] - x[i, 0])) / 6.0  # fmt: skip
+        out[i] += a
+        out[j] += a
+        out[k] += a
+
+
+if HAVE_NUMBA:
+    _lumped_mass = numba.njit(cache=True)(_lumped_mass)
+
+
+def _bump_cells(y, H, V, area, cen, cells, order, start, lo_x, lo_y, size, nbx, nby, n_nodes):
+    """Each grain's bump at the centroids of the cells within H_p (found through the bins of
+    ``bump_cells``), w_c = |c| (1 - rho_c^2 / H_p^2)^2, a third of it to each vertex of the
+    cell (duplicates summed), the grain's column scaled to V_p: CSR over the grains
+    (indptr, node, value) and each grain's total weight (0: no cell in its bump)."""
+    n = len(y)
+    reach = math.ceil(H.max() / size) if n else 0
+    rng = np.empty((n, 4), dtype=np.int64)
+    bound = 0
+    for p in range(n):
+        bx = math.floor((y[p, 0] - lo_x) / size)
+        by = math.floor((y[p, 1] - lo_y) / size)
+        rng[p, 0], rng[p, 1] = max(bx - reach, 0), min(bx + reach + 1, nbx)
+        rng[p, 2], rng[p, 3] = max(by - reach, 0), min(by + reach + 1, nby)
+        for i in range(rng[p, 0], rng[p, 1]):
+            bound += 3 * (start[i * nby + rng[p, 3]] - start[i * nby + rng[p, 2]])
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    node = np.empty(bound, dtype=np.int64)
+    val = np.empty(bound)
+    total = np.zeros(n)
+    owner = np.full(n_nodes, -1, dtype=np.int64)  # the grain whose column a node is in
+    where = np.empty(n_nodes, dtype=np.int64)
+    k = 0
+    for p in range(n):
+        cx, cy = y[p, 0], y[p, 1]
+        inv = 1.0 / (H[p] * H[p])
+        first = k
+        for i in range(rng[p, 0], rng[p, 1]):
+            for s in range(start[i * nby + rng[p, 2]], start[i * nby + rng[p, 3]]):
+                c = order[s]
+                dx, dy = cen[c, 0] - cx, cen[c, 1] - cy
+                q2 = (dx * dx + dy * dy) * inv
+                if q2 < 1.0:
+                    w = area[c] * (1.0 - q2) * (1.0 - q2)
+                    total[p] += w
+                    for v in range(3):
+                        a = cells[c, v]
+                        if owner[a] == p:
+                            val[where[a]] += w / 3.0
+                        else:
+                            owner[a] = p
+                            where[a] = k
+                            node[k] = a
+                            val[k] = w / 3.0
+                            k += 1
+        if total[p] > 0.0:
+            scale = V[p] / total[p]
+            for j in range(first, k):
+                val[j] *= scale
+        indptr[p + 1] = k
+    return indptr, node[:k], val[:k], total
+
+
+if HAVE_NUMBA:
+    _bump_cells = numba.njit(cache=True)(_bump_cells)
+
+
+def bump_cells(y, H, V, x, cells):
+    """``_bump_cells`` over bins of the cell centroids of max H / 3 (or wider, ``_bins``)
+    covering the grains' bounding box grown by max H."""
+    n = len(y)
+    if n == 0 or len(cells) == 0:
+        return (
+            np.zeros(n + 1, dtype=np.int64),
+            np.empty(0, dtype=np.int64),
+            np.empty(0),
+            np.zeros(n),
+        )
+    _, _, cen, _, area = cell_geometry(x, cells)
+    size = float(H.max())
+    y2 = np.ascontiguousarray(y[:, :2], dtype=float)
+    lo, hi = y2.min(axis=0) - size, y2.max(axis=0) + size
+    order, start, size, nbx, nby = _bins(y2, cen, size / 3.0, lo, hi, len(cells) + n)
+    return _bump_cells(y2, np.ascontiguousarray(H, dtype=float),
+                       np.ascontiguousarray(V, dtype=float), area, cen,
+                       np.ascontiguousarray(cells, dtype=np.int64), order, start, float(lo[0]),
+                       float(lo[1]), size, nbx, nby, len(x))  # fmt: skip

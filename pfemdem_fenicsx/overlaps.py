@@ -111,6 +111,7 @@ class Overlaps:
     n_grains: int | None = None  # grains searched (default: the largest index + 1)
     _lam: np.ndarray | None = None
     _P: sparse.csr_matrix | None = None
+    _PT: sparse.csr_matrix | None = None
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
         n = n_grains or self.count
@@ -130,6 +131,13 @@ class Overlaps:
             self._lam = p1_weights(x, cells, self.cell, self.centroid)
         return self._lam
 
+    def transposed(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
+        """P^T of ``matrix`` as CSR (grains, nodes), built once: the grain averages."""
+        P = self.matrix(x, cells, n_grains)
+        if self._PT is None or self._PT.shape != P.shape[::-1]:
+            self._PT = P.T.tocsr()
+        return self._PT
+
     def matrix(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
         """The projection matrix P (nodes, grains), P_ig = int_{grain g} phi_i with one
         point per piece at its centroid (exact for P1), computed once per mesh. Every
@@ -138,11 +146,17 @@ class Overlaps:
         pass per piece and component."""
         n_grains = max(n_grains or 0, self.count)
         if self._P is None or self._P.shape != (len(x), n_grains):
-            w = self.weights(x, cells) * self.area[:, None]
-            self._P = sparse.csr_matrix(
-                (w.ravel(), (cells[self.cell].ravel(), np.repeat(self.grain, w.shape[1]))),
-                shape=(len(x), n_grains),
-            )
+            lam = self.weights(x, cells)
+            if overlap_kernels.HAVE_NUMBA:
+                csr = overlap_kernels.piece_matrix(cells, self.cell, self.grain, lam, self.area,
+                                                   len(x), n_grains)  # fmt: skip
+                self._P = sparse.csr_matrix(csr, shape=(len(x), n_grains))
+            else:
+                w = lam * self.area[:, None]
+                self._P = sparse.csr_matrix(
+                    (w.ravel(), (cells[self.cell].ravel(), np.repeat(self.grain, w.shape[1]))),
+                    shape=(len(x), n_grains),
+                )
         return self._P
 
 
@@ -173,21 +187,25 @@ def mesh_overlaps_of(
     """``mesh_overlaps`` of the same centres with several radii (a grain and its kernel),
     from one candidate search at the largest."""
     radii = [np.asarray(r, dtype=float) for r in radii]
-    tri = x[cells][:, :, :2]
-    cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
-    off = tri - cen[:, None, :]
-    own = np.sqrt(np.einsum("cvd,cvd->cv", off, off).max(axis=1))  # each cell's reach
-    reach = float(own.max()) if len(own) else 0.0
+    if compiled is None:
+        compiled = overlap_kernels.HAVE_NUMBA
     if len(y) == 0 or len(cells) == 0:
         e = np.empty(0, dtype=np.int64)
         return [Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y)) for _ in radii]
     big = np.maximum.reduce(radii)
-    pairs = cKDTree(y).sparse_distance_matrix(
-        cKDTree(cen), float(big.max()) + reach, output_type="ndarray"
-    )
-    grain0, cell0 = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
-    if compiled is None:
-        compiled = overlap_kernels.HAVE_NUMBA
+    if compiled:  # the candidates within each pair's reach, from compiled bins
+        tx, ty, cen, own, _ = overlap_kernels.cell_geometry(x, cells)
+        grain0, cell0 = overlap_kernels.near_pairs(y, big, cen, own)
+        dist = np.linalg.norm(cen[cell0] - y[grain0, :2], axis=1) if len(radii) > 1 else None
+    else:
+        tri = x[cells][:, :, :2]
+        cen = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0
+        off = tri - cen[:, None, :]
+        own = np.sqrt(np.einsum("cvd,cvd->cv", off, off).max(axis=1))  # each cell's reach
+        pairs = cKDTree(y).sparse_distance_matrix(
+            cKDTree(cen), float(big.max() + own.max()), output_type="ndarray"
+        )
+        grain0, cell0, dist = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64), pairs["v"]
     out = []
     for r in radii:
         lam = None
@@ -196,11 +214,12 @@ def mesh_overlaps_of(
             if np.any(r < big):  # a smaller radius than the search's: drop the far candidates
                 # first (the kernel decides the near ones exactly; the margin covers the two
                 # distance computations' round-off)
-                near = pairs["v"] < (r[grain0] + own[cell0]) * (1.0 + 1e-9)
+                near = dist < (r[grain0] + own[cell0]) * (1.0 + 1e-9)
                 grain, cell = grain0[near], cell0[near]
-            area, centroid, lam = overlap_kernels.candidate_pieces(y, r, tri, cen, own, grain, cell)
+            area, centroid, lam = overlap_kernels.candidate_pieces(y, r, tx, ty, cen, own, grain,
+                                                                   cell)  # fmt: skip
         else:
-            near = pairs["v"] < r[grain0] + own[cell0]
+            near = dist < r[grain0] + own[cell0]
             grain, cell = grain0[near], cell0[near]
             # cells wholly inside their disc (most of them for a kernel wider than the mesh)
             # are their own piece; only the cells the circle cuts are clipped
@@ -223,6 +242,93 @@ def mesh_overlaps_of(
     return out
 
 
+@dataclass
+class Projection:
+    """A projection matrix P (nodes, grains) given whole, with its column sums (each grain's
+    projected area): a kernel evaluated at the nodes (``bump_projection``). It stands where
+    an ``Overlaps`` does for the projections and grain averages (``matrix``,
+    ``transposed``, ``grain_area``)."""
+
+    P: sparse.spmatrix  # (CSR, or the CSC view of PT)
+    area: np.ndarray  # column sums: each grain's projected area
+    PT: sparse.csr_matrix | None = None  # P^T as CSR (the grain averages)
+
+    def grain_area(self, n_grains: int | None = None) -> np.ndarray:
+        return self.area
+
+    @property
+    def count(self) -> int:
+        return self.P.shape[1]
+
+    def matrix(self, x=None, cells=None, n_grains: int | None = None):
+        return self.P
+
+    def transposed(self, x=None, cells=None, n_grains: int | None = None):
+        """P^T as CSR (grains, nodes), built once."""
+        if self.PT is None:
+            self.PT = self.P.T.tocsr()
+        return self.PT
+
+
+def bump_projection(
+    y: np.ndarray,
+    H: np.ndarray,
+    volume: np.ndarray,
+    x: np.ndarray,
+    cells: np.ndarray,
+    fallback: Overlaps | None = None,
+    compiled: bool | None = None,
+) -> Projection:
+    """Each grain p spread over the smooth bump W_p = (1 - rho^2 / H_p^2)^2 of support H_p,
+    integrated against the P1 shape functions with one point per cell, at its centroid:
+    P_ip = V_p sum_{c ∋ i} |c| W_p(x_c) / 3 / sum_c |c| W_p(x_c), scaled so that the grain
+    projects exactly ``volume`` (its immersed area). Only the mesh's cells carry weight, so
+    near a wall or the free surface the weight stays in the fluid. The weights, hence every
+    projection and grain average, change continuously (C1) with the grains' positions; no
+    element is cut.
+
+    In two dimensions the bump's second moment is H^2 / 4 (<x^2> = H^2 / 8), that of the
+    top-hat disc of radius H / sqrt 2 (``Closure``); on the nodes the P1 hat functions
+    add their own spread, as they do to the top-hat's exact pieces. A grain with immersed
+    area but no cell centroid in its bump (a mesh coarser than H) is projected by its own
+    pieces, ``fallback``. ``compiled``: in one loop of ``overlap_kernels`` (numba); else a
+    k-d tree of the centroids (the reference); None: where numba is installed."""
+    n = len(y)
+    y, H = np.asarray(y, dtype=float), np.asarray(H, dtype=float)
+    volume = np.asarray(volume, dtype=float)
+    if compiled is None:
+        compiled = overlap_kernels.HAVE_NUMBA
+    if compiled:
+        indptr, node, val, total = overlap_kernels.bump_cells(y, H, volume, x, cells)
+        PT = sparse.csr_matrix((val, node, indptr), shape=(n, len(x)))
+    else:
+        t = x[cells][:, :, :2]
+        cen = t.mean(axis=1)
+        area = 0.5 * np.abs(_cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
+        if n and len(cells):
+            pairs = cKDTree(y[:, :2]).sparse_distance_matrix(
+                cKDTree(cen), float(H.max()), output_type="ndarray"
+            )
+            g, c = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+        else:
+            g = c = np.empty(0, dtype=np.int64)
+        q2 = np.sum((cen[c] - y[g, :2]) ** 2, axis=1) / H[g] ** 2
+        keep = q2 < 1.0
+        g, c, q2 = g[keep], c[keep], q2[keep]
+        w = area[c] * (1.0 - q2) ** 2
+        total = np.bincount(g, w, minlength=n)
+        scale = np.divide(volume, total, out=np.zeros(n), where=total > 0)
+        PT = sparse.csr_matrix(
+            (np.repeat(w * scale[g] / 3.0, 3), (np.repeat(g, 3), cells[c].ravel())),
+            shape=(n, len(x)),
+        )
+    lost = (total <= 0) & (volume > 0)
+    if lost.any() and fallback is not None:
+        PT = (PT + (fallback.matrix(x, cells, n) @ sparse.diags(lost.astype(float))).T).tocsr()
+        total = np.where(lost, 1.0, total)
+    return Projection(PT.T, np.where(total > 0, volume, 0.0), PT)
+
+
 def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):
     """Barycentric coordinates (k, 3) of points ``pts`` in triangles ``cells[cell]``: the P1
     shape functions of the three nodes there (Cramer's rule, component by component)."""
@@ -239,6 +345,10 @@ def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarr
 
 def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Row sums of the P1 mass matrix: a third of each triangle's area to each node."""
+    if overlap_kernels.HAVE_NUMBA:
+        out = np.zeros(len(x))
+        overlap_kernels._lumped_mass(np.ascontiguousarray(x), np.ascontiguousarray(cells), out)
+        return out
     t = x[cells][:, :, :2]
     area = 0.5 * np.abs(_cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
     return np.bincount(cells.ravel(), np.repeat(area / 3.0, 3), minlength=len(x))
@@ -258,7 +368,7 @@ def project_solid_fraction(
 def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
     """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
     centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""
-    out = ov.matrix(x, cells, n_grains).T @ np.asarray(nodal, dtype=float)
+    out = ov.transposed(x, cells, n_grains) @ np.asarray(nodal, dtype=float)
     area = ov.grain_area(n_grains)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(area[:, None] > 0, out / area[:, None], 0.0)
@@ -288,7 +398,18 @@ def lens_area(d: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
 
 def nodal_gradient(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.ndarray):
     """Lumped L2 projection of the gradient of a P1 field: G_i / M_ii with
-    G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells."""
+    G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells. (In one compiled
+    loop where numba is installed; the numpy below is the reference.)"""
+    if overlap_kernels.HAVE_NUMBA:
+        out = np.empty((len(x), 2))
+        overlap_kernels._nodal_gradient(np.ascontiguousarray(x), np.ascontiguousarray(cells),
+                                        np.ascontiguousarray(p, dtype=float),
+                                        np.ascontiguousarray(mass, dtype=float), out)  # fmt: skip
+        return out
+    return _nodal_gradient_numpy(x, cells, p, mass)
+
+
+def _nodal_gradient_numpy(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.ndarray):
     x0, x1, x2 = x[cells[:, 0], :2], x[cells[:, 1], :2], x[cells[:, 2], :2]
     ax, ay = x1[:, 0] - x0[:, 0], x1[:, 1] - x0[:, 1]
     bx, by = x2[:, 0] - x0[:, 0], x2[:, 1] - x0[:, 1]
