@@ -386,9 +386,8 @@ def grain_exchange(
     b = per_area(ov, np.asarray(K_p, dtype=float))
     gd = v.shape[1]
     ones = np.ones(n)
-    momentum = ov.matrix(x, cells, n) @ np.column_stack([b, b[:, None] * v_hat, c_p, ones])
-    flux_cols = np.column_stack([c_p, c_p[:, None] * v_hat, kappa_p, v, ones])
-    flux_out = (own if own is not ov else ov).matrix(x, cells, n) @ flux_cols
+    momentum = ov.project(x, cells, np.column_stack([b, b[:, None] * v_hat, c_p, ones]))
+    flux_out = own.project(x, cells, np.column_stack([c_p, c_p[:, None] * v_hat, kappa_p, v, ones]))
     solid, solid_own = momentum[:, -1], flux_out[:, -1]
     eps = np.ones(len(x))
     eps[has] = 1.0 - solid[has] / mass[has]
@@ -500,7 +499,7 @@ def fluid_force_on_grains(
     if loads is not None:
         cols.append(loads / np.where(ex.mass > 0, ex.mass, 1.0)[:, None])
     # the grain averages of u and grad p and the grains' share of M^-1 S: one product
-    PT_f = ex.ov.transposed(x, cells, n) @ np.column_stack(cols)
+    PT_f = ex.ov.restrict(x, cells, np.column_stack(cols), n)
     area = ex.ov.grain_area(n)
     inv = np.divide(1.0, area, out=np.zeros(n), where=area > 0)[:, None]
     ub, gp = PT_f[:, :gd] * inv, PT_f[:, gd : 2 * gd] * inv

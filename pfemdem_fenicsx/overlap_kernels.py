@@ -225,7 +225,7 @@ def _near_pairs(a, ra, b, rb, order, start, lo_x, lo_y, size, nbx, nby, skip_sel
         rng[i, 2], rng[i, 3] = max(by - 1, 0), min(by + 2, nby)
         for p in range(rng[i, 0], rng[i, 1]):
             bound += start[p * nby + rng[i, 3]] - start[p * nby + rng[i, 2]]
-    indptr = np.zeros(n + 1, dtype=np.int64)
+    first = np.empty(bound, dtype=np.int64)
     out = np.empty(bound, dtype=np.int64)
     k = 0
     for i in range(n):
@@ -237,10 +237,10 @@ def _near_pairs(a, ra, b, rb, order, start, lo_x, lo_y, size, nbx, nby, skip_sel
                 dx, dy = b[j, 0] - cx, b[j, 1] - cy
                 reach = ra[i] + rb[j]
                 if dx * dx + dy * dy < reach * reach and not (skip_self and j == i):
+                    first[k] = i
                     out[k] = j
                     k += 1
-        indptr[i + 1] = k
-    return indptr, out[:k]
+    return first[:k], out[:k]
 
 
 if HAVE_NUMBA:
@@ -300,9 +300,8 @@ def near_pairs(a, ra, b, rb, skip_self: bool = False):
     size = float(ra.max() + rb.max())
     lo, hi = a.min(axis=0) - size, a.max(axis=0) + size
     order, start, size, nbx, nby = _bins(a, b, size, lo, hi, len(a) + len(b))
-    indptr, j = _near_pairs(a, ra, b, rb, order, start, float(lo[0]), float(lo[1]), size,
-                            nbx, nby, skip_self)  # fmt: skip
-    return np.repeat(np.arange(len(a)), np.diff(indptr)), j
+    return _near_pairs(a, ra, b, rb, order, start, float(lo[0]), float(lo[1]), size, nbx, nby,
+                       skip_self)  # fmt: skip
 
 
 def _lens(y, p, q, R, r, out):
@@ -450,11 +449,11 @@ if HAVE_NUMBA:
     _lumped_mass = numba.njit(cache=True)(_lumped_mass)
 
 
-def _bump_cells(y, H, V, area, cen, cells, order, start, lo_x, lo_y, size, nbx, nby, n_nodes):
+def _bump_cells(y, H, V, area, cen, order, start, lo_x, lo_y, size, nbx, nby):
     """Each grain's bump at the centroids of the cells within H_p (found through the bins of
-    ``bump_cells``), w_c = |c| (1 - rho_c^2 / H_p^2)^2, a third of it to each vertex of the
-    cell (duplicates summed), the grain's column scaled to V_p: CSR over the grains
-    (indptr, node, value) and each grain's total weight (0: no cell in its bump)."""
+    ``bump_cells``), w_c = |c| (1 - rho_c^2 / H_p^2)^2, scaled so that the grain's weights
+    add up to V_p: CSR over the grains (indptr, cell, weight) and each grain's total weight
+    before the scaling (0: no cell in its bump)."""
     n = len(y)
     reach = math.ceil(H.max() / size) if n else 0
     rng = np.empty((n, 4), dtype=np.int64)
@@ -465,42 +464,33 @@ def _bump_cells(y, H, V, area, cen, cells, order, start, lo_x, lo_y, size, nbx, 
         rng[p, 0], rng[p, 1] = max(bx - reach, 0), min(bx + reach + 1, nbx)
         rng[p, 2], rng[p, 3] = max(by - reach, 0), min(by + reach + 1, nby)
         for i in range(rng[p, 0], rng[p, 1]):
-            bound += 3 * (start[i * nby + rng[p, 3]] - start[i * nby + rng[p, 2]])
+            bound += start[i * nby + rng[p, 3]] - start[i * nby + rng[p, 2]]
     indptr = np.zeros(n + 1, dtype=np.int64)
-    node = np.empty(bound, dtype=np.int64)
-    val = np.empty(bound)
+    cell = np.empty(bound, dtype=np.int64)
+    w = np.empty(bound)
     total = np.zeros(n)
-    owner = np.full(n_nodes, -1, dtype=np.int64)  # the grain whose column a node is in
-    where = np.empty(n_nodes, dtype=np.int64)
     k = 0
     for p in range(n):
         cx, cy = y[p, 0], y[p, 1]
         inv = 1.0 / (H[p] * H[p])
         first = k
         for i in range(rng[p, 0], rng[p, 1]):
+            # the bins of a row i are contiguous: one range of order
             for s in range(start[i * nby + rng[p, 2]], start[i * nby + rng[p, 3]]):
                 c = order[s]
                 dx, dy = cen[c, 0] - cx, cen[c, 1] - cy
                 q2 = (dx * dx + dy * dy) * inv
                 if q2 < 1.0:
-                    w = area[c] * (1.0 - q2) * (1.0 - q2)
-                    total[p] += w
-                    for v in range(3):
-                        a = cells[c, v]
-                        if owner[a] == p:
-                            val[where[a]] += w / 3.0
-                        else:
-                            owner[a] = p
-                            where[a] = k
-                            node[k] = a
-                            val[k] = w / 3.0
-                            k += 1
+                    cell[k] = c
+                    w[k] = area[c] * (1.0 - q2) * (1.0 - q2)
+                    total[p] += w[k]
+                    k += 1
         if total[p] > 0.0:
             scale = V[p] / total[p]
             for j in range(first, k):
-                val[j] *= scale
+                w[j] *= scale
         indptr[p + 1] = k
-    return indptr, node[:k], val[:k], total
+    return indptr, cell[:k], w[:k], total
 
 
 if HAVE_NUMBA:
@@ -524,6 +514,88 @@ def bump_cells(y, H, V, x, cells):
     lo, hi = y2.min(axis=0) - size, y2.max(axis=0) + size
     order, start, size, nbx, nby = _bins(y2, cen, size / 3.0, lo, hi, len(cells) + n)
     return _bump_cells(y2, np.ascontiguousarray(H, dtype=float),
-                       np.ascontiguousarray(V, dtype=float), area, cen,
-                       np.ascontiguousarray(cells, dtype=np.int64), order, start, float(lo[0]),
-                       float(lo[1]), size, nbx, nby, len(x))  # fmt: skip
+                       np.ascontiguousarray(V, dtype=float), area, cen, order, start,
+                       float(lo[0]), float(lo[1]), size, nbx, nby)  # fmt: skip
+
+
+def _csr_dot(indptr, indices, data, X, out):
+    """out = A X for A in CSR (indptr, indices, data), X (cols, k)."""
+    k = X.shape[1]
+    for i in range(len(indptr) - 1):
+        for j in range(indptr[i], indptr[i + 1]):
+            a, c = data[j], indices[j]
+            for m in range(k):
+                out[i, m] += a * X[c, m]
+
+
+def _csr_tdot(indptr, indices, data, X, out):
+    """out = A^T X for A in CSR (indptr, indices, data), X (rows, k)."""
+    k = X.shape[1]
+    for i in range(len(indptr) - 1):
+        for j in range(indptr[i], indptr[i + 1]):
+            a, c = data[j], indices[j]
+            for m in range(k):
+                out[c, m] += a * X[i, m]
+
+
+def _cell_mean(cells, nodal, out):
+    """out[c] = the mean of nodal over cell c's three nodes."""
+    for c in range(len(cells)):
+        for m in range(nodal.shape[1]):
+            out[c, m] = (nodal[cells[c, 0], m] + nodal[cells[c, 1], m]
+                         + nodal[cells[c, 2], m]) / 3.0  # fmt: skip
+
+
+def _cells_to_nodes(cells, per_cell, out):
+    """out[i] += per_cell[c] / 3 at the three nodes i of every cell c."""
+    for c in range(len(cells)):
+        for v in range(3):
+            i = cells[c, v]
+            for m in range(per_cell.shape[1]):
+                out[i, m] += per_cell[c, m] / 3.0
+
+
+if HAVE_NUMBA:
+    _csr_dot = numba.njit(cache=True)(_csr_dot)
+    _csr_tdot = numba.njit(cache=True)(_csr_tdot)
+    _cell_mean = numba.njit(cache=True)(_cell_mean)
+    _cells_to_nodes = numba.njit(cache=True)(_cells_to_nodes)
+
+
+def _as2d(X):
+    X = np.ascontiguousarray(X, dtype=float)
+    return X.reshape(len(X), -1)
+
+
+def csr_dot(csr, X, n_rows: int):
+    """A X for A given as (data, indices, indptr) with n_rows rows; X (cols, ...)."""
+    X = np.asarray(X, dtype=float)
+    out = np.zeros((n_rows, int(np.prod(X.shape[1:], dtype=int))))
+    data, indices, indptr = csr
+    _csr_dot(indptr, indices, data, _as2d(X), out)
+    return out.reshape((n_rows, *X.shape[1:]))
+
+
+def csr_tdot(csr, X, n_cols: int):
+    """A^T X for A given as (data, indices, indptr) with n_cols columns; X (rows, ...)."""
+    X = np.asarray(X, dtype=float)
+    out = np.zeros((n_cols, int(np.prod(X.shape[1:], dtype=int))))
+    data, indices, indptr = csr
+    _csr_tdot(indptr, indices, data, _as2d(X), out)
+    return out.reshape((n_cols, *X.shape[1:]))
+
+
+def cell_mean(cells, nodal):
+    """The mean over each cell's three nodes of a nodal field (nodes, ...)."""
+    nodal = np.asarray(nodal, dtype=float)
+    out = np.empty((len(cells), int(np.prod(nodal.shape[1:], dtype=int))))
+    _cell_mean(cells, _as2d(nodal), out)
+    return out.reshape((len(cells), *nodal.shape[1:]))
+
+
+def cells_to_nodes(cells, per_cell, n_nodes: int):
+    """A third of each cell's value (cells, ...) to each of its three nodes."""
+    per_cell = np.asarray(per_cell, dtype=float)
+    out = np.zeros((n_nodes, int(np.prod(per_cell.shape[1:], dtype=int))))
+    _cells_to_nodes(cells, _as2d(per_cell), out)
+    return out.reshape((n_nodes, *per_cell.shape[1:]))

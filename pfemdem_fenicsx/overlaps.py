@@ -112,6 +112,7 @@ class Overlaps:
     _lam: np.ndarray | None = None
     _P: sparse.csr_matrix | None = None
     _PT: sparse.csr_matrix | None = None
+    _csr: tuple | None = None
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
         n = n_grains or self.count
@@ -131,6 +132,27 @@ class Overlaps:
             self._lam = p1_weights(x, cells, self.cell, self.centroid)
         return self._lam
 
+    def project(self, x: np.ndarray, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """P @ values: per-grain values (grains, ...) to nodal integrals (nodes, ...)."""
+        if overlap_kernels.HAVE_NUMBA:
+            return overlap_kernels.csr_dot(self._parts(x, cells, len(values)), values, len(x))
+        return self.matrix(x, cells, len(values)) @ values
+
+    def restrict(self, x: np.ndarray, cells: np.ndarray, nodal: np.ndarray, n_grains: int):
+        """P^T @ nodal: each grain's integral of a P1 field (grains, ...)."""
+        if overlap_kernels.HAVE_NUMBA:
+            n = max(n_grains or 0, self.count)
+            return overlap_kernels.csr_tdot(self._parts(x, cells, n), nodal, n)
+        return self.transposed(x, cells, n_grains) @ nodal
+
+    def _parts(self, x: np.ndarray, cells: np.ndarray, n_grains: int):
+        """P as CSR arrays (data, indices, indptr) over the nodes, computed once (compiled)."""
+        if self._csr is None:
+            self._csr = overlap_kernels.piece_matrix(cells, self.cell, self.grain,
+                                                     self.weights(x, cells), self.area, len(x),
+                                                     max(n_grains, self.count))  # fmt: skip
+        return self._csr
+
     def transposed(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
         """P^T of ``matrix`` as CSR (grains, nodes), built once: the grain averages."""
         P = self.matrix(x, cells, n_grains)
@@ -148,8 +170,7 @@ class Overlaps:
         if self._P is None or self._P.shape != (len(x), n_grains):
             lam = self.weights(x, cells)
             if overlap_kernels.HAVE_NUMBA:
-                csr = overlap_kernels.piece_matrix(cells, self.cell, self.grain, lam, self.area,
-                                                   len(x), n_grains)  # fmt: skip
+                csr = self._parts(x, cells, n_grains)
                 self._P = sparse.csr_matrix(csr, shape=(len(x), n_grains))
             else:
                 w = lam * self.area[:, None]
@@ -234,7 +255,7 @@ def mesh_overlaps_of(
             area[cut], centroid[cut] = disc_triangle_overlap(
                 y[grain[cut]], r[grain[cut]], tri[cell[cut]]
             )
-        keep = area > tol * np.pi * r[grain] ** 2
+        keep = area > (tol * np.pi * r[grain] ** 2 if tol > 0 else 0.0)
         ov = Overlaps(grain[keep], cell[keep], area[keep], centroid[keep], len(y))
         if lam is not None:
             ov._lam = lam[keep]
@@ -244,30 +265,76 @@ def mesh_overlaps_of(
 
 @dataclass
 class Projection:
-    """A projection matrix P (nodes, grains) given whole, with its column sums (each grain's
-    projected area): a kernel evaluated at the nodes (``bump_projection``). It stands where
-    an ``Overlaps`` does for the projections and grain averages (``matrix``,
-    ``transposed``, ``grain_area``)."""
+    """Grains spread over the mesh by cell weights: B (grains, cells), in CSR (indptr, cell,
+    weight), is each grain's weight in each cell, given to the cell's three nodes a third
+    each, so that the projection matrix is P = C B^T with C (nodes, cells) the incidence
+    over 3 (one point per cell, at its centroid, where the P1 shape functions are 1/3).
+    Products go through B and C (compiled where numba is installed) and P is not built
+    unless ``matrix`` is called. ``extra``: whole columns added to P (the own pieces of
+    grains the weights miss). It stands where an ``Overlaps`` does for the projections and
+    grain averages (``project``, ``restrict``, ``grain_area``)."""
 
-    P: sparse.spmatrix  # (CSR, or the CSC view of PT)
-    area: np.ndarray  # column sums: each grain's projected area
-    PT: sparse.csr_matrix | None = None  # P^T as CSR (the grain averages)
+    indptr: np.ndarray
+    cell: np.ndarray
+    weight: np.ndarray
+    cells: np.ndarray
+    n_nodes: int
+    area: np.ndarray  # column sums of P: each grain's projected area
+    extra: sparse.csr_matrix | None = None  # (nodes, grains)
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
         return self.area
 
     @property
     def count(self) -> int:
-        return self.P.shape[1]
+        return len(self.indptr) - 1
+
+    @property
+    def B(self) -> sparse.csr_matrix:
+        return sparse.csr_matrix((self.weight, self.cell, self.indptr),
+                                 shape=(self.count, len(self.cells)))  # fmt: skip
+
+    def _C(self) -> sparse.csc_matrix:
+        """C (nodes, cells), as the CSC view of its transpose (a cell's three nodes)."""
+        nc = len(self.cells)
+        CT = sparse.csr_matrix((np.full(3 * nc, 1.0 / 3.0), self.cells.ravel(),
+                                np.arange(0, 3 * nc + 1, 3)), shape=(nc, self.n_nodes))  # fmt: skip
+        return CT.T
+
+    def project(self, x, cells, values: np.ndarray) -> np.ndarray:
+        """P @ values = C (B^T values): the cells' weighted sums, a third to each node."""
+        values = np.asarray(values, dtype=float)
+        if overlap_kernels.HAVE_NUMBA:
+            per_cell = overlap_kernels.csr_tdot((self.weight, self.cell, self.indptr), values,
+                                                len(self.cells))  # fmt: skip
+            out = overlap_kernels.cells_to_nodes(self.cells, per_cell, self.n_nodes)
+        else:
+            out = self._C() @ (self.B.T @ values)
+        if self.extra is not None:
+            out = out + self.extra @ values
+        return out
+
+    def restrict(self, x, cells, nodal: np.ndarray, n_grains: int | None = None) -> np.ndarray:
+        """P^T @ nodal = B (C^T nodal): the grains' sums of the cell averages."""
+        nodal = np.asarray(nodal, dtype=float)
+        if overlap_kernels.HAVE_NUMBA:
+            mean = overlap_kernels.cell_mean(self.cells, nodal)
+            out = overlap_kernels.csr_dot((self.weight, self.cell, self.indptr), mean,
+                                          self.count)  # fmt: skip
+        else:
+            c = self.cells
+            out = self.B @ ((nodal[c[:, 0]] + nodal[c[:, 1]] + nodal[c[:, 2]]) / 3.0)
+        if self.extra is not None:
+            out = out + self.extra.T @ nodal
+        return out
 
     def matrix(self, x=None, cells=None, n_grains: int | None = None):
-        return self.P
+        """P (nodes, grains), built."""
+        P = (self._C() @ self.B.T).tocsr()
+        return P if self.extra is None else (P + self.extra).tocsr()
 
     def transposed(self, x=None, cells=None, n_grains: int | None = None):
-        """P^T as CSR (grains, nodes), built once."""
-        if self.PT is None:
-            self.PT = self.P.T.tocsr()
-        return self.PT
+        return self.matrix().T.tocsr()
 
 
 def bump_projection(
@@ -299,8 +366,7 @@ def bump_projection(
     if compiled is None:
         compiled = overlap_kernels.HAVE_NUMBA
     if compiled:
-        indptr, node, val, total = overlap_kernels.bump_cells(y, H, volume, x, cells)
-        PT = sparse.csr_matrix((val, node, indptr), shape=(n, len(x)))
+        indptr, cell, weight, total = overlap_kernels.bump_cells(y, H, volume, x, cells)
     else:
         t = x[cells][:, :, :2]
         cen = t.mean(axis=1)
@@ -318,15 +384,15 @@ def bump_projection(
         w = area[c] * (1.0 - q2) ** 2
         total = np.bincount(g, w, minlength=n)
         scale = np.divide(volume, total, out=np.zeros(n), where=total > 0)
-        PT = sparse.csr_matrix(
-            (np.repeat(w * scale[g] / 3.0, 3), (np.repeat(g, 3), cells[c].ravel())),
-            shape=(n, len(x)),
-        )
+        B = sparse.csr_matrix((w * scale[g], (g, c)), shape=(n, len(cells)))
+        indptr, cell, weight = B.indptr, B.indices, B.data
     lost = (total <= 0) & (volume > 0)
+    extra = None
     if lost.any() and fallback is not None:
-        PT = (PT + (fallback.matrix(x, cells, n) @ sparse.diags(lost.astype(float))).T).tocsr()
+        extra = (fallback.matrix(x, cells, n) @ sparse.diags(lost.astype(float))).tocsr()
         total = np.where(lost, 1.0, total)
-    return Projection(PT.T, np.where(total > 0, volume, 0.0), PT)
+    return Projection(indptr, cell, weight, np.ascontiguousarray(cells, dtype=np.int64), len(x),
+                      np.where(total > 0, volume, 0.0), extra)  # fmt: skip
 
 
 def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarray):
@@ -360,15 +426,14 @@ def project_solid_fraction(
     """Nodal sums of sum_p int_{V_p} phi_i v_p, one centroid point per piece: the right-hand
     sides of eqs (16)-(18). ``values`` per grain (n, ...) or None for v = 1 (eq 16)."""
     if values is None:
-        return np.asarray(ov.matrix(x, cells).sum(axis=1)).ravel()
-    values = np.asarray(values, dtype=float)
-    return ov.matrix(x, cells, len(values)) @ values
+        return ov.project(x, cells, np.ones(ov.count))
+    return ov.project(x, cells, np.asarray(values, dtype=float))
 
 
 def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
     """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
     centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""
-    out = ov.transposed(x, cells, n_grains) @ np.asarray(nodal, dtype=float)
+    out = ov.restrict(x, cells, np.asarray(nodal, dtype=float), n_grains)
     area = ov.grain_area(n_grains)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(area[:, None] > 0, out / area[:, None], 0.0)
