@@ -18,7 +18,7 @@ drag law's, in three regimes (issue 16).
 Meshes h = 4d, d and d/4 (``--h-over-d``), crossed rectangles, stepped by
 ``verification.march_fixed_mesh``: the semi-implicit exchange of eqs (20)-(21) with the
 closure ``--closure`` (``paper``, the default, or ``fixed-width``: a kernel of
-``--kernel-radius`` radii, the smooth bump at the nodes or the exact top-hat (``--kernel``),
+``--kernel-radius`` radii, the smooth bump at the cell centroids or the exact top-hat (``--kernel``),
 the voidage ``--drag-eps``, and the self-induced correction unless ``--no-self-induced``;
 ``coupling.Closure``, docs/coupling.md). The reference is the
 drag law's terminal speed for a lone grain in unbounded fluid (eps = 1): buoyant weight =
@@ -81,13 +81,13 @@ ap.add_argument(
     "--kernel-radius",
     type=float,
     default=8.0,
-    help="fixed-width: the top-hat kernel's radius in grain radii",
+    help="fixed-width: the kernel width in grain radii (the top-hat radius of equal moment)",
 )
 ap.add_argument(
     "--kernel",
     choices=coupling.KERNELS,
     default="bump",
-    help="fixed-width: the kernel's shape (the bump at the nodes, or the exact top-hat)",
+    help="fixed-width: the kernel shape (the bump at the cell centroids, or the exact top-hat)",
 )
 ap.add_argument("--no-peer", action="store_true", help="regime peer: do not run the peer")
 ap.add_argument(
@@ -207,6 +207,8 @@ for f in args.h_over_d:
             "wall_s": wall,
         }
     )
+    if args.regime == "peer":  # issue 16's reference for this case: the peer's figure
+        rows[-1]["ratio_to_peer_reference"] = v / PEER_REFERENCE
     print(
         f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
         f"eps = {EPS_LONE:g}), fluid at the grain {u:.4g} m/s ({u / v:.2f} of the grain's), "
@@ -247,7 +249,6 @@ if args.regime == "peer":
                 peer_ratio=peer["ratio"],
                 peer_nodes=peer["nodes"],
                 peer_wall_s=peer["wall_s"],
-                ratio_to_peer_reference=row["v_end"] / PEER_REFERENCE,
             )
             print(
                 f"h = {row['h_over_d']} d, the peer: v = {peer['v_end']:.5g} m/s "

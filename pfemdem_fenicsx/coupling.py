@@ -417,8 +417,8 @@ def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age, d
     own force F moves the fluid it samples by -M F, so u_sampled = u_undisturbed - M F and
     F = beta (u_undisturbed - v) = beta (u_sampled - v) / (1 - beta M).
 
-    M = ``self_mobility`` of a Gaussian with the top-hat's second moment, sigma^2 =
-    (k r)^2 / 4 (the exact top-hat pieces make the kernel the same on any mesh); the slip is
+    M = ``self_mobility`` of a Gaussian with the kernel's second moment, sigma^2 =
+    (k r)^2 / 4 (the top-hat's, and the bump's by its support sqrt 2 k r); the slip is
     the undisturbed one (fixed-point passes: gamma depends on it); the screening is the
     other grains' drag per unit fluid mass in the voidage disc, each counted whole, wet or
     not (a packing screens the disturbance within a few grains)."""
