@@ -1,7 +1,8 @@
 """Impulse waves from a granular collapse: the paper's three regimes (Leysens et al. 2025,
 section 5.2, Table 1; the experiments of Sarlin et al. 2021, its [35]).
 
-Runs ``collapse_into_water_{1,2,3}.toml`` to 1 s and measures, from each run's outputs
+Runs ``collapse_into_water_{1,2,3}.toml`` to 1 s (case 1's main run to 2.5 s, ``END``: its
+grains go under later) and measures, from each run's outputs
 (the definitions are in ``pfemdem_fenicsx.waves``):
 
 - the granular front at the still-water level y = h0, its largest speed v_fm (slopes fitted
@@ -59,6 +60,10 @@ EXPERIMENT = {1: 0.19, 2: 0.65, 3: 1.39}
 PAPER_REGIME = {1: "transition", 2: "solitary", 3: "bore"}
 #: the free-surface size the study picks for each case (see docs/collapse_into_water.md)
 PICK = {1: 0.003, 2: 0.003, 3: 0.003}
+#: the end time of each case's main run: case 1's grains go under after 1 s (the paper:
+#: "grains fully submerged, the front going to zero"; session 14's run lost its front at
+#: 1.94 s), so it runs to 2.5 s; its other runs, and the other cases, stop at 1 s
+END = {1: 2.5, 2: 1.0, 3: 1.0}
 #: the settings of the sensitivity study, one for all three cases
 SENSITIVITY = {
     "wall-mu-0.45": ["grains.wall_friction=0.45"],
@@ -151,13 +156,25 @@ def measure(d: Path, case: int) -> dict:
         third_law_error=float(np.nanmax(m["third_law_error"])),
         t_end=float(t[-1]), n_steps=int(m["step"][-1]),
         push_end=float(t[push][-1]) if push.any() else np.nan,
+        front_gone=_front_gone(t, col["front_x"]),
     )  # fmt: skip
+
+
+def _front_gone(t: np.ndarray, front: np.ndarray) -> float:
+    """The time from which no grain cuts y = h0 to the end of the run (the front "goes to
+    zero"); NaN if some grain still cuts it at the end."""
+    there = np.isfinite(front)
+    if there[-1]:
+        return np.nan
+    return float(t[np.flatnonzero(there)[-1] + 1]) if there.any() else float(t[0])
 
 
 def _row(res: dict, r: Run, wall: float) -> dict:
     return {"case": r.case, "h_min": r.h_min, "Fr_f": round(res["Fr_f"], 4),
             "regime": res["regime"], "A_max_over_h0": round(res["A_max_over_h0"], 4),
-            "volume_change": f"{res['volume_change']:.3e}", "wall_s": round(wall, 1)}  # fmt: skip
+            "volume_change": f"{res['volume_change']:.3e}", "wall_s": round(wall, 1),
+            "t_end": round(res["t_end"], 4),
+            "front_gone_s": round(res["front_gone"], 4)}  # fmt: skip
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
@@ -178,9 +195,11 @@ def print_case(res: dict, r: Run, wall: float, d: Path) -> None:
           f"experiment {EXPERIMENT[c]}: ours {100 * (res['Fr_f'] / EXPERIMENT[c] - 1):+.0f}% "
           f"from the experiment, the paper's "
           f"{100 * (PAPER[c] / EXPERIMENT[c] - 1):+.0f}%")  # fmt: skip
+    gone = (f"gone from t = {res['front_gone']:.2f} s" if np.isfinite(res["front_gone"])
+            else "still there at the end")  # fmt: skip
     print(f"  push phase until t = {res['push_end']:.3f} s; runout of the contact network: "
           f"{res['runout_max']:.3f} m; grains above h0 at the "
-          f"end: {100 * res['above_h0_end']:.0f}%")  # fmt: skip
+          f"end: {100 * res['above_h0_end']:.1f}%; the front at y = h0 {gone}")  # fmt: skip
     print(f"  wave: A_m / h0 = {res['A_max_over_h0']:.3f} (highest crest anywhere ahead of "
           f"the grains: {res['crest_top_over_h0']:.3f}); at the gauges "
           + ", ".join(f"{k} {v / res['h0']:.3f}" for k, v in res["gauge_max"].items())
@@ -321,7 +340,12 @@ def main() -> None:
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--cases", type=int, nargs="+", default=[1, 2, 3], choices=[1, 2, 3])
     ap.add_argument("--h-min", type=float, help="one free-surface size for every case (m)")
-    ap.add_argument("--end", type=float, default=1.0, help="end time of the runs (s)")
+    ap.add_argument(
+        "--end",
+        type=float,
+        default=None,
+        help="end time of every run (default: END for the main runs, else 1)",
+    )
     ap.add_argument("--mesh-study", action="store_true", help="also h_min x2 and / 2")
     ap.add_argument("--sensitivity", action="store_true", help=f"also {', '.join(SENSITIVITY)}")
     ap.add_argument("--seeds", type=int, default=1,
@@ -332,7 +356,11 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="runs at a time (one rank each)")
     ap.add_argument("--report", action="store_true", help="measure the finished runs only")
     args = ap.parse_args()
-    if args.jobs < 1 or args.end <= 0 or (args.h_min is not None and args.h_min <= 0):
+    if (
+        args.jobs < 1
+        or (args.end is not None and args.end <= 0)
+        or (args.h_min is not None and args.h_min <= 0)
+    ):
         ap.error("--jobs, --end and --h-min must be positive")
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -341,16 +369,17 @@ def main() -> None:
         return args.h_min if args.h_min is not None else PICK[c]
 
     runs: list[Run] = []
+    end = args.end or 1.0
     for c in args.cases:
         h = pick(c)
-        runs.append(Run(c, "main", h, end=args.end))
+        runs.append(Run(c, "main", h, end=args.end or END[c]))
         if not args.no_uncorrected:
-            runs.append(Run(c, "uncorrected", h, ["pfem.volume_correction=false"], args.end))
+            runs.append(Run(c, "uncorrected", h, ["pfem.volume_correction=false"], end))
         if args.mesh_study:
-            runs += [Run(c, f"h{1e3 * f * h:g}mm", f * h, end=args.end) for f in (2.0, 0.5)]
+            runs += [Run(c, f"h{1e3 * f * h:g}mm", f * h, end=end) for f in (2.0, 0.5)]
         if args.sensitivity:
-            runs += [Run(c, name, h, sets, args.end) for name, sets in SENSITIVITY.items()]
-        runs += [Run(c, f"seed{k}", h, [f"grains.seed={k}"], args.end)
+            runs += [Run(c, name, h, sets, end) for name, sets in SENSITIVITY.items()]
+        runs += [Run(c, f"seed{k}", h, [f"grains.seed={k}"], end)
                  for k in range(2, args.seeds + 1)]  # fmt: skip
     if not args.report:
         # the finest meshes first (the longest), then the main figures, the mesh study, the

@@ -1,11 +1,22 @@
-"""Compiled disc-triangle overlaps (optional: numba, in the ``fast`` extra).
+"""Compiled loops of the grain-fluid exchange (optional: numba, in the ``fast`` extra).
 
-``overlaps.disc_triangle_overlap`` is the reference: the same closed-form pieces (the
-triangle as the signed sum of the triangles (centre, P, Q) over its edges, each cut by the
-circle into a triangle and two sectors), vectorised over pairs. A kernel of fixed width
-(``coupling.Closure``) cuts some twenty thousand disc-triangle pairs per step, and there
-the numpy passes over (pairs, edges) arrays cost more than the arithmetic; the loop below
-costs the arithmetic. ``tests/test_closure.py`` compares the two.
+Each loop here has a numpy reference that is the definition of what it computes:
+
+- ``candidate_pieces``: the exact disc-triangle pieces of ``overlaps.disc_triangle_overlap``
+  (the triangle as the signed sum of the triangles (centre, P, Q) over its edges, each cut
+  by the circle into a triangle and two sectors), pair by pair, with an exact rejection of
+  the pairs that miss;
+- ``near_pairs``, ``lens_pairs``, ``bump_cells``: the pairs within per-point reaches
+  (a k-d tree's ``sparse_distance_matrix``), through uniform bins; the voidage's lenses
+  (``overlaps.lens_area``); the bump's cell weights (``overlaps.bump_projection``);
+- ``piece_matrix``, ``csr_dot``, ``csr_tdot``, ``cell_mean``, ``cells_to_nodes``: the
+  projection matrices' assembly and products, without scipy objects per step;
+- ``_nodal_gradient``, ``_lumped_mass``, ``_mobility``: ``overlaps.nodal_gradient``,
+  ``overlaps.lumped_mass`` and ``coupling.self_mobility``'s sum.
+
+At a few thousand pairs the cost of the numpy forms is the number of passes over arrays,
+not the arithmetic; these loops cost the arithmetic (docs/coupling.md, "The exchange's
+parts"). ``tests/test_closure.py`` compares each with its reference.
 """
 
 from __future__ import annotations

@@ -160,3 +160,16 @@ def test_collapse_into_water_case_2_to_0_3_s(tmp_path, record_property):
     assert abs(res["volume_change"]) < 1e-3
     assert m["third_law_error"].max() < 1e-13
     assert res["A_max_over_h0"] > 0.25
+
+
+def test_the_front_is_gone_from_the_last_output_without_it():
+    """The collapse study's "front going to zero": the time from which no grain cuts the
+    still-water line to the end of the run (NaN while one still does at the end)."""
+    sys.path.insert(0, str(ROOT / "cases"))
+    import collapse_into_water_study as study
+
+    t = np.arange(6) * 0.1
+    nan = np.nan
+    assert study._front_gone(t, np.array([0.1, 0.2, nan, 0.2, nan, nan])) == pytest.approx(0.4)
+    assert np.isnan(study._front_gone(t, np.array([0.1, nan, nan, nan, nan, 0.1])))
+    assert study._front_gone(t, np.full(6, nan)) == 0.0
