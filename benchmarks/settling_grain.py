@@ -20,7 +20,8 @@ Meshes h = 4d, d and d/4 (``--h-over-d``), crossed rectangles, stepped by
 closure ``--closure`` (``paper``, the default, or ``fixed-width``: a kernel of
 ``--kernel-radius`` radii, the smooth bump at the cell centroids or the exact top-hat
 (``--kernel``), the voidage ``--drag-eps``, and the self-induced correction unless
-``--no-self-induced``; ``coupling.Closure``, docs/coupling.md). The reference is the drag law's terminal speed for a lone grain in unbounded fluid (eps = 1): buoyant weight =
+``--no-self-induced``; ``coupling.Closure``, docs/coupling.md). The reference is the drag
+law's terminal speed for a lone grain in unbounded fluid (eps = 1): buoyant weight =
 beta(eps = 1, v) v. Also printed: the law's speed at the void fraction the lone grain sees
 in the run, the fluid velocity at the grain and beta M of the correction. Writes
 benchmarks/results/settling_grain_<regime>[_kernel<k>[_tophat]][_noself][_w<W>][_<law>].csv
