@@ -96,13 +96,13 @@ ROWS = [
     ),
     (
         "test_closure.py::test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed",
-        "lone grain settling, fixed-width closure (h = 4d): terminal speed / the law's",
+        "lone grain settling, fixed-width closure (the bump, h = 4d): terminal speed / the law's",
         "within 5% (the paper's closure: > 7% fast)",
     ),
     (
         "test_closure.py::test_self_mobility_at_rest_is_the_regularised_unsteady_stokeslet",
         "self-induced correction: M at rest = ln(1 + nu t / sigma^2) / (8 pi eta)",
-        "1e-3",
+        "1e-9",
     ),
     (
         "test_checkpoint.py::test_restart_repeats_the_uninterrupted_run_bit_for_bit",
