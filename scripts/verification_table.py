@@ -138,7 +138,7 @@ ROWS = [
     (
         "test_coupled.py::test_dam_break_with_grains_to_one_second_without_filling_air",
         "grains dam break to 1 s with the volume correction: what it gives back",
-        "1.7-7% given back, volume held to 0.12%",
+        "0.8-7% given back, volume held to 0.12%",
     ),
     (
         "test_coupled.py::test_landslide_into_water_raises_a_wave",

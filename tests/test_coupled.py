@@ -289,9 +289,11 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path, recor
     shape the fluid area grows without bound from about 0.5 s) and ``pfem.volume_correction``,
     which gives back each step what the alpha shape's cuts and the wall projection removed.
     Tested on what the correction gives back: the area budget of metrics.csv closes with it
-    (round-off, 1e-9), it is a gain of a few percent of the area (measured 3.5%; bounds
-    1.7-7%, half and twice that), and the fluid volume it aims at is held (measured within
-    0.06%; asserted 0.12%). The fluid front leads the grain front until the water reaches
+    (round-off, 1e-9), it is a gain of a few percent of the area (what the remeshing removes
+    over the impact and the splash: measured 1.6% with the bump kernel, 2.7% with the
+    top-hat and 3.5% with an earlier code, the splash differing run to run; asserted
+    0.8-7%, half the smallest and twice the largest), and the fluid volume it aims at is held
+    (measured within 0.08%; asserted 0.12%). The fluid front leads the grain front until the water reaches
     the far wall (to the fluid front's resolution h_min), Newton's third law holds at every
     step and no grain leaves the tank."""
     case = load_case(
@@ -312,7 +314,7 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path, recor
     assert np.allclose(budget + m["area_correction"], m["area_change"], rtol=0, atol=1e-9)
     given, held = m["area_correction"][-1], np.abs(m["fluid_volume_change"]).max()
     record_property("measured", f"given back {given:.2%}, volume held to {held:.3%}")
-    assert 0.017 < given < 0.07
+    assert 0.008 < given < 0.07
     assert held < 0.0012
     assert m["third_law_error"].max() < 1e-13
     g = np.load(out / "grains_final.npz")
