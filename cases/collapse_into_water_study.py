@@ -10,7 +10,8 @@ grains go under later) and measures, from each run's outputs
   as the mass goes under), Fr_f = v_fm / sqrt(g h0) and the regime by the bounds 0.35 and
   0.87;
 - the runout of the contact network (the paper's more robust measure, its [9]);
-- the wave: the free surface's height at the gauges (gauges.csv, every step) and the largest
+- the wave, over its first pass (to ``WAVE_END`` = 1 s, before it comes back from the far
+  wall): the free surface's height at the gauges (gauges.csv, every step) and the largest
   elevation A_m above h0 they record; the crest ahead of the grains (the highest point of the
   surface there, which also counts the jets of a breaking front), its speed while it runs
   freely against sqrt(g (h0 + A_m)); and when the surface first overturns ahead of the
@@ -54,6 +55,8 @@ G = 9.81
 WINDOW = 0.08  # s: the front's speed is fitted over this long: at 0.6 m/s it runs 10 grain
 # diameters, so that one grain entering or leaving the line y = h0 moves the slope by 10% at most
 RETREAT = 4.0  # d_max: v_fm is measured until the front first falls back this far (push phase)
+WAVE_END = 1.0  # s: the wave is measured to here, before it comes back from the far wall (a
+# crest at 1.7 m/s reaches it at about 1.1 s), also in case 1's longer run
 #: Table 1 of the paper: Fr_f of its simulation and of the experiment
 PAPER = {1: 0.27, 2: 0.83, 3: 1.93}
 EXPERIMENT = {1: 0.19, 2: 0.65, 3: 1.39}
@@ -127,16 +130,19 @@ def measure(d: Path, case: int) -> dict:
     push = waves.push_phase(col["front_x"], RETREAT * d_max)
     v_fm = waves.largest_speed(t[push], col["front_x"][push], WINDOW)
     fr = v_fm / np.sqrt(G * h0)
+    first = t <= WAVE_END + 1e-9  # the wave's first pass (see WAVE_END)
     cy, cx, gx = col["crest_y"], col["crest_x"], col["grains_x"]
+    cy = np.where(first, cy, np.nan)
     crest_top = float(np.nanmax(cy) - h0) if np.isfinite(cy).any() else np.nan
-    free = np.isfinite(cx) & (cx > gx + 2 * h0) & (cx < x_end - 2 * h0)
+    free = first & np.isfinite(cx) & (cx > gx + 2 * h0) & (cx < x_end - 2 * h0)
     c = np.polyfit(t[free], cx[free], 1)[0] if free.sum() >= 3 else np.nan
     A_free = cy[free] - h0
     m = read_csv(d / "metrics.csv")
     dv = m["fluid_volume_change"]
     gauges = read_csv(d / "gauges.csv")
     names = [k for k in gauges if k not in ("t", "step")]
-    gauge_max = {k: float(np.nanmax(gauges[k]) - h0) for k in names}
+    g_first = gauges["t"] <= WAVE_END + 1e-9
+    gauge_max = {k: float(np.nanmax(gauges[k][g_first]) - h0) for k in names}
     # A_m: the largest elevation the gauges record, as the experiments' gauges do; the crest
     # tracked over the whole surface also counts the jets and spray of a breaking front
     A_m = max(gauge_max.values())
@@ -148,8 +154,9 @@ def measure(d: Path, case: int) -> dict:
         crest_spread=float(np.ptp(A_free) / A_free.mean()) if free.sum() >= 3 else np.nan,
         gauge_max=gauge_max,
         runout_max=float(np.nanmax(col["runout"])),
-        overturned=bool(col["overturned"].any()),
-        t_overturn=float(t[np.argmax(col["overturned"])]) if col["overturned"].any() else np.nan,
+        overturned=bool(col["overturned"][first].any()),
+        t_overturn=float(t[np.argmax(col["overturned"] & first)])
+        if (col["overturned"] & first).any() else np.nan,
         above_h0_end=float(col["above_h0"][-1]),
         front_end=float(col["front_x"][-1]),
         volume_change=float(dv[np.argmax(np.abs(dv))]),
