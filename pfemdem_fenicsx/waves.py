@@ -60,12 +60,19 @@ def network_runout(y: np.ndarray, r: np.ndarray, gap: float) -> float:
 def largest_speed(t: np.ndarray, x: np.ndarray, window: float) -> float:
     """The largest slope of ``x(t)`` fitted by least squares over any ``window`` of time with
     at least three samples (NaNs skipped). A front moves by whole grains, one grain entering
-    or leaving the line, so a difference between two outputs would be noise."""
+    or leaving the line, so a difference between two outputs would be noise. The windows lie
+    within the samples' span: one cut short by the end of the data (a few outputs over a
+    few ms) would be that noise again. Data shorter than a window are fitted whole."""
     t, x = np.asarray(t, dtype=float), np.asarray(x, dtype=float)
     ok = np.isfinite(t) & np.isfinite(x)
     t, x = t[ok], x[ok]
     best = np.nan
+    if len(t) == 0:
+        return best
+    last = t[-1] - window * (1.0 - 1e-9) if t[-1] - t[0] >= window else t[0]
     for k in range(len(t)):  # over the outputs, not in the time loop
+        if t[k] > last:
+            break
         sel = (t >= t[k]) & (t <= t[k] + window)
         if sel.sum() >= 3:
             s = np.polyfit(t[sel], x[sel], 1)[0]

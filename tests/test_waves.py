@@ -72,6 +72,14 @@ def test_largest_speed_fits_the_fastest_window():
     x_nan = x.copy()
     x_nan[::7] = np.nan  # outputs without a front are skipped
     assert waves.largest_speed(t, x_nan, 0.04) == pytest.approx(2.0, rel=1e-9)
+    # a jump in the last few samples, a window cut short by the data's end, is not a speed
+    tail = x.copy()
+    tail[-2:] += 0.05
+    assert waves.largest_speed(t, tail, 0.04) < 2.5
+    short = t <= t[0] + 0.02  # shorter than a window: fitted whole
+    assert waves.largest_speed(t[short], x[short], 0.04) == pytest.approx(
+        np.polyfit(t[short], x[short], 1)[0], rel=1e-12
+    )
 
 
 def test_crest_and_crossings_of_a_surface():
