@@ -293,9 +293,9 @@ def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path, recor
     over the impact and the splash: measured 1.6% with the bump kernel, 2.7% with the
     top-hat and 3.5% with an earlier code, the splash differing run to run; asserted
     0.8-7%, half the smallest and twice the largest), and the fluid volume it aims at is held
-    (measured within 0.08%; asserted 0.12%). The fluid front leads the grain front until the water reaches
-    the far wall (to the fluid front's resolution h_min), Newton's third law holds at every
-    step and no grain leaves the tank."""
+    (measured within 0.08%; asserted 0.12%). The fluid front leads the grain front until the
+    water reaches the far wall (to the fluid front's resolution h_min), Newton's third law
+    holds at every step and no grain leaves the tank."""
     case = load_case(
         ROOT / "cases" / "dam_break_grains.toml",
         ["output.png=false", "output.vtk=false"],  # the case: fill_air = false, to 1 s
