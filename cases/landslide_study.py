@@ -32,6 +32,7 @@ from mpi4py import MPI
 
 import numpy as np
 
+from pfemdem_fenicsx import waves
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import free_surface, pvd_frames
 from pfemdem_fenicsx.stepper import run_case
@@ -71,13 +72,7 @@ def measure(out: Path, h0: float, x_end: float) -> dict:
     # the front moves by whole grains (a grain entering or leaving the line y = h0 moves it
     # by up to a diameter between two outputs): its speed is the slope of a least-squares
     # line over a window of WINDOW seconds, and v_fm the largest of those
-    tf, xff = t[ok], xf[ok]
-    slopes = [
-        np.polyfit(tf[sel], xff[sel], 1)[0]
-        for k in range(len(tf))
-        if (sel := (tf >= tf[k]) & (tf <= tf[k] + WINDOW)).sum() >= 3
-    ]
-    v_fm = float(max(slopes)) if slopes else np.nan
+    v_fm = waves.largest_speed(t[ok], xf[ok], WINDOW)
     cx = np.array([r["crest_x"] for r in rows])
     cy = np.array([r["crest_y"] for r in rows])
     gx = np.array([r["grains_x"] for r in rows])
