@@ -270,7 +270,9 @@ def plot_froude(results: dict[int, dict], out: Path, scatter: dict | None = None
     if scatter:
         lo = np.array([scatter.get(c, (f, f))[0] for c, f in zip(cases, ours)])
         hi = np.array([scatter.get(c, (f, f))[1] for c, f in zip(cases, ours)])
-        err = np.vstack([ours - lo, hi - ours])
+        # (the seeds' table holds Fr_f rounded to 4 digits: the bar's own value can fall a
+        # hair outside its range)
+        err = np.maximum(np.vstack([ours - lo, hi - ours]), 0.0)
     ax.bar(x + 0.27, ours, 0.27, yerr=err, capsize=3, label="ours (bar: range over seeds)")
     for b in waves.REGIME_BOUNDS:
         ax.axhline(b, color="k", ls=":", lw=1)
