@@ -339,8 +339,8 @@ class GrainsSection:
     kernel: str = spec(
         "bump",
         one_of("bump", "top-hat"),
-        "closure fixed-width: the kernel's shape, a smooth bump taken at the nodes (cheap) or "
-        "the exact pieces of a top-hat disc (docs/coupling.md)",
+        "closure fixed-width: the kernel's shape, a smooth bump taken at the cell centroids "
+        "(cheap) or the exact pieces of a top-hat disc (docs/coupling.md)",
     )
     drag_eps: str = spec(
         "surroundings",

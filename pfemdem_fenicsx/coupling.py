@@ -84,10 +84,9 @@ def voidage_disc_overlaps(y: np.ndarray, r: np.ndarray, scale: float):
         return e, e, np.empty(0)
     if overlap_kernels.HAVE_NUMBA:  # the pairs whose lens is not empty, in compiled loops
         return overlap_kernels.lens_pairs(y, R, r)
-    else:
-        ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
-        p = np.concatenate([ij[:, 0], ij[:, 1]])
-        q = np.concatenate([ij[:, 1], ij[:, 0]])
+    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
+    p = np.concatenate([ij[:, 0], ij[:, 1]])
+    q = np.concatenate([ij[:, 1], ij[:, 0]])
     return p, q, lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
 
 

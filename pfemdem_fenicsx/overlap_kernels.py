@@ -222,27 +222,38 @@ def cell_geometry(x, cells):
     return tx, ty, cen, own, area
 
 
+def _bin_ranges(a, lo_x, lo_y, size, nbx, nby, reach, start):
+    """Each point's range of bins, the (2 reach + 1)^2 around its own (clipped to the grid),
+    as rows (i0, i1, j0, j1), and the number of points those bins hold (a bound on its
+    pairs): the bins of a row i are contiguous, order[start[i nby + j0]:start[i nby + j1]]."""
+    n = len(a)
+    rng = np.empty((n, 4), dtype=np.int64)
+    bound = 0
+    for p in range(n):
+        bx = math.floor((a[p, 0] - lo_x) / size)
+        by = math.floor((a[p, 1] - lo_y) / size)
+        rng[p, 0], rng[p, 1] = max(bx - reach, 0), min(bx + reach + 1, nbx)
+        rng[p, 2], rng[p, 3] = max(by - reach, 0), min(by + reach + 1, nby)
+        for i in range(rng[p, 0], rng[p, 1]):
+            bound += start[i * nby + rng[p, 3]] - start[i * nby + rng[p, 2]]
+    return rng, bound
+
+
+if HAVE_NUMBA:
+    _bin_ranges = numba.njit(cache=True)(_bin_ranges)
+
+
 def _near_pairs(a, ra, b, rb, order, start, lo_x, lo_y, size, nbx, nby, skip_self):
     """Every pair (i, j) with |a_i - b_j| < ra_i + rb_j, b found through its bins (size no
     smaller than the largest ra + rb: the 3 x 3 around a_i), point by point of a, in one
-    pass (into an array sized by the bins' counts, a bound)."""
-    n = len(a)
-    rng = np.empty((n, 4), dtype=np.int64)  # each point's bin range
-    bound = 0
-    for i in range(n):
-        bx = math.floor((a[i, 0] - lo_x) / size)
-        by = math.floor((a[i, 1] - lo_y) / size)
-        rng[i, 0], rng[i, 1] = max(bx - 1, 0), min(bx + 2, nbx)
-        rng[i, 2], rng[i, 3] = max(by - 1, 0), min(by + 2, nby)
-        for p in range(rng[i, 0], rng[i, 1]):
-            bound += start[p * nby + rng[i, 3]] - start[p * nby + rng[i, 2]]
+    pass (into arrays sized by the bins' counts, a bound)."""
+    rng, bound = _bin_ranges(a, lo_x, lo_y, size, nbx, nby, 1, start)
     first = np.empty(bound, dtype=np.int64)
     out = np.empty(bound, dtype=np.int64)
     k = 0
-    for i in range(n):
+    for i in range(len(a)):
         cx, cy = a[i, 0], a[i, 1]
         for p in range(rng[i, 0], rng[i, 1]):
-            # the bins of a row p are contiguous: one range of order
             for s in range(start[p * nby + rng[i, 2]], start[p * nby + rng[i, 3]]):
                 j = order[s]
                 dx, dy = b[j, 0] - cx, b[j, 1] - cy
@@ -466,16 +477,7 @@ def _bump_cells(y, H, V, area, cen, order, start, lo_x, lo_y, size, nbx, nby):
     add up to V_p: CSR over the grains (indptr, cell, weight) and each grain's total weight
     before the scaling (0: no cell in its bump)."""
     n = len(y)
-    reach = math.ceil(H.max() / size) if n else 0
-    rng = np.empty((n, 4), dtype=np.int64)
-    bound = 0
-    for p in range(n):
-        bx = math.floor((y[p, 0] - lo_x) / size)
-        by = math.floor((y[p, 1] - lo_y) / size)
-        rng[p, 0], rng[p, 1] = max(bx - reach, 0), min(bx + reach + 1, nbx)
-        rng[p, 2], rng[p, 3] = max(by - reach, 0), min(by + reach + 1, nby)
-        for i in range(rng[p, 0], rng[p, 1]):
-            bound += start[i * nby + rng[p, 3]] - start[i * nby + rng[p, 2]]
+    rng, bound = _bin_ranges(y, lo_x, lo_y, size, nbx, nby, math.ceil(H.max() / size), start)
     indptr = np.zeros(n + 1, dtype=np.int64)
     cell = np.empty(bound, dtype=np.int64)
     w = np.empty(bound)
@@ -486,7 +488,6 @@ def _bump_cells(y, H, V, area, cen, order, start, lo_x, lo_y, size, nbx, nby):
         inv = 1.0 / (H[p] * H[p])
         first = k
         for i in range(rng[p, 0], rng[p, 1]):
-            # the bins of a row i are contiguous: one range of order
             for s in range(start[i * nby + rng[p, 2]], start[i * nby + rng[p, 3]]):
                 c = order[s]
                 dx, dy = cen[c, 0] - cx, cen[c, 1] - cy
@@ -529,24 +530,17 @@ def bump_cells(y, H, V, x, cells):
                        float(lo[0]), float(lo[1]), size, nbx, nby)  # fmt: skip
 
 
-def _csr_dot(indptr, indices, data, X, out):
-    """out = A X for A in CSR (indptr, indices, data), X (cols, k)."""
+def _csr_dot(indptr, indices, data, X, out, transpose):
+    """out += A X, or A^T X if ``transpose``, for A in CSR (indptr, indices, data)."""
     k = X.shape[1]
     for i in range(len(indptr) - 1):
         for j in range(indptr[i], indptr[i + 1]):
             a, c = data[j], indices[j]
             for m in range(k):
-                out[i, m] += a * X[c, m]
-
-
-def _csr_tdot(indptr, indices, data, X, out):
-    """out = A^T X for A in CSR (indptr, indices, data), X (rows, k)."""
-    k = X.shape[1]
-    for i in range(len(indptr) - 1):
-        for j in range(indptr[i], indptr[i + 1]):
-            a, c = data[j], indices[j]
-            for m in range(k):
-                out[c, m] += a * X[i, m]
+                if transpose:
+                    out[c, m] += a * X[i, m]
+                else:
+                    out[i, m] += a * X[c, m]
 
 
 def _cell_mean(cells, nodal, out):
@@ -568,7 +562,6 @@ def _cells_to_nodes(cells, per_cell, out):
 
 if HAVE_NUMBA:
     _csr_dot = numba.njit(cache=True)(_csr_dot)
-    _csr_tdot = numba.njit(cache=True)(_csr_tdot)
     _cell_mean = numba.njit(cache=True)(_cell_mean)
     _cells_to_nodes = numba.njit(cache=True)(_cells_to_nodes)
 
@@ -583,7 +576,7 @@ def csr_dot(csr, X, n_rows: int):
     X = np.asarray(X, dtype=float)
     out = np.zeros((n_rows, int(np.prod(X.shape[1:], dtype=int))))
     data, indices, indptr = csr
-    _csr_dot(indptr, indices, data, _as2d(X), out)
+    _csr_dot(indptr, indices, data, _as2d(X), out, False)
     return out.reshape((n_rows, *X.shape[1:]))
 
 
@@ -592,7 +585,7 @@ def csr_tdot(csr, X, n_cols: int):
     X = np.asarray(X, dtype=float)
     out = np.zeros((n_cols, int(np.prod(X.shape[1:], dtype=int))))
     data, indices, indptr = csr
-    _csr_tdot(indptr, indices, data, _as2d(X), out)
+    _csr_dot(indptr, indices, data, _as2d(X), out, True)
     return out.reshape((n_cols, *X.shape[1:]))
 
 

@@ -111,7 +111,6 @@ class Overlaps:
     n_grains: int | None = None  # grains searched (default: the largest index + 1)
     _lam: np.ndarray | None = None
     _P: sparse.csr_matrix | None = None
-    _PT: sparse.csr_matrix | None = None
     _csr: tuple | None = None
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
@@ -143,7 +142,7 @@ class Overlaps:
         if overlap_kernels.HAVE_NUMBA:
             n = max(n_grains or 0, self.count)
             return overlap_kernels.csr_tdot(self._parts(x, cells, n), nodal, n)
-        return self.transposed(x, cells, n_grains) @ nodal
+        return self.matrix(x, cells, n_grains).T @ nodal
 
     def _parts(self, x: np.ndarray, cells: np.ndarray, n_grains: int):
         """P as CSR arrays (data, indices, indptr) over the nodes, computed once (compiled)."""
@@ -153,13 +152,6 @@ class Overlaps:
                                                      max(n_grains, self.count))  # fmt: skip
         return self._csr
 
-    def transposed(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
-        """P^T of ``matrix`` as CSR (grains, nodes), built once: the grain averages."""
-        P = self.matrix(x, cells, n_grains)
-        if self._PT is None or self._PT.shape != P.shape[::-1]:
-            self._PT = P.T.tocsr()
-        return self._PT
-
     def matrix(self, x: np.ndarray, cells: np.ndarray, n_grains: int | None = None):
         """The projection matrix P (nodes, grains), P_ig = int_{grain g} phi_i with one
         point per piece at its centroid (exact for P1), computed once per mesh. Every
@@ -168,12 +160,11 @@ class Overlaps:
         pass per piece and component."""
         n_grains = max(n_grains or 0, self.count)
         if self._P is None or self._P.shape != (len(x), n_grains):
-            lam = self.weights(x, cells)
             if overlap_kernels.HAVE_NUMBA:
                 csr = self._parts(x, cells, n_grains)
                 self._P = sparse.csr_matrix(csr, shape=(len(x), n_grains))
             else:
-                w = lam * self.area[:, None]
+                w = self.weights(x, cells) * self.area[:, None]
                 self._P = sparse.csr_matrix(
                     (w.ravel(), (cells[self.cell].ravel(), np.repeat(self.grain, w.shape[1]))),
                     shape=(len(x), n_grains),
@@ -332,9 +323,6 @@ class Projection:
         """P (nodes, grains), built."""
         P = (self._C() @ self.B.T).tocsr()
         return P if self.extra is None else (P + self.extra).tocsr()
-
-    def transposed(self, x=None, cells=None, n_grains: int | None = None):
-        return self.matrix().T.tocsr()
 
 
 def bump_projection(
