@@ -123,7 +123,6 @@ def self_mobility(
     age: np.ndarray,
     screening: np.ndarray | float = 0.0,
     points: int = 8,
-    compiled: bool | None = None,
 ) -> np.ndarray:
     """M of each grain (s/kg per unit depth): the velocity that its own force F puts on the
     fluid the grain samples, over F, for a force spread over a Gaussian kernel of variance
@@ -147,8 +146,7 @@ def self_mobility(
     ln(1 + nu age / sigma2) / (8 pi eta), the slow growth of the Stokes paradox. The
     integral is taken with ``points`` Gauss-Legendre nodes in s = ln(1 + tau / t0), t0 the
     shorter of sigma2 / nu and sigma / slip (8 nodes: 6e-12 of the closed form at rest,
-    where 32 trapezoids gave 9e-5). ``compiled``: the same sum in one loop of
-    ``overlap_kernels`` (numba); None: where numba is installed."""
+    where 32 trapezoids gave 9e-5)."""
     sigma2, nu, rho, slip, age, screening = np.broadcast_arrays(
         *(np.asarray(v, dtype=float) for v in (sigma2, nu, rho, slip, age, screening))
     )
@@ -159,14 +157,6 @@ def self_mobility(
         return out
     s2, w, T, lam = sigma2[live], slip[live], memory[live], screening[live]
     xg, wg = _gauss_legendre(points)
-    if compiled is None:
-        compiled = overlap_kernels.HAVE_NUMBA
-    if compiled:
-        res = np.empty(len(s2))
-        overlap_kernels._mobility(s2, w, T, lam, np.ascontiguousarray(nu[live]),
-                                  np.ascontiguousarray(rho[live]), xg, wg, res)  # fmt: skip
-        out[live] = res
-        return out
     nu, rho = nu[live][:, None], rho[live]
     # tau = t0 (e^s - 1), s uniform: t0 the first time scale (diffusion across the kernel or
     # crossing its width), so that the integrand varies smoothly in s (at rest it is constant)

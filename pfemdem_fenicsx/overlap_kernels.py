@@ -11,8 +11,8 @@ Each loop here has a numpy reference that is the definition of what it computes:
   (``overlaps.lens_area``); the bump's cell weights (``overlaps.bump_projection``);
 - ``piece_matrix``, ``csr_dot``, ``csr_tdot``, ``cell_mean``, ``cells_to_nodes``: the
   projection matrices' assembly and products, without scipy objects per step;
-- ``_nodal_gradient``, ``_lumped_mass``, ``_mobility``: ``overlaps.nodal_gradient``,
-  ``overlaps.lumped_mass`` and ``coupling.self_mobility``'s sum.
+- ``_nodal_gradient``, ``_lumped_mass``: ``overlaps.nodal_gradient`` and
+  ``overlaps.lumped_mass``.
 
 At a few thousand pairs the cost of the numpy forms is the number of passes over arrays,
 not the arithmetic; these loops cost the arithmetic (docs/coupling.md, "The exchange's
@@ -407,26 +407,6 @@ def piece_matrix(cells, cell, grain, lam, area, n_nodes, n_grains):
                          np.ascontiguousarray(grain, dtype=np.int64),
                          np.ascontiguousarray(lam, dtype=float),
                          np.ascontiguousarray(area, dtype=float), n_nodes, n_grains)  # fmt: skip
-
-
-def _mobility(s2, w, T, lam, nu, rho, xg, wg, out):
-    """``coupling.self_mobility``'s Gauss-Legendre sum, grain by grain (its numpy form is
-    the reference)."""
-    for k in range(len(s2)):
-        t0 = min(s2[k] / nu[k], math.sqrt(s2[k]) / max(w[k], 1e-300))
-        top = math.log1p(T[k] / t0)
-        acc = 0.0
-        for i in range(len(xg)):
-            tau = t0 * math.expm1(0.5 * (xg[i] + 1.0) * top)
-            a = s2[k] + nu[k] * tau
-            x = (w[k] * tau) ** 2 / (4.0 * a)
-            phi = -math.expm1(-x) / x if x > 1e-12 else 1.0
-            acc += wg[i] * math.exp(-lam[k] * tau) * phi / a * (t0 + tau)
-        out[k] = 0.5 * top * acc / (8.0 * math.pi * rho[k])
-
-
-if HAVE_NUMBA:
-    _mobility = numba.njit(cache=True)(_mobility)
 
 
 def _nodal_gradient(x, cells, p, mass, out):

@@ -320,7 +320,7 @@ def test_bump_falls_back_on_the_own_pieces_where_the_mesh_is_coarser_than_it():
 def test_compiled_exchange_kernels_equal_their_numpy_references():
     """The compiled loops of the exchange give what their numpy references give, to
     round-off: the bump's weights, the pairs within per-point reaches, the voidage's lenses,
-    the projection matrix, the nodal gradient and mass, and the self-mobility sum."""
+    the projection matrix, the nodal gradient and mass."""
     from scipy import sparse
     from scipy.spatial import Delaunay
 
@@ -358,8 +358,3 @@ def test_compiled_exchange_kernels_equal_their_numpy_references():
                         - (t[:, 1, 1] - t[:, 0, 1]) * (t[:, 2, 0] - t[:, 0, 0]))  # fmt: skip
     assert np.allclose(full, np.bincount(cells.ravel(), np.repeat(area / 3, 3), minlength=800),
                        rtol=1e-13)  # fmt: skip
-    s2, slip, age = rng.uniform(1e-7, 1e-5, 80), rng.uniform(0, 0.2, 80), rng.uniform(0, 1, 80)
-    lam = rng.uniform(0, 10, 80)
-    Mc = self_mobility(s2, 1e-6, 1e3, slip, age, lam, compiled=True)
-    Mn = self_mobility(s2, 1e-6, 1e3, slip, age, lam, compiled=False)
-    assert np.allclose(Mc, Mn, rtol=1e-13, atol=0)
