@@ -36,8 +36,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from grains_step import GRAVITY, MU, R, column, relax
 
-from pfemdem_fenicsx.contacts import detect, solve_contacts, warm_start
-from pfemdem_fenicsx.grains import ContactLaw, step
+from pfemdem_fenicsx.dem.contacts import detect, warm_start
+from pfemdem_fenicsx.dem.solver import solve_contacts
+from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,7 +21,7 @@ from mpi4py import MPI
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import read_csv, write_table
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 from pfemdem_fenicsx.timing import STAGES
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -21,12 +21,13 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx import coupling
-from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-from pfemdem_fenicsx.grains import Grains
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.io import write_table
-from pfemdem_fenicsx.mesh import rectangle_mesh
+from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
+from pfemdem_fenicsx.run.verification import march_fixed_mesh
 from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.verification import march_fixed_mesh
 
 ROOT = Path(__file__).resolve().parents[1]
 D = 2.7e-3

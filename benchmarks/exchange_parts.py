@@ -24,10 +24,11 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx import coupling, overlap_kernels, overlaps
+from pfemdem_fenicsx import coupling
 from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.coupling import overlap_kernels, overlaps
 from pfemdem_fenicsx.io import read_csv, write_table
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -19,9 +19,11 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.io import write_table
-from pfemdem_fenicsx.mesh import create_mesh, polygon_points_cells, tag_facets_by_segments
+from pfemdem_fenicsx.pfem.mesh import create_mesh, tag_facets_by_segments
+from pfemdem_fenicsx.pfem.polygons import polygon_points_cells
 from pfemdem_fenicsx.tags import Boundary as B
 
 STAGES = ["create_mesh", "tag_facets", "set_mesh", "assemble", "setup", "solve"]

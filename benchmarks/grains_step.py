@@ -31,11 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
-from pfemdem_fenicsx.contacts import BACKENDS, METHODS
-from pfemdem_fenicsx.grains import ContactLaw, Grains, fill_polygon, step
+from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
+from pfemdem_fenicsx.dem.solver import BACKENDS, METHODS
+from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 from pfemdem_fenicsx.timing import StageTimer
-from pfemdem_fenicsx.walls import Wall, WallSet
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTES_PEER_MS = {2000: 4.24, 8000: 23.6, 30000: 66.6}  # ../shared/notes/peer-nscd.md
@@ -132,8 +133,8 @@ def main() -> None:
     args = ap.parse_args()
     mu, radius = MU, R
     if args.case:
-        from pfemdem_fenicsx.build import grains_for, walls_for
         from pfemdem_fenicsx.case import load_case
+        from pfemdem_fenicsx.run.build import grains_for, walls_for
 
         case = load_case(args.case)
         mu, radius = case.grains.friction, case.grains.radius

@@ -29,9 +29,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import grains_step
 from grains_step import GRAVITY, MU, R, column
 
-from pfemdem_fenicsx.grains import ContactLaw, max_overlap, settle, static_contacts, step
+from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.settle import settle, static_contacts
+from pfemdem_fenicsx.dem.statics import StaticsError
+from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
-from pfemdem_fenicsx.statics import StaticsError
 
 ROOT = Path(__file__).resolve().parents[1]
 

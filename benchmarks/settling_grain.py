@@ -47,13 +47,14 @@ import numpy as np
 from scipy.optimize import brentq
 
 from pfemdem_fenicsx import coupling
-from pfemdem_fenicsx.coupling import drag_factor, drag_gamma
-from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-from pfemdem_fenicsx.grains import Grains
+from pfemdem_fenicsx.coupling.laws import drag_factor, drag_gamma
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.io import write_table
-from pfemdem_fenicsx.mesh import rectangle_mesh
+from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
+from pfemdem_fenicsx.run.verification import march_fixed_mesh
 from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.verification import march_fixed_mesh
 
 REGIMES = {
     # rho_f, eta, rho_p, d, tank width, tank height, dt, duration, start height / tank height

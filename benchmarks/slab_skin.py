@@ -24,10 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from pfemdem_fenicsx.build import contact_law_for, grains_for, walls_for
 from pfemdem_fenicsx.case import load_case
-from pfemdem_fenicsx.grains import Grains, advance, step
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.dem.step import advance, step
 from pfemdem_fenicsx.io import write_table
+from pfemdem_fenicsx.run.build import contact_law_for, grains_for, walls_for
 from pfemdem_fenicsx.timing import StageTimer
 
 ROOT = Path(__file__).resolve().parents[1]

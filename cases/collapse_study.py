@@ -30,7 +30,7 @@ import numpy as np
 
 from pfemdem_fenicsx.case import apply_overrides, case_from_dict
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 HERE = Path(__file__).parent
 PACKING = 0.8  # area fraction the fill assumes for the settled column
@@ -73,7 +73,7 @@ def column_case(base: dict, a: float, count: int) -> dict:
 
 def repose(out: Path) -> None:
     """Angle of the deposit's flank for the runs made with --friction (a{a}_mu{mu})."""
-    from pfemdem_fenicsx.grains import Grains, main_body, surface_slope
+    from pfemdem_fenicsx.dem.grains import Grains, main_body, surface_slope
 
     rows = []
     for run in sorted(out.glob("a*_mu*/grains_final.npz")):

@@ -27,7 +27,7 @@ import numpy as np
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 HERE = Path(__file__).parent
 RADIUS = 1.35e-3  # the case's grain radius

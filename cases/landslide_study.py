@@ -32,10 +32,10 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx import waves
+from pfemdem_fenicsx.analysis import waves
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import free_surface, pvd_frames
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 HERE = Path(__file__).parent
 CASE = HERE / "landslide_water.toml"

@@ -39,7 +39,7 @@ import numpy as np
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE.parent))
 
-from pfemdem_fenicsx import study, waves  # noqa: E402
+from pfemdem_fenicsx.analysis import study, waves  # noqa: E402
 from pfemdem_fenicsx.io import free_surface, pvd_frames, read_csv  # noqa: E402
 
 CASE = HERE / "lituya_bay.toml"

@@ -5,14 +5,14 @@ dolfinx, so a user can read them, test them on an abstract ``ufl.Mesh`` and repl
 See ``docs/forms.md`` for the equations they implement.
 """
 
-from .boundaries import (
+from pfemdem_fenicsx.forms.boundaries import (
     free_surface_form,
     nitsche_wall_form,
     normal_projector,
     tangential_projector,
     traction_form,
 )
-from .vans import (
+from pfemdem_fenicsx.forms.vans import (
     continuity_form,
     grain_exchange_form,
     grain_exchange_residual,

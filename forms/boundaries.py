@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import ufl
 
-from .vans import stress
+from pfemdem_fenicsx.forms.vans import stress
 
 
 def _facet_normal(u):

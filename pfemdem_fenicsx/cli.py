@@ -12,8 +12,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from . import __version__
-from .case import CaseError, load_case
+from pfemdem_fenicsx import __version__
+from pfemdem_fenicsx.case import CaseError, load_case
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +50,7 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "keys":
-        from .case import reference
+        from pfemdem_fenicsx.case import reference
 
         print(reference(), end="")
         return 0
@@ -65,8 +65,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from mpi4py import MPI
 
-    from .checkpoint import RunInterrupted
-    from .stepper import SimulationError, run_case
+    from pfemdem_fenicsx.errors import SimulationError
+    from pfemdem_fenicsx.run.checkpoint import RunInterrupted
+    from pfemdem_fenicsx.run.loop import run_case
 
     if args.restart and args.out and args.out != args.restart:
         print(

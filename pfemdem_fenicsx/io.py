@@ -20,7 +20,7 @@ from mpi4py import MPI
 import dolfinx
 import numpy as np
 
-from .metrics import node_to_dof
+from pfemdem_fenicsx.fluid.metrics import node_to_dof
 
 _VTK_CELL = {(1, 2): 3, (2, 3): 5, (3, 4): 10}  # (tdim, nv) -> VTK_LINE, TRIANGLE, TETRA
 
@@ -113,7 +113,7 @@ def free_surface(fluid: Any) -> tuple[np.ndarray, np.ndarray]:
     """The node coordinates (N, 2) and the free-surface edges (node pairs) of a fluid VTU
     read back (a pyvista mesh of ``write_vtu``'s output: its boundary lines carry the
     ``boundary`` tag)."""
-    from .tags import Boundary
+    from pfemdem_fenicsx.tags import Boundary
 
     lines = fluid.cells_dict.get(3, np.empty((0, 2), dtype=int))
     tags = np.asarray(fluid.cell_data["boundary"])[np.asarray(fluid.celltypes) == 3]

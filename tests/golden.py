@@ -55,7 +55,7 @@ def golden_path(name: str, ranks: int) -> Path:
 def run(name: str, out: Path, comm: MPI.Comm) -> Path:
     """Run golden ``name`` into ``out``; returns the metrics.csv path."""
     from pfemdem_fenicsx.case import load_case
-    from pfemdem_fenicsx.stepper import run_case
+    from pfemdem_fenicsx.run.loop import run_case
 
     case_file, overrides = RUNS[name]
     solve = SOLVE[min(comm.size, 2)] if "dam_break" in name else []

@@ -6,8 +6,9 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-from pfemdem_fenicsx.mesh import disc_vertices, polygon_mesh, rectangle_mesh
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver
+from pfemdem_fenicsx.pfem.polygons import disc_vertices, polygon_mesh, rectangle_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 
 RHO, ETA, G = 1000.0, 1.0e-3, 9.81

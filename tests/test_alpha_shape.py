@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import alpha_shape
+from pfemdem_fenicsx.pfem import alpha_shape
 
 
 def grid(nx, ny, h=1.0):

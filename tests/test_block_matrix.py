@@ -12,16 +12,10 @@ import numpy as np
 import pytest
 import ufl
 
-from pfemdem_fenicsx.fluid import (
-    BlockLinearSolver,
-    BlockSystem,
-    FluidProperties,
-    FluidSolver,
-    SolverSettings,
-    fluid_residual,
-    split_blocks,
-)
-from pfemdem_fenicsx.mesh import polygon_mesh
+from pfemdem_fenicsx.fluid.linear import BlockLinearSolver, BlockSystem
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver, fluid_residual, split_blocks
+from pfemdem_fenicsx.pfem.polygons import polygon_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 
 

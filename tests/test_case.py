@@ -155,7 +155,7 @@ def test_laplacian_schur_is_refused_with_grains():
 
 
 def test_triangle_triangulator_without_the_package_is_a_case_error(monkeypatch):
-    from pfemdem_fenicsx import alpha_shape
+    from pfemdem_fenicsx.pfem import alpha_shape
 
     path = ROOT / "cases" / "dam_break_water.toml"
     monkeypatch.setattr(alpha_shape, "HAVE_TRIANGLE", False)

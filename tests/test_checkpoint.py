@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 from pfemdem_fenicsx.case import load_case
-from pfemdem_fenicsx.checkpoint import RunInterrupted
 from pfemdem_fenicsx.errors import SimulationError
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.checkpoint import RunInterrupted
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
@@ -151,8 +151,8 @@ def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monke
     working again) repeats the uninterrupted run's metrics.csv bit for bit."""
     import json
 
-    from pfemdem_fenicsx import stepper
-    from pfemdem_fenicsx.fluid import SolverError
+    from pfemdem_fenicsx.fluid.linear import SolverError
+    from pfemdem_fenicsx.run import loop as stepper
 
     comm = MPI.COMM_SELF
     sets = ["time.end=0.05", "output.every=2", *QUIET, "solver.kind=mumps"]

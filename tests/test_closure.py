@@ -6,16 +6,12 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from pfemdem_fenicsx import overlap_kernels
-from pfemdem_fenicsx.coupling import (
-    PAPER,
-    Closure,
-    grain_exchange,
-    grain_void_fraction,
-    self_mobility,
-)
+from pfemdem_fenicsx.coupling import overlap_kernels
+from pfemdem_fenicsx.coupling.closure import PAPER, Closure
+from pfemdem_fenicsx.coupling.exchange import grain_exchange
+from pfemdem_fenicsx.coupling.laws import grain_void_fraction, self_mobility
+from pfemdem_fenicsx.coupling.overlaps import lumped_mass, mesh_overlaps
 from pfemdem_fenicsx.errors import SimulationError
-from pfemdem_fenicsx.overlaps import lumped_mass, mesh_overlaps
 
 
 def structured_mesh(n: int, L: float = 1.0):
@@ -155,12 +151,13 @@ def settling_speed(regime: str, closure: Closure, h_over_d: float = 4.0) -> tupl
 
     from scipy.optimize import brentq
 
-    from pfemdem_fenicsx.coupling import drag_factor, drag_gamma
-    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-    from pfemdem_fenicsx.grains import Grains
-    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.coupling.laws import drag_factor, drag_gamma
+    from pfemdem_fenicsx.dem.grains import Grains
+    from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+    from pfemdem_fenicsx.fluid.solver import FluidSolver
+    from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
+    from pfemdem_fenicsx.run.verification import march_fixed_mesh
     from pfemdem_fenicsx.tags import Boundary as B
-    from pfemdem_fenicsx.verification import march_fixed_mesh
 
     rho, eta, rho_s, d, W, H, dt, T = {
         "viscous": (1000.0, 0.05, 1200.0, 2e-3, 0.12, 0.06, 1e-3, 0.08),
@@ -242,7 +239,7 @@ def test_volume_factor_scales_the_grains_volume_in_the_coupling(closure, record_
     a linear pressure, exact grain averages)."""
     from dataclasses import replace
 
-    from pfemdem_fenicsx.coupling import fluid_force_on_grains
+    from pfemdem_fenicsx.coupling.exchange import fluid_force_on_grains
 
     x, cells = structured_mesh(40, 0.1)
     y, r = np.array([[0.05, 0.04], [0.03, 0.06]]), np.full(2, 2e-3)
@@ -274,8 +271,8 @@ def test_bump_has_the_top_hat_second_moment_and_moves_smoothly(record_property):
     weights move with the grain continuously: shifting it by 1e-4 h changes no nodal weight
     by more than 1e-3 of the largest (where a top-hat sampled at points would jump by a
     whole cell's area)."""
-    from pfemdem_fenicsx.coupling import BUMP_SUPPORT
-    from pfemdem_fenicsx.overlaps import bump_projection
+    from pfemdem_fenicsx.coupling.closure import BUMP_SUPPORT
+    from pfemdem_fenicsx.coupling.overlaps import bump_projection
 
     r, k = 1e-3, 8.0
     x, cells = structured_mesh(200, 0.1)  # h = 0.5 mm
@@ -324,8 +321,8 @@ def test_compiled_exchange_kernels_equal_their_numpy_references():
     from scipy import sparse
     from scipy.spatial import Delaunay
 
-    from pfemdem_fenicsx import overlaps
-    from pfemdem_fenicsx.overlaps import bump_projection, lens_area, nodal_gradient
+    from pfemdem_fenicsx.coupling import overlaps
+    from pfemdem_fenicsx.coupling.overlaps import bump_projection, lens_area, nodal_gradient
 
     rng = np.random.default_rng(7)
     x = rng.uniform(0, 0.1, (800, 2))

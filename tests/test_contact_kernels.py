@@ -9,17 +9,14 @@ import copy
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import contact_kernels
-from pfemdem_fenicsx.contacts import (
-    NeighbourList,
-    _body_arrays,
-    colour_contacts,
-    detect,
-    solve_contacts,
-)
-from pfemdem_fenicsx.grains import ContactLaw, fill_polygon, max_overlap, polydisperse_radii, step
-from pfemdem_fenicsx.packing import ballistic_deposit
-from pfemdem_fenicsx.walls import Wall, WallSet
+from pfemdem_fenicsx.dem import contact_kernels
+from pfemdem_fenicsx.dem.contacts import colour_contacts, detect, max_overlap
+from pfemdem_fenicsx.dem.grains import fill_polygon, polydisperse_radii
+from pfemdem_fenicsx.dem.neighbours import NeighbourList
+from pfemdem_fenicsx.dem.packing import ballistic_deposit
+from pfemdem_fenicsx.dem.solver import _body_arrays, solve_contacts
+from pfemdem_fenicsx.dem.step import ContactLaw, step
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 
 needs_numba = pytest.mark.skipif(not contact_kernels.HAVE_NUMBA, reason="numba not installed")
 G = 9.81
@@ -153,7 +150,7 @@ def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
     assert np.count_nonzero(np.abs(y[:, 1] - r) < eps) >= 0.3 * W / (2 * R)
     assert np.count_nonzero(np.abs(y[:, 0] - r) < eps) >= 5
     assert np.count_nonzero(np.abs(W - y[:, 0] - r) < eps) >= 5
-    from pfemdem_fenicsx.grains import Grains
+    from pfemdem_fenicsx.dem.grains import Grains
 
     g = Grains.discs(y, r, 2500.0)
     assert max_overlap(g) < 1e-12 * R
@@ -178,7 +175,7 @@ def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
     give every contact the impulse the search by key gives (walls included)."""
     if compiled and not contact_kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
-    from pfemdem_fenicsx.contacts import warm_start
+    from pfemdem_fenicsx.dem.contacts import warm_start
 
     g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.15], [0, 0.15]], R, 2500.0, 1.2, count=150)
     walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
@@ -234,7 +231,7 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
     Python one does."""
     if compiled and not contact_kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
-    from pfemdem_fenicsx.grains import Grains
+    from pfemdem_fenicsx.dem.grains import Grains
 
     r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
     W, H = 0.1, 0.2

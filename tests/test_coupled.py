@@ -8,11 +8,11 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import alpha_shape
 from pfemdem_fenicsx.case import CaseError, case_from_dict, load_case
-from pfemdem_fenicsx.coupling import fluid_force_on_grains, force_on_fluid, grain_exchange
+from pfemdem_fenicsx.coupling.exchange import fluid_force_on_grains, force_on_fluid, grain_exchange
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 D = 2.7e-3  # grain diameter of the dam break (radius 1.35 mm)
@@ -98,9 +98,11 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     The same with the fixed-width closure (issue 16: kernel of 8 radii, cut by the walls and
     the free surface, with the self-induced correction), and with the grains' volume scaled
     by 0.8 (``grains.volume_factor``)."""
-    from pfemdem_fenicsx.coupling import PAPER, Closure, surface_loads
-    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.coupling.closure import PAPER, Closure
+    from pfemdem_fenicsx.coupling.exchange import surface_loads
+    from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+    from pfemdem_fenicsx.fluid.solver import FluidSolver
+    from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
     from pfemdem_fenicsx.tags import Boundary as B
 
     comm = MPI.COMM_SELF
@@ -164,11 +166,12 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
 
 
 def settling_grains(h: float, dt: float, scheme: str, closure=None):
-    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-    from pfemdem_fenicsx.grains import Grains
-    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.dem.grains import Grains
+    from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+    from pfemdem_fenicsx.fluid.solver import FluidSolver
+    from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
+    from pfemdem_fenicsx.run.verification import march_fixed_mesh
     from pfemdem_fenicsx.tags import Boundary as B
-    from pfemdem_fenicsx.verification import march_fixed_mesh
 
     W = 0.02
     msh, ft = rectangle_mesh(
@@ -183,7 +186,7 @@ def settling_grains(h: float, dt: float, scheme: str, closure=None):
     solver.set_mesh(msh, ft)
     centres = [[-0.004, 0.012], [0.0, 0.012], [0.004, 0.012], [-0.002, 0.0085], [0.002, 0.0085]]
     g = Grains.discs(centres, D / 2, 2500.0)
-    from pfemdem_fenicsx.coupling import PAPER
+    from pfemdem_fenicsx.coupling.closure import PAPER
 
     rows = march_fixed_mesh(
         solver, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, closure=closure or PAPER
@@ -200,7 +203,7 @@ def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges(record_pro
     explicit (lagged) drag exceeds 1e3 m/s within the same steps. On a mesh coarser than the
     grains (h = 4d) both are stable: the failure is the covered elements', as section 4.6
     says."""
-    from pfemdem_fenicsx.coupling import Closure
+    from pfemdem_fenicsx.coupling.closure import Closure
 
     fine = D / 4
     for closure in (None, Closure()):

@@ -7,18 +7,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from pfemdem_fenicsx.coupling import (
-    drag_factor,
-    drag_gamma,
-    fluid_force_on_grains,
-    grain_exchange,
-    grain_void_fraction,
-)
-from pfemdem_fenicsx.overlaps import (
-    disc_triangle_overlap,
-    grain_averages,
-    mesh_overlaps,
-)
+from pfemdem_fenicsx.coupling.exchange import fluid_force_on_grains, grain_exchange
+from pfemdem_fenicsx.coupling.laws import drag_factor, drag_gamma, grain_void_fraction
+from pfemdem_fenicsx.coupling.overlaps import disc_triangle_overlap, grain_averages, mesh_overlaps
 
 pytestmark = pytest.mark.filterwarnings("ignore::scipy.integrate.IntegrationWarning")
 
@@ -253,9 +244,10 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(closure, record_p
     between them stay inside the bed; at 8 mm, +3.0%)."""
     from mpi4py import MPI
 
-    from pfemdem_fenicsx.coupling import PAPER, Closure
-    from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings
-    from pfemdem_fenicsx.mesh import rectangle_mesh
+    from pfemdem_fenicsx.coupling.closure import PAPER, Closure
+    from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+    from pfemdem_fenicsx.fluid.solver import FluidSolver
+    from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
     from pfemdem_fenicsx.tags import Boundary as B
 
     rho, eta, G, d, s = 1000.0, 1e-3, 0.01, 2e-3, 3e-3
@@ -332,7 +324,7 @@ def test_free_surface_traction_acts_on_the_fluid_share_only():
     import ufl
 
     from pfemdem_fenicsx import forms
-    from pfemdem_fenicsx.mesh import polygon_mesh
+    from pfemdem_fenicsx.pfem.polygons import polygon_mesh
     from pfemdem_fenicsx.tags import Boundary as B
 
     comm = MPI.COMM_SELF

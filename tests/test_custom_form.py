@@ -5,9 +5,10 @@ from mpi4py import MPI
 import ufl
 from problems import RHO, G, l2
 
-from pfemdem_fenicsx import metrics
-from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings, fluid_residual
-from pfemdem_fenicsx.mesh import polygon_mesh
+from pfemdem_fenicsx.fluid import metrics
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver, fluid_residual
+from pfemdem_fenicsx.pfem.polygons import polygon_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 
 EXTRA = 5.0  # m/s^2 of extra downward body force added by the user's form

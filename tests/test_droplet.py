@@ -5,7 +5,7 @@ from mpi4py import MPI
 import pytest
 from problems import ETA, droplet
 
-from pfemdem_fenicsx import metrics
+from pfemdem_fenicsx.fluid import metrics
 
 #: The pressure jump's error, measured: +0.48% at h = R/5 and +0.12% at h = R/10 (second
 #: order); bounds at twice that.

@@ -8,7 +8,7 @@ import pytest
 import ufl
 
 from pfemdem_fenicsx import forms
-from pfemdem_fenicsx.fluid import fluid_residual, split_blocks
+from pfemdem_fenicsx.fluid.solver import fluid_residual, split_blocks
 
 
 def abstract_setup(cell="triangle", gdim=2):

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from golden import HORIZON, RUNS, compare, golden_path, run
 
-from pfemdem_fenicsx import contact_kernels
+from pfemdem_fenicsx.dem import contact_kernels
 from pfemdem_fenicsx.io import read_csv
 
 #: runs with grains: their goldens come from the compiled (numba) contact solver, the default

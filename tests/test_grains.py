@@ -6,8 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.grains import ContactLaw, Grains, step
-from pfemdem_fenicsx.walls import Wall, WallSet
+from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
+from pfemdem_fenicsx.dem.settle import settle
+from pfemdem_fenicsx.dem.step import ContactLaw, advance, step, substeps
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 
 G = 9.81
 R = 0.01
@@ -143,7 +146,7 @@ def test_column_at_rest_carries_its_weight():
 
 
 def test_contact_colours_share_no_body():
-    from pfemdem_fenicsx.contacts import colour_contacts
+    from pfemdem_fenicsx.dem.contacts import colour_contacts
 
     rng = np.random.default_rng(5)
     i = rng.integers(0, 200, 2000)
@@ -187,13 +190,6 @@ def test_both_contact_solvers_roll_the_disc(method):
 
 
 # -- packing, sub-steps, outputs ------------------------------------------------------------
-from pfemdem_fenicsx.grains import (  # noqa: E402
-    advance,
-    fill_polygon,
-    max_overlap,
-    settle,
-    substeps,
-)
 
 BOX = [[0.0, 0.0], [0.03, 0.0], [0.03, 0.2], [0.0, 0.2]]
 
@@ -334,7 +330,7 @@ def test_dry_case_writes_its_outputs(tmp_path):
 
     from pfemdem_fenicsx.case import load_case
     from pfemdem_fenicsx.io import read_csv
-    from pfemdem_fenicsx.stepper import run_case
+    from pfemdem_fenicsx.run.loop import run_case
 
     src = Path(__file__).parents[1] / "cases" / "granular_collapse_dry.toml"
     text = src.read_text().replace("0.16", "0.012").replace("count = 2000", "count = 60")
@@ -420,7 +416,7 @@ def test_settling_stops_on_the_test_it_states_and_says_so_when_it_fails():
     import itertools
     import re
 
-    from pfemdem_fenicsx.grains import SettlingError
+    from pfemdem_fenicsx.dem.settle import SettlingError
 
     def column():
         g = fill_polygon(BOX, 1e-3, 2500.0, ratio=1.2, count=80, seed=2, packing="lattice")

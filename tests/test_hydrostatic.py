@@ -6,7 +6,7 @@ import pytest
 import ufl
 from problems import RHO, G, hydrostatic_tank, l2
 
-from pfemdem_fenicsx import metrics
+from pfemdem_fenicsx.fluid import metrics
 
 #: Round-off bounds, two orders above what was measured (one rank): the L2 pressure error
 #: relative to rho g H is 2e-16 with MUMPS and 0.7-1.2e-9 with GMRES (rtol 1e-12); the

@@ -6,9 +6,9 @@ import dolfinx
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import metrics
+from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.io import CSVWriter, PVDWriter, read_csv
-from pfemdem_fenicsx.mesh import rectangle_mesh
+from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
 from pfemdem_fenicsx.tags import Boundary as B
 from pfemdem_fenicsx.timing import STAGES, StageTimer
 
@@ -99,8 +99,8 @@ def test_serial_mesh_keeps_the_input_numbering():
     import basix.ufl
     import ufl
 
-    from pfemdem_fenicsx import alpha_shape
-    from pfemdem_fenicsx.mesh import create_mesh
+    from pfemdem_fenicsx.pfem import alpha_shape
+    from pfemdem_fenicsx.pfem.mesh import create_mesh
 
     comm = MPI.COMM_SELF
     rng = np.random.default_rng(3)
@@ -135,7 +135,7 @@ def test_polygon_mesh_size_does_not_depend_on_an_earlier_graded_mesh():
     sizes."""
     import gmsh
 
-    from pfemdem_fenicsx.mesh import polygon_points_cells
+    from pfemdem_fenicsx.pfem.polygons import polygon_points_cells
 
     square = [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]
     started = gmsh.isInitialized()
@@ -159,7 +159,7 @@ def test_serial_facet_tags_equal_dolfinx_meshtags_from_entities():
     import dolfinx.graph
     from scipy.spatial import Delaunay
 
-    from pfemdem_fenicsx.mesh import _facet_tags_local, create_mesh
+    from pfemdem_fenicsx.pfem.mesh import _facet_tags_local, create_mesh
 
     rng = np.random.default_rng(3)
     pts = rng.random((400, 2))
@@ -195,8 +195,8 @@ def test_distributed_mesh_is_the_input_mesh_on_every_rank():
     import basix.ufl
     import ufl
 
-    from pfemdem_fenicsx import alpha_shape
-    from pfemdem_fenicsx.mesh import create_mesh_with_facet_tags
+    from pfemdem_fenicsx.pfem import alpha_shape
+    from pfemdem_fenicsx.pfem.mesh import create_mesh_with_facet_tags
 
     comm = MPI.COMM_WORLD
     rng = np.random.default_rng(5)

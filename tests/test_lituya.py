@@ -14,7 +14,7 @@ import pytest
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import pvd_frames, read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81

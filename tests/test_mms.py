@@ -16,8 +16,10 @@ import ufl
 from problems import l2
 
 from pfemdem_fenicsx import forms
-from pfemdem_fenicsx.fluid import BlockLinearSolver, BlockSystem, SolverSettings, split_blocks
-from pfemdem_fenicsx.mesh import rectangle_mesh
+from pfemdem_fenicsx.fluid.linear import BlockLinearSolver, BlockSystem
+from pfemdem_fenicsx.fluid.settings import SolverSettings
+from pfemdem_fenicsx.fluid.solver import split_blocks
+from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
 
 
 def exact(x):

@@ -41,7 +41,10 @@ def test_wheel_contains_forms(tmp_path):
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("__init__.py", "vans.py", "boundaries.py"):
         assert f"pfemdem_fenicsx/forms/{f}" in names
-    assert "pfemdem_fenicsx/fluid.py" in names
+    # every module of the source tree, subpackages included, is in the wheel
+    package = Path(__file__).resolve().parents[1] / "pfemdem_fenicsx"
+    for module in package.rglob("*.py"):
+        assert f"pfemdem_fenicsx/{module.relative_to(package).as_posix()}" in names
     assert not any(n.startswith("forms/") for n in names)  # not a stray top-level package
     # the installed wheel imports the forms under the package name
     target = tmp_path / "site"

@@ -11,7 +11,7 @@ import pytest
 import ufl
 from problems import RHO, G, hydrostatic_tank, l2, poiseuille
 
-from pfemdem_fenicsx import metrics
+from pfemdem_fenicsx.fluid import metrics
 
 
 def functionals(s, comm):

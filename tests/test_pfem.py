@@ -10,12 +10,12 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import alpha_shape
 from pfemdem_fenicsx.case import apply_overrides, case_from_dict, load_case
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.remesh import RemeshSettings
-from pfemdem_fenicsx.stepper import run_case
-from pfemdem_fenicsx.walls import Wall, WallSet, wall_velocity
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.remesh import RemeshSettings
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet, wall_velocity
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 G = 9.81
@@ -91,7 +91,7 @@ def test_edges_along_an_inclined_wall_do_not_cross_it():
     on = np.array([0.3, 0.0]) + np.array([[0.01, 0.01], [0.02, 0.02], [0.05, 0.05]])
     p0 = np.array([on[0] - 1e-11 * n, on[1] + 1e-11 * n, on[2] + 1e-3 * n, [0.35, 0.1]])
     p1 = np.array([on[1] + 1e-11 * n, on[2] - 1e-11 * n, on[2] - 1e-3 * n, [0.45, 0.1]])
-    from pfemdem_fenicsx.walls import crosses_walls
+    from pfemdem_fenicsx.pfem.walls import crosses_walls
 
     assert crosses_walls(walls, p0, p1).tolist() == [False, False, True, True]
 
@@ -151,7 +151,7 @@ def vtu_frames(out, fields=False):
 
 def check_valid_mesh(points, tri, lines, tags):
     """No zero-area element; every boundary edge appears once, coloured."""
-    from pfemdem_fenicsx import alpha_shape
+    from pfemdem_fenicsx.pfem import alpha_shape
 
     area = np.abs(alpha_shape.signed_areas(points, tri))
     assert area.min() > 0
@@ -326,8 +326,8 @@ def test_dam_break_front_converges(tmp_path, record_property):
 def test_block_splits_on_a_wedge(tmp_path, pv):
     """A block falling on a wedge tip separates into two pieces, one each side, and no node
     ever gets inside the wedge or under the floor (walls exist only as geometry)."""
-    from pfemdem_fenicsx.build import walls_for
-    from pfemdem_fenicsx.walls import in_solid
+    from pfemdem_fenicsx.pfem.walls import in_solid
+    from pfemdem_fenicsx.run.build import walls_for
 
     case, m, out = run(tmp_path, "wedge_split", "time.end=0.13", "output.png=false")
     walls = walls_for(case)
@@ -376,9 +376,9 @@ def test_no_fluid_or_energy_from_air_after_the_impact(tmp_path):
 
 
 def test_surface_elevation_reads_the_highest_free_surface_crossing():
-    """``diagnostics.surface_elevation``: exact on a straight edge, the higher of two
+    """``pfem.surface.surface_elevation``: exact on a straight edge, the higher of two
     surfaces above one x (a splash counts), NaN where no free surface crosses."""
-    from pfemdem_fenicsx.diagnostics import surface_elevation
+    from pfemdem_fenicsx.pfem.surface import surface_elevation
 
     x = np.array([[0.0, 0.1], [0.2, 0.12], [0.05, 0.3], [0.1, 0.3], [0.5, 0.0]])
     edges = np.array([[1, 0], [2, 3]])  # a sloping surface and a drop above it

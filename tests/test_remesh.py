@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import alpha_shape
-from pfemdem_fenicsx.alpha_shape import n_regions
-from pfemdem_fenicsx.remesh import (
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.alpha_shape import n_regions
+from pfemdem_fenicsx.pfem.remesh import (
     FluidMemory,
     RemeshSettings,
     adapt,
@@ -14,8 +14,8 @@ from pfemdem_fenicsx.remesh import (
     size_field,
     triangulate,
 )
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.walls import Wall, WallSet
 
 TANK = WallSet([Wall("tank", [[0.0, 1.0], [0.0, 0.0], [1.0, 0.0], [1.0, 1.0]])])
 
@@ -83,7 +83,7 @@ def test_removal_spares_the_outline():
 
 def test_elements_through_a_wall_are_removed():
     """Particles on both sides of a thin wall: Delaunay connects them, the mesh must not."""
-    from pfemdem_fenicsx.remesh import through_walls
+    from pfemdem_fenicsx.pfem.remesh import through_walls
 
     g = np.linspace(-0.05, 0.05, 11)
     x, y = np.meshgrid(g, np.linspace(0.0, 0.05, 6))
@@ -271,8 +271,8 @@ def test_restore_area_offsets_the_free_surface_by_the_deficit():
 def test_rates_of_change_travel_with_the_particles_through_adaptation():
     """du/dt and dp/dt (the solver's initial guess u^n + dt du/dt) are particle fields:
     zero by default, carried by from_fields, and linear along split edges like u and p."""
-    from pfemdem_fenicsx.particles import FluidParticles
-    from pfemdem_fenicsx.stepper import adapt_particles
+    from pfemdem_fenicsx.pfem.cloud import adapt_particles
+    from pfemdem_fenicsx.pfem.particles import FluidParticles
 
     x = square_cloud(5)
     parts = FluidParticles(x=x, u=np.zeros_like(x), p=np.zeros(len(x)), h=np.full(len(x), 0.05))

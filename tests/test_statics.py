@@ -8,17 +8,12 @@ import math
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.grains import (
-    ContactLaw,
-    Grains,
-    fill_polygon,
-    max_overlap,
-    settle,
-    static_contacts,
-    step,
-)
-from pfemdem_fenicsx.statics import StaticsError, equilibrium_forces
-from pfemdem_fenicsx.walls import Wall, WallSet
+from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
+from pfemdem_fenicsx.dem.settle import settle, static_contacts
+from pfemdem_fenicsx.dem.statics import StaticsError, equilibrium_forces
+from pfemdem_fenicsx.dem.step import ContactLaw, step
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 
 G = 9.81
 R = 2.5e-3

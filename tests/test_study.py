@@ -8,7 +8,7 @@ import subprocess
 
 import pytest
 
-from pfemdem_fenicsx import study
+from pfemdem_fenicsx.analysis import study
 
 
 class _Killed(BaseException):

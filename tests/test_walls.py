@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.remesh import colour_edges
-from pfemdem_fenicsx.tags import Boundary as B
-from pfemdem_fenicsx.walls import (
+from pfemdem_fenicsx.pfem.remesh import colour_edges
+from pfemdem_fenicsx.pfem.walls import (
     Wall,
     WallSet,
     closest_on_segments,
     in_solid,
     project_crossings,
 )
+from pfemdem_fenicsx.tags import Boundary as B
 
 TANK = [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0], [2.0, 1.0]]  # fluid on the left of each segment
 
@@ -158,7 +158,7 @@ WEDGE = [[-0.1, 0.15], [-0.1, 0.0], [-0.01, 0.0], [0.0, 0.03], [0.01, 0.0], [0.1
 
 
 def test_in_solid_around_a_wedge():
-    from pfemdem_fenicsx.walls import in_solid
+    from pfemdem_fenicsx.pfem.walls import in_solid
 
     ws = WallSet([Wall("wedge", WEDGE)])
     p = np.array(
@@ -180,7 +180,7 @@ def test_path_through_a_wall_vertex_is_caught():
     x0 = np.array([[0.0, 0.031], [-1e-12, 0.0305]])
     x1 = np.array([[0.0, 0.029], [1e-12, 0.0295]])
     x1c, hit, _ = project_crossings(ws, x0, x1)
-    from pfemdem_fenicsx.walls import in_solid
+    from pfemdem_fenicsx.pfem.walls import in_solid
 
     assert sorted(hit.tolist()) == [0, 1]
     assert not in_solid(ws, x1c, 0.05).any()
@@ -190,7 +190,7 @@ def test_nothing_is_solid_beyond_the_free_end_of_a_thin_wall():
     """A gate (one segment, fluid on its left) has a solid side only along its length: below
     its lower end, where the water flows out once it is lifted, nothing is solid, whichever
     side of its line a point is on. A closed polygon has no free end."""
-    from pfemdem_fenicsx.walls import in_solid
+    from pfemdem_fenicsx.pfem.walls import in_solid
 
     gate = WallSet([Wall("gate", [[0.05, 0.02], [0.05, 0.3]])])  # fluid at x < 0.05
     p = np.array(

@@ -11,10 +11,10 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx import waves
+from pfemdem_fenicsx.analysis import waves
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.io import read_csv
-from pfemdem_fenicsx.stepper import run_case
+from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -10,7 +10,7 @@ hand. Nothing here knows the physics: the forms come from ``fluid``.
 from __future__ import annotations
 
 import itertools
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from mpi4py import MPI
 from petsc4py import PETSc
@@ -19,10 +19,8 @@ import dolfinx
 import dolfinx.fem.petsc
 import numpy as np
 
-if TYPE_CHECKING:
-    from .fluid import SolverSettings
+from pfemdem_fenicsx.fluid.settings import SolverSettings
 
-SOLVER_KINDS = ("gmres-fieldsplit", "mumps")
 _counter = itertools.count()
 
 

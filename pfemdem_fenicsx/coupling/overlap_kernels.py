@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from .contact_kernels import HAVE_NUMBA, numba
+from pfemdem_fenicsx.dem.contact_kernels import HAVE_NUMBA, numba
 
 
 def _edge_piece(px, py, qx, qy, R):

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from mpi4py import MPI
 
-from .errors import SimulationError
+from pfemdem_fenicsx.errors import SimulationError
 
 FILE = "checkpoint.pkl"
 VERSION = 1
@@ -195,7 +195,7 @@ def restore(run, data: dict | None) -> None:
         if out.pvd is not None and o["pvd"] is not None:
             out.pvd.entries = list(o["pvd"])
     else:
-        from .stepper import StepState  # the other ranks' state carries the clock only
+        from pfemdem_fenicsx.run.loop import StepState
 
         run.state = StepState(t=shared["t"], dt=shared["dt"], step=shared["step"])
     out.budget = run.budget

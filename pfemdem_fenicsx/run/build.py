@@ -14,16 +14,20 @@ from mpi4py import MPI
 
 import numpy as np
 
-from . import grains as grains_mod
-from .case import Case
-from .diagnostics import say
-from .errors import SimulationError
-from .fluid import FluidProperties, FluidSolver, SolverSettings
-from .mesh import disc_vertices, polygon_mesh
-from .remesh import RemeshSettings
-from .tags import Boundary
-from .timing import StageTimer
-from .walls import Wall, WallSet
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.coupling.closure import Closure
+from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
+from pfemdem_fenicsx.dem.settle import SettleInfo, SettlingError, settle
+from pfemdem_fenicsx.dem.step import ContactLaw
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+from pfemdem_fenicsx.fluid.solver import FluidSolver
+from pfemdem_fenicsx.pfem.polygons import disc_vertices, polygon_mesh
+from pfemdem_fenicsx.pfem.remesh import RemeshSettings
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
+from pfemdem_fenicsx.run.progress import say
+from pfemdem_fenicsx.tags import Boundary
+from pfemdem_fenicsx.timing import StageTimer
 
 
 def same_named(section, target: type) -> dict:
@@ -87,9 +91,9 @@ def domain_mesh(case: Case, comm: MPI.Comm):
     return polygon_mesh(comm, verts, tags, h)
 
 
-def grains_for(case: Case) -> grains_mod.Grains:
+def grains_for(case: Case) -> Grains:
     gs = case.grains
-    return grains_mod.fill_polygon(
+    return fill_polygon(
         gs.region,
         gs.radius,
         gs.density,
@@ -102,9 +106,9 @@ def grains_for(case: Case) -> grains_mod.Grains:
     )
 
 
-def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw:
+def contact_law_for(case: Case, settling: bool = False) -> ContactLaw:
     gs = case.grains
-    return grains_mod.ContactLaw(
+    return ContactLaw(
         mu=gs.friction,
         mu_wall=gs.wall_friction,
         tol=gs.tolerance * gs.radius,
@@ -117,9 +121,7 @@ def contact_law_for(case: Case, settling: bool = False) -> grains_mod.ContactLaw
     )
 
 
-def settle_grains(
-    case: Case, g: grains_mod.Grains, walls: WallSet, timer: StageTimer, comm: MPI.Comm
-):
+def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm: MPI.Comm):
     """Pack the case's grains under gravity with the walls held (``grains.settle`` with the
     case's settling settings), printing a progress line (rank 0) every
     ``output.progress_every`` seconds; returns the time and steps it took."""
@@ -128,7 +130,7 @@ def settle_grains(
     last = [time.perf_counter()]
     start = last[0]
 
-    def progress(info: grains_mod.SettleInfo) -> None:
+    def progress(info: SettleInfo) -> None:
         now = time.perf_counter()
         if every and now - last[0] >= every:
             last[0] = now
@@ -146,7 +148,7 @@ def settle_grains(
 
     with timer("settle"):
         try:
-            return grains_mod.settle(
+            return settle(
                 g,
                 walls,
                 np.asarray(case.physics.gravity, dtype=float),
@@ -160,5 +162,14 @@ def settle_grains(
                 statics_progress=slabs,
                 statics_failed=lambda e: say(comm, f"  no static forces ({e}): settling"),
             )
-        except grains_mod.SettlingError as e:
+        except SettlingError as e:
             raise SimulationError(f"settling: {e}") from e
+
+
+def closure_for(case: Case) -> Closure:
+    """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
+    gs = case.grains
+    kw = dict(drag_law=gs.drag_law, volume_factor=gs.volume_factor, kernel=gs.kernel)
+    if gs.closure == "paper":
+        return Closure(1.0, "disc", gs.drag_eps_scale, False, **kw)
+    return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, **kw)

@@ -18,7 +18,7 @@ from dataclasses import MISSING, fields
 from pathlib import Path
 from typing import Any
 
-from .case_schema import LIST_SECTIONS, SECTIONS, Case
+from pfemdem_fenicsx.case.schema import LIST_SECTIONS, SECTIONS, Case
 
 
 class CaseError(ValueError):

@@ -16,9 +16,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from . import alpha_shape
-from .tags import Boundary
-from .walls import WallSet, crosses_walls, in_solid
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.walls import WallSet, crosses_walls, in_solid
+from pfemdem_fenicsx.tags import Boundary
 
 
 @dataclass(frozen=True)

@@ -8,161 +8,31 @@ made from them are broadcast so that every rank writes the same row.
 
 from __future__ import annotations
 
-import json
-import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TypeVar
 
 from mpi4py import MPI
 
 import numpy as np
 
-from . import alpha_shape, metrics
-from . import grains as grains_mod
-from .case import Case
-from .errors import SimulationError
-from .io import CSVWriter, PVDWriter, gather_p1, plot_front, plot_state, read_csv, read_reference
-from .tags import Boundary
-from .timing import StageTimer
-
-T = TypeVar("T")
-
-
-def on_root(comm: MPI.Comm, f: Callable[..., T], *args, **kwargs) -> T | None:
-    """``f(*args, **kwargs)`` on rank 0, the rank that holds the particles and the grains;
-    None on the others. The one place the stepper branches on the rank."""
-    return f(*args, **kwargs) if comm.rank == 0 else None
-
-
-def say(comm: MPI.Comm, msg: str) -> None:
-    """Print on rank 0."""
-    if comm.rank == 0:
-        print(msg, flush=True)
-
-
-@dataclass
-class RunSummary:
-    steps: int
-    t: float
-    wall_s: float
-    out: Path
-
-
-def prepare_output(case: Case, out: str | Path, comm: MPI.Comm) -> Path:
-    """Create the output directory (rank 0) and write the case as run; every rank agrees."""
-    out = Path(out)
-    problem = None
-    if comm.rank == 0:
-        try:
-            if out.exists() and not out.is_dir():
-                raise OSError("exists and is not a directory")
-            out.mkdir(parents=True, exist_ok=True)
-            (out / "case.json").write_text(json.dumps(asdict(case), indent=2))
-        except OSError as e:
-            problem = f"output path {out}: {e}"
-    problem = comm.bcast(problem, root=0)  # every rank stops, none waits for the others
-    if problem:
-        raise SimulationError(problem)
-    return out
-
-
-def finish(
-    case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, step: int, t: float, wall0: float
-) -> RunSummary:
-    """Report the run's cost (table on rank 0) and summarise it."""
-    wall = time.perf_counter() - wall0
-    say(comm, f"[{case.case.name}] {step} steps to t = {t:.6g} s in {wall:.2f} s\n" + timer.table())
-    return RunSummary(steps=step, t=t, wall_s=wall, out=out)
-
-
-class Progress:
-    """A progress line (rank 0) at most every ``every`` seconds of wall time: step, time,
-    time step, iterations, cost per step and the time left."""
-
-    def __init__(self, comm: MPI.Comm, every: float, t_end: float):
-        self.comm, self.every, self.t_end = comm, every, t_end
-        self.start = self.last = time.perf_counter()
-
-    def __call__(self, step: int, t: float, dt: float, its: int | str) -> None:
-        now = time.perf_counter()
-        if not self.every or now - self.last < self.every or step == 0:
-            return
-        self.last = now
-        el = now - self.start
-        eta = el / t * (self.t_end - t) if t > 0 else float("nan")
-        say(
-            self.comm,
-            f"  step {step}  t = {t:.4g} / {self.t_end:g} s  dt = {dt:.3g}  its = {its}"
-            f"  {1e3 * el / step:.0f} ms/step  ETA {eta:.0f} s",
-        )
-
-
-# -- the fluid area of a PFEM run ----------------------------------------------------------------
-BUDGET_TERMS = ("advection", "walls", "alpha", "adaptation", "correction")
-
-
-@dataclass
-class AreaBudget:
-    """Where the fluid area goes, summed over the run (m^2, signed; negative = lost):
-    the flow itself (discrete divergence, advection), particles put back on walls, the alpha
-    shape (triangles it cuts or adds when a new cloud is triangulated), the adaptation and
-    the volume correction (``pfem.volume_correction``), which gives back what the others lost.
-    Rank 0."""
-
-    advection: float = 0.0
-    walls: float = 0.0
-    alpha: float = 0.0
-    adaptation: float = 0.0
-    correction: float = 0.0
-    last_area: float | None = None  # area of the old cells at the advected positions
-    mesh_area: float | None = None  # area of this step's mesh, before its advection
-
-    def add(self, **kw: float) -> None:
-        for k, v in kw.items():
-            setattr(self, k, getattr(self, k) + float(v))
-
-
-@dataclass
-class VolumeTarget:
-    """The mesh area ``pfem.volume_correction`` keeps (rank 0): the first step's, plus, with
-    grains, the change of the grains' immersed area, so that the fluid volume (mesh area
-    less immersed grain area) is what is kept."""
-
-    fluid: float | None = None  # the first step's mesh area less its immersed grain area
-
-    def area(self, mesh_area: float, immersed: float) -> float:
-        """The target for a step whose mesh has ``mesh_area`` and ``immersed`` grain area."""
-        if self.fluid is None:
-            self.fluid = mesh_area - immersed
-        return self.fluid + immersed
-
-
-# -- wave gauges ---------------------------------------------------------------------------------
-def surface_elevation(x: np.ndarray, edges: np.ndarray, at: np.ndarray) -> np.ndarray:
-    """The height of the free surface above each abscissa of ``at``: the highest point at
-    which a free-surface edge (node pairs of ``x``) crosses the vertical line there,
-    interpolated along the edge (a splash above the water counts; a gauge with no free
-    surface above it, dry or under a wall, reads NaN). A vertical edge on the line counts
-    by its higher end."""
-    at = np.atleast_1d(np.asarray(at, dtype=float))
-    out = np.full(len(at), np.nan)
-    if edges is None or len(edges) == 0:
-        return out
-    xa, ya = x[edges[:, 0], 0], x[edges[:, 0], 1]
-    xb, yb = x[edges[:, 1], 0], x[edges[:, 1], 1]
-    lo, hi = np.minimum(xa, xb), np.maximum(xa, xb)
-    X = at[:, None]
-    on = (lo[None, :] <= X) & (X <= hi[None, :])
-    span = np.where(hi > lo, xb - xa, 1.0)
-    s = np.clip((X - xa[None, :]) / span[None, :], 0.0, 1.0)
-    y = np.where(hi > lo, ya + s * (yb - ya), np.maximum(ya, yb))
-    y = np.where(on, y, -np.inf)
-    top = y.max(axis=1)
-    found = np.isfinite(top)
-    out[found] = top[found]
-    return out
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.grains import Grains, main_body
+from pfemdem_fenicsx.fluid import metrics
+from pfemdem_fenicsx.io import (
+    CSVWriter,
+    PVDWriter,
+    gather_p1,
+    plot_front,
+    plot_state,
+    read_csv,
+    read_reference,
+)
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS, AreaBudget
+from pfemdem_fenicsx.pfem.surface import surface_elevation
+from pfemdem_fenicsx.run.progress import on_root
+from pfemdem_fenicsx.tags import Boundary
+from pfemdem_fenicsx.timing import StageTimer
 
 
 # -- rows of metrics.csv -------------------------------------------------------------------------
@@ -206,18 +76,18 @@ def pfem_metrics(case: Case, t: float, msh, solver, parts, tri, counts, comm: MP
     return row
 
 
-def grain_metrics(case: Case, g: grains_mod.Grains, walls) -> dict:
+def grain_metrics(case: Case, g: Grains, walls) -> dict:
     """Kinetic energy, overlap, and the deposit's front and height measured on the main body
     of the contact network (grains within ``metrics.main_body_gap`` mean radii of one
     another; grains that rolled away from the pile do not count)."""
-    body = grains_mod.main_body(g, case.metrics.main_body_gap * case.grains.radius)
+    body = main_body(g, case.metrics.main_body_gap * case.grains.radius)
     yb, rb = g.y[body], g.r[body]
     front = float((yb[:, 0] + rb).max())
     height = float((yb[:, 1] + rb).max() - (yb[:, 1] - rb).min())
     row = {
         "kinetic_energy": g.kinetic_energy(),
         "max_speed": g.max_speed(),
-        "max_overlap": grains_mod.max_overlap(g, walls),
+        "max_overlap": max_overlap(g, walls),
         "front_grain_x": front,
         "grain_height": height,
         "main_body": int(body.sum()),

@@ -17,17 +17,21 @@ from mpi4py import MPI
 import dolfinx
 import numpy as np
 
-from . import coupling, metrics, overlaps
-from . import grains as grains_mod
-from .alpha_shape import boundary_edges, orient
-from .build import domain_mesh, fluid_solver_for
-from .case import Case
-from .diagnostics import Progress, RunSummary, finish, prepare_output, say
-from .errors import SimulationError
-from .fluid import FREE_TAGS, OPEN_TAGS, FluidSolver, SolverError
-from .io import CSVWriter, PVDWriter, gather_p1, plot_state
-from .timing import StageTimer
-from .walls import WallSet
+from pfemdem_fenicsx import coupling
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.coupling import overlaps
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.dem.step import ContactLaw
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.fluid import metrics
+from pfemdem_fenicsx.fluid.linear import SolverError
+from pfemdem_fenicsx.fluid.solver import FREE_TAGS, OPEN_TAGS, FluidSolver
+from pfemdem_fenicsx.io import CSVWriter, PVDWriter, gather_p1, plot_state
+from pfemdem_fenicsx.pfem.alpha_shape import boundary_edges, orient
+from pfemdem_fenicsx.pfem.walls import WallSet
+from pfemdem_fenicsx.run.build import domain_mesh, fluid_solver_for
+from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
+from pfemdem_fenicsx.timing import StageTimer
 
 
 def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
@@ -110,12 +114,12 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
 
 def march_fixed_mesh(
     solver: FluidSolver,
-    g: grains_mod.Grains,
+    g: Grains,
     dt: float,
     n_steps: int,
     gravity,
     walls: WallSet | None = None,
-    law: grains_mod.ContactLaw | None = None,
+    law: ContactLaw | None = None,
     scheme: str = "semi-implicit",
     blow_up: float = 1e3,
     closure: coupling.Closure = coupling.PAPER,
@@ -153,7 +157,7 @@ def march_fixed_mesh(
         u = solver.u.x.array.reshape(-1, solver.gdim)
         F, _, f_contact, _ = coupling.step_grains_in_fluid(
             g, ex, x, cells, u_n, u, solver.p.x.array, n * dt, dt, gravity, walls,
-            law or grains_mod.ContactLaw(), surface=surface,
+            law or ContactLaw(), surface=surface,
         )  # fmt: skip
         solver.fields["u_n"].x.array[:] = solver.u.x.array
         umax = float(np.abs(u).max())

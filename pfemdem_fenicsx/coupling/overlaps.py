@@ -25,7 +25,7 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from . import overlap_kernels
+from pfemdem_fenicsx.coupling import overlap_kernels
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -15,13 +15,15 @@ from mpi4py import MPI
 
 import numpy as np
 
-from . import grains as grains_mod
-from .build import contact_law_for, grains_for, settle_grains, walls_for
-from .case import Case
-from .diagnostics import Progress, RunSummary, finish, grain_metrics, prepare_output, say
-from .errors import SimulationError
-from .io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
-from .timing import StageTimer
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.dem.grains import Grains, main_body
+from pfemdem_fenicsx.dem.step import advance
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
+from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains, walls_for
+from pfemdem_fenicsx.run.output import grain_metrics
+from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
+from pfemdem_fenicsx.timing import StageTimer
 
 
 class RestDetector:
@@ -36,10 +38,10 @@ class RestDetector:
         self.gap = case.metrics.main_body_gap * gs.radius
         self.quiet = 0.0
 
-    def __call__(self, g: grains_mod.Grains, step: int, dt: float) -> bool:
+    def __call__(self, g: Grains, step: int, dt: float) -> bool:
         if not (self.speed > 0 and step % self.every == 0):
             return False
-        body = grains_mod.main_body(g, self.gap)
+        body = main_body(g, self.gap)
         slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body]).mean())  # rms
         self.quiet = self.quiet + self.every * dt if slow < self.speed else 0.0
         return self.quiet >= self.hold
@@ -55,7 +57,7 @@ class DiscOutput:
         self.series = SeriesWriter(out, "grains", "vtp") if vtk else None
         self.extent = None
 
-    def write(self, step: int, t: float, dt: float, g: grains_mod.Grains, info) -> None:
+    def write(self, step: int, t: float, dt: float, g: Grains, info) -> None:
         with self.timer("output"):
             row = {"t": t, "dt": dt, "step": step, "n_grains": g.count}
             row.update(
@@ -71,7 +73,7 @@ class DiscOutput:
             if self.comm.rank == 0:
                 self._files(step, t, g)
 
-    def _files(self, step: int, t: float, g: grains_mod.Grains) -> None:
+    def _files(self, step: int, t: float, g: Grains) -> None:
         walls, speed = self.walls, np.linalg.norm(g.v, axis=1)
         if self.series is not None:
             write_disc_frame(self.series, self.out, t, g, speed=speed)
@@ -115,7 +117,7 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         while step < n_steps:
             step_dt = min(dt, t_end - t)
             with timer("dem"):
-                info = grains_mod.advance(g, t, step_dt, gravity, walls, law,
+                info = advance(g, t, step_dt, gravity, walls, law,
                                           fraction=gs.substep_fraction, timer=timer)  # fmt: skip
             t += step_dt
             step += 1

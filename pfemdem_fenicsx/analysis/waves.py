@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .grains import Grains, main_body
+from pfemdem_fenicsx.dem.grains import Grains, main_body
 
 #: the bounds of Fr_f between the three regimes (Sarlin et al. 2021, in the paper, section 5.2)
 REGIME_BOUNDS = (0.35, 0.87)

@@ -11,7 +11,7 @@ from collections.abc import Callable
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any
 
-from .tags import Boundary
+from pfemdem_fenicsx.tags import Boundary
 
 # -- value checks -----------------------------------------------------------------------------
 Check = Callable[[Any], str | None]
@@ -201,7 +201,7 @@ class PFEMSection:
         if self.dt_min > self.dt_max:
             out.append(f"pfem.dt_min: {self.dt_min} exceeds pfem.dt_max = {self.dt_max}")
         if self.triangulator == "triangle":
-            from . import alpha_shape
+            from pfemdem_fenicsx.pfem import alpha_shape
 
             if not alpha_shape.HAVE_TRIANGLE:
                 out.append(
@@ -361,7 +361,7 @@ class GrainsSection:
     def problems(self) -> list[str]:
         out = _polygon_problems("grains.region", self.region)
         if self.backend == "compiled":
-            from . import contact_kernels
+            from pfemdem_fenicsx.dem import contact_kernels
 
             if not contact_kernels.HAVE_NUMBA:
                 out.append(

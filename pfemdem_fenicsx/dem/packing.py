@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .contact_kernels import HAVE_NUMBA, numba
+from pfemdem_fenicsx.dem.contact_kernels import HAVE_NUMBA, numba
 
 
 def _free(x, y, r, px, py, pr, heads, nxt, x0, y0, h, nx, ny, reach, sa, sb, snv):

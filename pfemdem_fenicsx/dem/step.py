@@ -1,0 +1,160 @@
+"""One NSCD step of the grains and its sub-steps (Moreau-Jean; section 3.2, eqs 10-13 and 23):
+implicit Euler on the velocities, contact impulses that leave no contact overlapping at the
+end of the step with every tangential impulse in the Coulomb cone, then the positions.
+Walls are positioned by the caller's clock: ``step`` uses them where they are, and
+``advance`` puts them at the time of each of its sub-steps."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from pfemdem_fenicsx.dem import contact_kernels
+from pfemdem_fenicsx.dem.contacts import detect, warm_start
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.dem.neighbours import Contacts, NeighbourList
+from pfemdem_fenicsx.dem.solver import BACKENDS, CRITERIA, METHODS, SolveInfo, solve_contacts
+from pfemdem_fenicsx.pfem.walls import WallSet
+
+
+# -- time stepping -----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ContactLaw:
+    """Coulomb friction between grains (mu) and with walls (mu_wall); the contact problem's
+    tolerance ``tol`` on a displacement (m): the solver has converged when its residual
+    (``criterion``, see ``contacts.solve_contacts``) times dt is below it. ``method`` and
+    ``backend`` choose the solver and its kernel, ``skin`` the neighbour list's skin (in
+    units of the smallest radius)."""
+
+    mu: float = 0.5
+    mu_wall: float = 0.5
+    tol: float = 1e-9
+    max_iter: int = 1000
+    method: str = "gauss-seidel"
+    relax: float = 1.0
+    backend: str = "auto"  # "numpy" (the reference), "compiled" (numba), "auto": compiled if any
+    skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
+    criterion: str = "change"  # the largest change of a sweep; "normal"; "overlap"
+    queue: bool = True  # compiled Gauss-Seidel with "change": solve from a queue of contacts
+
+    def __post_init__(self):
+        if self.mu < 0 or self.mu_wall < 0:
+            raise ValueError("friction coefficients must be non-negative")
+        if self.criterion not in CRITERIA:
+            raise ValueError(f"criterion must be one of {CRITERIA}, not {self.criterion!r}")
+        if not self.skin > 0:
+            raise ValueError(f"the Verlet skin must be positive, got {self.skin}")
+        if not self.tol > 0 or self.max_iter < 1:
+            raise ValueError("tol must be positive and max_iter at least 1")
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.backend not in (*BACKENDS, "auto"):
+            raise ValueError(f"backend must be auto or one of {BACKENDS}, not {self.backend!r}")
+        if self.backend == "compiled" and not contact_kernels.HAVE_NUMBA:
+            raise ValueError("backend 'compiled' needs numba (the fast extra); 'auto' falls back")
+        if self.backend == "compiled" and self.method != "gauss-seidel":
+            raise ValueError(f"the compiled backend has Gauss-Seidel only, not {self.method!r}")
+
+    @property
+    def kernel(self) -> str:
+        """The backend the solver runs: ``auto`` is the compiled Gauss-Seidel where numba is
+        installed, numpy otherwise (and for the other methods)."""
+        if self.backend != "auto":
+            return self.backend
+        ok = contact_kernels.HAVE_NUMBA and self.method == "gauss-seidel"
+        return "compiled" if ok else "numpy"
+
+
+def step(
+    g: Grains,
+    dt: float,
+    gravity,
+    walls: WallSet | None = None,
+    law: ContactLaw | None = None,
+    force: np.ndarray | None = None,
+    timer=None,
+) -> SolveInfo:
+    """One Moreau-Jean step: free velocities with gravity (and ``force`` per grain, N per
+    unit depth), contact impulses, then positions (eq 23). The walls are used where they
+    are (at the step's start; the caller moves them). ``timer`` (a ``StageTimer``) receives
+    "dem-detect" and "dem-solve"."""
+    law = law or ContactLaw()
+    t0 = time.perf_counter()
+    g.v += dt * np.asarray(gravity, dtype=float)
+    if force is not None:
+        g.v += dt * force / g.m[:, None]
+    margin = 2.0 * g.max_speed() * dt + 1e-3 * float(g.r.min())
+    if walls is not None:
+        margin += 2.0 * walls.max_speed() * dt
+    if g.neighbours is None or g.neighbours.skin != law.skin * float(g.r.min()):
+        g.neighbours = NeighbourList(law.skin * float(g.r.min()))
+    # a step that moves the grains by more than the skin takes a fresh search
+    nl = g.neighbours if margin < g.neighbours.skin else None
+    c = detect(g, walls, margin, law.mu, law.mu_wall, nl, compiled=law.kernel == "compiled")
+    c.dt = dt
+    warm_start(c, g.last_contacts)
+    t1 = time.perf_counter()
+    info = solve_contacts(
+        g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method,
+        backend=law.kernel, criterion=law.criterion, queue=law.queue,
+    )  # fmt: skip
+    g.last_contacts = c
+    g.y += dt * g.v
+    if timer is not None:
+        timer.add("dem-detect", t1 - t0)
+        timer.add("dem-solve", time.perf_counter() - t1)
+    return info
+
+
+def substeps(dt: float, g: Grains, fraction: float = 0.1, force=None, gravity=None) -> int:
+    """Number of solid sub-steps in a step dt: enough that no grain moves more than
+    ``fraction`` of the smallest diameter per sub-step (section 4.7), judged on the present
+    speeds plus what gravity and ``force`` add over dt."""
+    if not g.count:
+        return 1
+    v = np.sqrt(np.einsum("nd,nd->n", g.v, g.v))
+    acc = np.zeros(g.count)
+    if gravity is not None:
+        acc += float(np.linalg.norm(gravity))
+    if force is not None:
+        acc += np.linalg.norm(force, axis=1) / g.m
+    vmax = float((v + acc * dt).max())
+    return max(1, math.ceil(vmax * dt / (fraction * 2 * float(g.r.min()))))
+
+
+@dataclass
+class AdvanceInfo:
+    substeps: int
+    iterations: int  # the largest of the sub-steps
+    residual: float
+    contacts: Contacts | None
+    converged: bool
+
+
+def advance(
+    g: Grains,
+    t: float,
+    dt: float,
+    gravity,
+    walls: WallSet | None = None,
+    law: ContactLaw | None = None,
+    force: np.ndarray | None = None,
+    fraction: float = 0.1,
+    timer=None,
+) -> AdvanceInfo:
+    """Advance the grains from t to t + dt in as many sub-steps as ``substeps`` asks for,
+    with a constant external ``force`` over the step; the walls are placed at the start of
+    each sub-step (and left there: the caller's clock places them next)."""
+    n = substeps(dt, g, fraction, force, gravity)
+    its, res, ok, info = 0, 0.0, True, None
+    h, tk = dt / n, t
+    for _ in range(n):
+        if walls is not None:
+            walls.move_to(tk)
+        info = step(g, h, gravity, walls, law, force, timer)
+        its, res, ok = max(its, info.iterations), max(res, info.residual), ok and info.converged
+        tk = tk + h
+    return AdvanceInfo(n, its, res, info.contacts, ok)
