@@ -36,13 +36,14 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from grains_step import GRAVITY, MU, R, column, relax
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.dem.contacts import detect, warm_start
 from pfemdem_fenicsx.dem.solver import solve_contacts
 from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
-#: (method, backend, relax, queue)
+#: (method, kernels, relax, queue)
 CANDIDATES = [
     ("gauss-seidel", "numpy", 1.0, False),
     ("gauss-seidel", "compiled", 1.0, False),
@@ -92,8 +93,9 @@ def main() -> None:
         for g, c in snaps:  # the compiled Gauss-Seidel's answer, to compare the others with
             gg, cc = copy.deepcopy(g), copy.deepcopy(c)
             cc.mu[:] = mu
-            solve_contacts(gg, cc, args.dt, tol * R / args.dt, max_iter=args.max_iter,
-                           backend="compiled", criterion="change")  # fmt: skip
+            with kernels.using("compiled"):
+                solve_contacts(gg, cc, args.dt, tol * R / args.dt, max_iter=args.max_iter,
+                               criterion="change")  # fmt: skip
             ref_v.append(gg.v.copy())
         for method, backend, rel, queue in CANDIDATES:
             its, ms, ok, dv = [], [], [], []
@@ -101,9 +103,10 @@ def main() -> None:
                 gg, cc = copy.deepcopy(g), copy.deepcopy(c)
                 cc.mu[:] = mu
                 t0 = time.perf_counter()
-                info = solve_contacts(gg, cc, args.dt, tol * R / args.dt, max_iter=args.max_iter,
-                                      relax=rel, method=method, backend=backend,
-                                      criterion="change", queue=queue)  # fmt: skip
+                with kernels.using(backend):
+                    info = solve_contacts(gg, cc, args.dt, tol * R / args.dt,
+                                          max_iter=args.max_iter, relax=rel, method=method,
+                                          criterion="change", queue=queue)  # fmt: skip
                 ms.append(1e3 * (time.perf_counter() - t0))
                 its.append(info.iterations)
                 ok.append(info.converged)

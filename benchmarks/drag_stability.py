@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import replace
 from pathlib import Path
 
 from mpi4py import MPI
@@ -49,7 +50,7 @@ def stable(h: float, dt: float, scheme: str) -> bool:
     s.set_mesh(msh, ft)
     g = Grains.discs(CENTRES, D / 2, 2500.0)
     rows = march_fixed_mesh(
-        s, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, blow_up=10.0, closure=CLOSURE
+        s, g, dt, 30, np.array([0.0, -9.81]), blow_up=10.0, closure=replace(CLOSURE, scheme=scheme)
     )
     s.destroy()
     return len(rows) == 30 and not rows[-1]["blown_up"]

@@ -4,7 +4,7 @@ the arguments of its last ``coupling.grain_exchange`` and its last fluid forces 
 the exchange, its parts and the forces are timed on them (best of --repeat): the cells'
 geometry and the candidate pairs of the grains' own pieces, those pieces, their projection
 matrix, the bump's cell weights, the voidage's lenses, the self-induced correction, the whole
-exchange with the bump (the default) and with the exact top-hat (``grains.kernel``), and the
+exchange with the bump (the default) and with the exact top-hat (``coupling.kernel``), and the
 forces on the grains after the solve. The run's own coupling stage and fluid solve per step,
 from its timings, are printed beside them. Prints a table and writes
 benchmarks/results/exchange_parts.csv.
@@ -26,8 +26,9 @@ import numpy as np
 
 from pfemdem_fenicsx import coupling
 from pfemdem_fenicsx.case import load_case
-from pfemdem_fenicsx.coupling import overlap_kernels, overlaps
+from pfemdem_fenicsx.coupling import exchange, matrix_kernels, overlap_kernels, overlaps
 from pfemdem_fenicsx.io import read_csv, write_table
+from pfemdem_fenicsx.run import grains as grain_phase
 from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,7 +53,7 @@ def main() -> None:
     if args.end <= 0 or args.repeat < 1:
         ap.error("--end and --repeat must be positive")
     kept = {}
-    original, forces = coupling.grain_exchange, coupling.step_grains_in_fluid
+    original, forces = grain_phase.grain_exchange, grain_phase.step_grains_in_fluid
 
     def keep(*a, **k):
         kept["args"] = (a, k)
@@ -62,14 +63,14 @@ def main() -> None:
         kept["forces"] = (ex, x, cells, u, p, k.get("surface"))
         return forces(g, ex, x, cells, u_n, u, p, *rest, **k)
 
-    coupling.grain_exchange, coupling.step_grains_in_fluid = keep, keep_forces
+    grain_phase.grain_exchange, grain_phase.step_grains_in_fluid = keep, keep_forces
     case = load_case(ROOT / "cases" / "dam_break_grains.toml",
                      [f"time.end={args.end}", "output.vtk=false", "output.png=false",
                       "output.progress_every=0"])  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         run_case(case, Path(tmp), MPI.COMM_SELF)
         timings = _stage_totals(Path(tmp) / "timings.csv")
-    coupling.grain_exchange, coupling.step_grains_in_fluid = original, forces
+    grain_phase.grain_exchange, grain_phase.step_grains_in_fluid = original, forces
     a, k = kept["args"]
     y, r, x, cells = a[0], a[1], a[5], a[6]
     closure = k["closure"]
@@ -100,14 +101,14 @@ def main() -> None:
             y, r, *overlap_kernels.cell_geometry(x, cells)[2:4]), args.repeat), len(g0)),
         ("own pieces", best_ms(lambda: overlap_kernels.candidate_pieces(
             y, r, tx, ty, cen, reach, g0, c0), args.repeat), len(own.grain)),
-        ("own projection (CSR)", best_ms(lambda: overlap_kernels.piece_matrix(
+        ("own projection (CSR)", best_ms(lambda: matrix_kernels.piece_matrix(
             cells, own.cell, own.grain, lam, own.area, len(x), n), args.repeat),
          3 * len(own.grain)),
         ("bump (cell weights)", best_ms(lambda: overlaps.bump_projection(
             y, H, V, x, cells), args.repeat), len(bump.cell)),
         ("voidage lenses", best_ms(lambda: coupling.voidage_disc_overlaps(
             y, r, closure.eps_scale), args.repeat), len(disc[0])),
-        ("self-induced correction", best_ms(lambda: coupling._undisturbed_drag(
+        ("self-induced correction", best_ms(lambda: exchange._undisturbed_drag(
             closure, y, r, 2 * r, V, eps, slip, rho, eta, age, disc), args.repeat), 0),
         ("grain_exchange, bump (default)", best_ms(lambda: original(*a, **k), args.repeat), 0),
         ("grain_exchange, top-hat", best_ms(lambda: original(*a, **tophat), args.repeat), 0),

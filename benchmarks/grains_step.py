@@ -15,7 +15,7 @@ installed the ratio is taken to the figures last measured in ../shared/notes, la
 2x from day to day.
 
     .venv/bin/python benchmarks/grains_step.py [--grains 2000 8000 30000] [--steps 200]
-        [--method gauss-seidel] [--backend auto] [--peer-python ~/peer-venv/bin/python]
+        [--method gauss-seidel] [--kernels auto] [--peer-python ~/peer-venv/bin/python]
     .venv/bin/python benchmarks/grains_step.py --case cases/lituya_bay.toml \
         --out benchmarks/results/grains_step_lituya.csv    # the Lituya slab as released
 """
@@ -31,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
-from pfemdem_fenicsx.dem.solver import BACKENDS, METHODS
+from pfemdem_fenicsx.dem.solver import METHODS
 from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.io import write_table
 from pfemdem_fenicsx.pfem.walls import Wall, WallSet
@@ -120,7 +121,7 @@ def main() -> None:
     ap.add_argument("--tol", type=float, default=1e-3, help="tolerance, in units of r")
     ap.add_argument("--relax", type=float, default=0.02, help="relaxation with the gate (s)")
     ap.add_argument("--method", default="gauss-seidel", choices=list(METHODS))
-    ap.add_argument("--backend", default="auto", choices=["auto", *BACKENDS])
+    ap.add_argument("--kernels", default="auto", choices=kernels.CHOICES)
     ap.add_argument("--no-queue", action="store_true", help="full sweeps, not the queue")
     ap.add_argument("--convergence", default="change", choices=["change", "normal", "overlap"])
     ap.add_argument("--peer-python", default=str(Path.home() / "peer-venv" / "bin" / "python"))
@@ -131,17 +132,18 @@ def main() -> None:
         "(its packing, radius and friction; e.g. the Lituya slab), released as packed",
     )
     args = ap.parse_args()
+    kernels.use(args.kernels)
     mu, radius = MU, R
     if args.case:
         from pfemdem_fenicsx.case import load_case
         from pfemdem_fenicsx.run.build import grains_for, walls_for
 
         case = load_case(args.case)
-        mu, radius = case.grains.friction, case.grains.radius
+        mu, radius = case.contacts.friction, case.grains.radius
         args.mu, args.radius = mu, radius
         args.grains = [case.grains.count]
     law = ContactLaw(mu=mu, mu_wall=mu, tol=args.tol * radius, method=args.method,
-                     backend=args.backend, queue=not args.no_queue,
+                     queue=not args.no_queue,
                      criterion=args.convergence)  # fmt: skip
     rows = []
     for n in args.grains:
@@ -172,7 +174,9 @@ def main() -> None:
         row = {
             "grains": g.count,
             "method": args.method,
-            "backend": law.kernel,
+            "backend": "compiled"
+            if kernels.compiled() and law.method == "gauss-seidel"
+            else "numpy",
             "queue": int(law.queue),
             "convergence": law.criterion,
             "deposit_s": t_deposit,

@@ -4,7 +4,7 @@ The column of benchmarks/grains_step.py (mean radius 2.5 mm, polydispersity 1.2,
 0.9, a = 2) of --grains discs is packed the way a case packs it: the ballistic deposit
 (``packing.ballistic_deposit``), then settling under gravity behind its gate with the
 contact solver until the rms speed has stayed below --rest-speed for --hold s
-(``grains.settle``, progress printed). With --statics the deposit is first given the contact
+(``packing.settle``, progress printed). With --statics the deposit is first given the contact
 forces that hold it at rest (``statics``, a linear programme solved in slabs): where they
 exist it needs no settling at all; where the deposit is not statically admissible (a disc
 that the loads from above would roll off its supports) it says so and settles.
@@ -47,7 +47,7 @@ def main() -> None:
     ap.add_argument("--hold-time", type=float, default=1.0, help="s of standing still")
     ap.add_argument("--dt", type=float, default=1e-3, help="time step while standing")
     ap.add_argument("--tol", type=float, default=1e-3, help="settling tolerance, in r")
-    ap.add_argument("--settle-max-iter", type=int, default=200, help="as grains.settle_max_iter")
+    ap.add_argument("--settle-max-iter", type=int, default=200, help="as packing.settle_max_iter")
     ap.add_argument("--packing", default="ballistic", choices=["ballistic", "level", "lattice"])
     ap.add_argument("--statics", action="store_true", help="static forces first (an LP)")
     ap.add_argument("--statics-only", action="store_true", help="stop after the static solve")

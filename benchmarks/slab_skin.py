@@ -1,4 +1,4 @@
-"""The Lituya slab's sub-step cost against the neighbour list's skin (grains.verlet_skin).
+"""The Lituya slab's sub-step cost against the neighbour list's skin (contacts.verlet_skin).
 
 The slab of cases/lituya_bay.toml (27,960 grains, packed towards the 45-degree slope) is
 released and slides for --relax seconds (dry, steps of 5 ms with the default skin), which

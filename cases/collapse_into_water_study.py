@@ -69,8 +69,8 @@ PICK = {1: 0.003, 2: 0.003, 3: 0.003}
 END = {1: 2.5, 2: 1.0, 3: 1.0}
 #: the settings of the sensitivity study, one for all three cases
 SENSITIVITY = {
-    "wall-mu-0.45": ["grains.wall_friction=0.45"],
-    "volume-1.0": ["grains.volume_factor=1.0"],
+    "wall-mu-0.45": ["contacts.wall_friction=0.45"],
+    "volume-1.0": ["coupling.volume_factor=1.0"],
 }
 COMMON = ["output.every=5", "output.png=false", "output.checkpoint_minutes=5"]
 CSV_COLUMNS = ["case", "h_min", "Fr_f", "regime", "A_max_over_h0", "volume_change", "wall_s"]

@@ -164,7 +164,7 @@ def main() -> None:
     p.add_argument("--report", action="store_true", help="only tabulate and plot the runs")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
-        help="case override for every run, e.g. grains.convergence=change (repeatable)",
+        help="case override for every run, e.g. contacts.convergence=change (repeatable)",
     )  # fmt: skip
     args = p.parse_args()
     if not args.report:

@@ -66,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mpi4py import MPI
 
     from pfemdem_fenicsx.errors import SimulationError
-    from pfemdem_fenicsx.run.checkpoint import RunInterrupted
+    from pfemdem_fenicsx.run.clock import RunInterrupted
     from pfemdem_fenicsx.run.loop import run_case
 
     if args.restart and args.out and args.out != args.restart:

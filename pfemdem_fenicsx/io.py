@@ -480,10 +480,11 @@ def plot_discs(
     _save_xy_plot(fig, ax, path, title)
 
 
-def write_disc_frame(series: SeriesWriter, out: Path, t: float, g, **extra) -> None:
-    """One VTP of the discs of ``g`` (a ``grains.Grains``: radius, velocity, angular velocity
-    and ``extra`` point data) added to the grains time series. Rank 0."""
+def write_disc_frame(
+    series: SeriesWriter, out: Path, t: float, y: np.ndarray, data: Mapping[str, np.ndarray]
+) -> None:
+    """One VTP of discs at ``y`` with their point ``data`` (radius, velocity, ...) added to
+    the grains time series. Rank 0."""
     name = series.next_name()
-    data = {"radius": g.r, "velocity": g.v, "angular_velocity": g.w, **extra}
-    write_vtp_discs(out / name, g.y, data)
+    write_vtp_discs(out / name, y, data)
     series.add(t, name)

@@ -18,7 +18,7 @@ import pytest
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.errors import SimulationError
-from pfemdem_fenicsx.run.checkpoint import RunInterrupted
+from pfemdem_fenicsx.run.clock import RunInterrupted
 from pfemdem_fenicsx.run.loop import run_case
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -152,26 +152,26 @@ def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monke
     import json
 
     from pfemdem_fenicsx.fluid.linear import SolverError
-    from pfemdem_fenicsx.run import loop as stepper
+    from pfemdem_fenicsx.run.fluid import FluidPhase
 
     comm = MPI.COMM_SELF
     sets = ["time.end=0.05", "output.every=2", *QUIET, "solver.kind=mumps"]
     case = load_case(ROOT / "cases" / "dam_break_grains.toml", sets)
     run_case(case, tmp_path / "straight", comm)
-    real, calls = stepper.solve_fluid, []
+    real, calls = FluidPhase.solve, []
 
-    def failing(run, s, fe):
-        calls.append(s.step)
+    def failing(phase, fe, dt):
+        calls.append(dt)
         if len(calls) == 6:
             raise SolverError("GMRES diverged (injected)")
-        return real(run, s, fe)
+        return real(phase, fe, dt)
 
-    monkeypatch.setattr(stepper, "solve_fluid", failing)
+    monkeypatch.setattr(FluidPhase, "solve", failing)
     with pytest.raises(SimulationError, match=r"step 6 .*stage solve: GMRES diverged"):
         run_case(case, tmp_path / "failed", comm)
     report = json.loads((tmp_path / "failed" / "failure.json").read_text())
     assert report["stage"] == "solve" and report["step"] == 6 and "injected" in report["error"]
-    monkeypatch.setattr(stepper, "solve_fluid", real)
+    monkeypatch.setattr(FluidPhase, "solve", real)
     run_case(case, tmp_path / "failed", comm, restart=True)
     assert _table(tmp_path / "failed" / "metrics.csv") == _table(
         tmp_path / "straight" / "metrics.csv"

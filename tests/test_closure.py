@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.coupling import overlap_kernels
 from pfemdem_fenicsx.coupling.closure import PAPER, Closure
 from pfemdem_fenicsx.coupling.exchange import grain_exchange
@@ -137,7 +138,7 @@ def test_closure_rejects_bad_settings():
         Closure(0.5)
     with pytest.raises(ValueError, match="drag_eps"):
         Closure(8.0, "mesh")
-    with pytest.raises(ValueError, match="kernel must be"):
+    with pytest.raises(ValueError, match="kernel"):
         Closure(8.0, kernel="gaussian")
     with pytest.raises(ValueError, match="max_beta_m"):
         Closure(max_beta_m=1.0)
@@ -201,7 +202,7 @@ def test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed(regime, recor
     assert v_paper / law > 1.07
 
 
-@pytest.mark.skipif(not overlap_kernels.HAVE_NUMBA, reason="numba (the fast extra) not installed")
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba (the fast extra) not installed")
 @pytest.mark.parametrize("k", [1.0, 8.0])
 def test_compiled_overlaps_equal_the_numpy_reference(k):
     """``overlap_kernels`` (numba) cuts the same pieces as the numpy reference of
@@ -217,8 +218,10 @@ def test_compiled_overlaps_equal_the_numpy_reference(k):
     r = rng.uniform(1e-3, 3e-3, 60) * k
     # pieces below 1e-14 of the disc are round-off of a cell the circle misses (the three
     # edges' signed sectors summing to zero), in either code
-    a = mesh_overlaps(y, r, x, cells, tol=1e-14, compiled=False)
-    b = mesh_overlaps(y, r, x, cells, tol=1e-14, compiled=True)
+    with kernels.using("numpy"):
+        a = mesh_overlaps(y, r, x, cells, tol=1e-14)
+    with kernels.using("compiled"):
+        b = mesh_overlaps(y, r, x, cells, tol=1e-14)
     ka, kb = np.lexsort((a.cell, a.grain)), np.lexsort((b.cell, b.grain))
     assert np.array_equal(a.grain[ka], b.grain[kb]) and np.array_equal(a.cell[ka], b.cell[kb])
     assert np.allclose(a.area[ka], b.area[kb], rtol=1e-12, atol=1e-12 * a.area.max())
@@ -233,7 +236,7 @@ def test_compiled_overlaps_equal_the_numpy_reference(k):
     "closure", [PAPER, Closure(8.0, self_induced=False)], ids=["paper", "kernel"]
 )
 def test_volume_factor_scales_the_grains_volume_in_the_coupling(closure, record_property):
-    """``grains.volume_factor`` (issue 17: the peer's 0.8 for the 2D-3D difference): with
+    """``coupling.volume_factor`` (issue 17: the peer's 0.8 for the 2D-3D difference): with
     f = 0.8 the projected solid integrates to 0.8 of the immersed area, and in hydrostatic
     water a grain resting on its contacts receives 0.8 of its disc's buoyancy (to 1e-12:
     a linear pressure, exact grain averages)."""
@@ -313,7 +316,7 @@ def test_bump_falls_back_on_the_own_pieces_where_the_mesh_is_coarser_than_it():
     assert np.allclose(P, P0, rtol=1e-12, atol=0)  # the fallback: their own pieces
 
 
-@pytest.mark.skipif(not overlap_kernels.HAVE_NUMBA, reason="numba (the fast extra) not installed")
+@pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba (the fast extra) not installed")
 def test_compiled_exchange_kernels_equal_their_numpy_references():
     """The compiled loops of the exchange give what their numpy references give, to
     round-off: the bump's weights, the pairs within per-point reaches, the voidage's lenses,
@@ -330,8 +333,10 @@ def test_compiled_exchange_kernels_equal_their_numpy_references():
     y = rng.uniform(0.0, 0.1, (80, 2))
     r = rng.uniform(1e-3, 3e-3, 80)
     V = np.pi * r**2
-    a = bump_projection(y, 6 * r, V, x, cells, compiled=True).matrix().toarray()
-    b = bump_projection(y, 6 * r, V, x, cells, compiled=False).matrix().toarray()
+    with kernels.using("compiled"):
+        a = bump_projection(y, 6 * r, V, x, cells).matrix().toarray()
+    with kernels.using("numpy"):
+        b = bump_projection(y, 6 * r, V, x, cells).matrix().toarray()
     assert np.abs(a - b).max() <= 1e-14 * np.abs(b).max() and np.count_nonzero(b) > 1000
     i, j = overlap_kernels.near_pairs(y, 4 * r, y, r, skip_self=True)
     dist = np.linalg.norm(y[:, None] - y[None], axis=2)

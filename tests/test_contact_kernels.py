@@ -9,7 +9,7 @@ import copy
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.dem import contact_kernels
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.dem.contacts import colour_contacts, detect, max_overlap
 from pfemdem_fenicsx.dem.grains import fill_polygon, polydisperse_radii
 from pfemdem_fenicsx.dem.neighbours import NeighbourList
@@ -18,7 +18,8 @@ from pfemdem_fenicsx.dem.solver import _body_arrays, solve_contacts
 from pfemdem_fenicsx.dem.step import ContactLaw, step
 from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 
-needs_numba = pytest.mark.skipif(not contact_kernels.HAVE_NUMBA, reason="numba not installed")
+needs_numba = pytest.mark.skipif(not kernels.HAVE_NUMBA, reason="numba not installed")
+KIND = {False: "numpy", True: "compiled"}
 G = 9.81
 R = 2.5e-3
 
@@ -39,12 +40,13 @@ def loaded_pile():
     velocities and the contacts of one more step."""
     g = fill_polygon([[0, 0], [0.08, 0], [0.08, 0.2], [0, 0.2]], R, 2500.0, 1.2, count=400)
     walls = column_walls(0.08, 0.3)
-    law = ContactLaw(mu=0.9, mu_wall=0.9, tol=1e-3 * R, backend="numpy")
-    for _ in range(40):
-        step(g, 5e-4, [0.0, -G], walls, law)
+    law = ContactLaw(mu=0.9, mu_wall=0.9, tol=1e-3 * R)
     dt = 5e-4
-    g.v += dt * np.array([0.0, -G])
-    c = detect(g, walls, 2 * g.max_speed() * dt + 1e-3 * R, 0.9, 0.9)
+    with kernels.using("numpy"):
+        for _ in range(40):
+            step(g, dt, [0.0, -G], walls, law)
+        g.v += dt * np.array([0.0, -G])
+        c = detect(g, walls, 2 * g.max_speed() * dt + 1e-3 * R, 0.9, 0.9)
     return g, c, dt
 
 
@@ -59,9 +61,10 @@ def test_compiled_gauss_seidel_computes_the_numpy_iterates(loaded_pile, record_p
     worst = 0.0
     for sweeps in (1, 7, 40):
         out = []
-        for backend, o in (("numpy", None), ("compiled", order)):
+        for kind, o in (("numpy", None), ("compiled", order)):
             gg, cc = copy.deepcopy(g), copy.deepcopy(c)
-            info = solve_contacts(gg, cc, dt, 1e-30, max_iter=sweeps, backend=backend, order=o)
+            with kernels.using(kind):
+                info = solve_contacts(gg, cc, dt, 1e-30, max_iter=sweeps, order=o)
             assert info.iterations == sweeps
             out.append((gg, cc, info))
         (g1, c1, i1), (g2, c2, i2) = out
@@ -89,7 +92,8 @@ def test_compiled_solver_meets_the_contact_laws(loaded_pile, queue):
     gg, cc = copy.deepcopy(g), copy.deepcopy(c)
     cc.mu[:] = 0.3
     tol = 1e-8
-    info = solve_contacts(gg, cc, dt, tol, max_iter=300_000, backend="compiled", criterion="change")
+    with kernels.using("compiled"):
+        info = solve_contacts(gg, cc, dt, tol, max_iter=300_000, criterion="change")
     assert info.converged, info.residual
     V, _, a, b, ra, rb = _body_arrays(gg, cc)
     t = np.column_stack([-cc.n[:, 1], cc.n[:, 0]])
@@ -112,15 +116,16 @@ def test_verlet_list_finds_every_contact_a_fresh_search_finds():
     contacts as a fresh k-d tree each step, while rebuilding far less often than every step."""
     g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.15], [0, 0.15]], R, 2500.0, 1.2, count=150)
     walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
-    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R)
     nl = NeighbourList(0.5 * float(g.r.min()))
     dt = 2e-4
-    for _ in range(200):
-        margin = 2 * g.max_speed() * dt + 1e-3 * float(g.r.min())
-        fresh = detect(g, walls, margin, 0.5, 0.5)
-        listed = detect(g, walls, margin, 0.5, 0.5, nl)
-        np.testing.assert_array_equal(np.sort(fresh.key), np.sort(listed.key))
-        step(g, dt, [0.0, -G], walls, law)
+    with kernels.using("numpy"):
+        for _ in range(200):
+            margin = 2 * g.max_speed() * dt + 1e-3 * float(g.r.min())
+            fresh = detect(g, walls, margin, 0.5, 0.5)
+            listed = detect(g, walls, margin, 0.5, 0.5, nl)
+            np.testing.assert_array_equal(np.sort(fresh.key), np.sort(listed.key))
+            step(g, dt, [0.0, -G], walls, law)
     assert 1 <= nl.builds < nl.uses / 4
 
 
@@ -136,11 +141,12 @@ def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
     them (no gap: the edges are segments in the deposit), the packing is as dense as
     settled discs (area fraction 0.76-0.86 below the ragged top), and the compiled kernel
     places them where the Python one does."""
-    if compiled and not contact_kernels.HAVE_NUMBA:
+    if compiled and not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     r = polydisperse_radii(600, R, 1.2, np.random.default_rng(3))
     W, H = 0.1, 0.2
-    y = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=compiled)
+    with kernels.using(KIND[compiled]):
+        y = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3)
     # round-off of the contact geometry: the discs on the walls measured -2.6e-18 m outside
     # (1e-15 R); the former lined edges kept them 0.01 r_min inside, which this excludes
     eps = 1e-12 * R
@@ -159,7 +165,8 @@ def test_ballistic_deposit_packs_without_overlap_inside_the_region(compiled):
     phi = float((np.pi * r[below] ** 2).sum() / (0.8 * top * W))
     assert 0.76 < phi < 0.86, phi
     if compiled:
-        ref = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3, compiled=False)
+        with kernels.using("numpy"):
+            ref = ballistic_deposit([[0, 0], [W, 0], [W, H], [0, H]], r, seed=3)
         np.testing.assert_array_equal(y, ref)
 
 
@@ -173,18 +180,19 @@ def test_ballistic_deposit_says_when_the_region_is_full():
 def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
     """Within one Verlet list the warm start matches pairs by their index in it; it must
     give every contact the impulse the search by key gives (walls included)."""
-    if compiled and not contact_kernels.HAVE_NUMBA:
+    if compiled and not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     from pfemdem_fenicsx.dem.contacts import warm_start
 
     g = fill_polygon([[0, 0], [0.05, 0], [0.05, 0.15], [0, 0.15]], R, 2500.0, 1.2, count=150)
     walls = WallSet([Wall("floor", [[0.4, 0.0], [-0.01, 0.0]]), Wall("back", [[0, 0], [0, 0.2]])])
-    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R, backend="numpy")
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * R)
     nl = NeighbourList(0.5 * float(g.r.min()))
     dt, matched, prev = 2e-4, 0, None
     for _ in range(100):
         margin = 2 * g.max_speed() * dt + 1e-3 * float(g.r.min())
-        c = detect(g, walls, margin, 0.5, 0.5, nl, compiled=compiled)
+        with kernels.using(KIND[compiled]):
+            c = detect(g, walls, margin, 0.5, 0.5, nl)
         c.dt = dt
         ref = copy.deepcopy(c)
         ref.listing = None  # forces the search by key
@@ -193,7 +201,8 @@ def test_warm_start_by_verlet_index_matches_the_one_by_key(compiled):
         np.testing.assert_array_equal(c.p_n, ref.p_n)
         np.testing.assert_array_equal(c.p_t, ref.p_t)
         matched += int(np.count_nonzero(c.p_n))
-        solve_contacts(g, c, dt, law.tol / dt, backend="numpy", criterion="normal")
+        with kernels.using("numpy"):
+            solve_contacts(g, c, dt, law.tol / dt, criterion="normal")
         g.y += dt * g.v
         g.v += dt * np.array([0.0, -G])
         prev = c
@@ -209,8 +218,9 @@ def test_queued_gauss_seidel_reaches_the_sweeps_answer(loaded_pile, record_prope
     for queue in (False, True):
         gg, cc = copy.deepcopy(g), copy.deepcopy(c)
         cc.mu[:] = 0.0
-        info = solve_contacts(gg, cc, dt, 1e-9, max_iter=100_000, backend="compiled",
-                              criterion="change", queue=queue)  # fmt: skip
+        with kernels.using("compiled"):
+            info = solve_contacts(gg, cc, dt, 1e-9, max_iter=100_000, criterion="change",
+                                  queue=queue)  # fmt: skip
         assert info.converged
         out.append((gg.v.copy(), info.iterations))
     (v1, it1), (v2, it2) = out
@@ -229,7 +239,7 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
     overlap, everything inside, the area fraction up to the highest disc above 0.77 (the
     random drop: below 0.72, its top ragged), and the compiled kernel places them where the
     Python one does."""
-    if compiled and not contact_kernels.HAVE_NUMBA:
+    if compiled and not kernels.HAVE_NUMBA:
         pytest.skip("numba not installed")
     from pfemdem_fenicsx.dem.grains import Grains
 
@@ -238,7 +248,8 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
     box = [[0, 0], [W, 0], [W, H], [0, H]]
     out = {}
     for level in (False, True):
-        y = ballistic_deposit(box, r, seed=3, compiled=compiled, level=level)
+        with kernels.using(KIND[compiled]):
+            y = ballistic_deposit(box, r, seed=3, level=level)
         eps = 1e-12 * R  # discs touch the walls, to round-off (measured 1e-15 R outside)
         assert ((y[:, 0] - r) >= -eps).all() and ((y[:, 0] + r) <= W + eps).all()
         assert ((y[:, 1] - r) >= -eps).all()
@@ -248,5 +259,7 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
                     f"{out[True]:.3f}")  # fmt: skip
     assert out[True] > 0.77 and out[False] < 0.72
     if compiled:
-        ref = ballistic_deposit(box, r, seed=3, compiled=False, level=True)
-        np.testing.assert_array_equal(ballistic_deposit(box, r, seed=3, level=True), ref)
+        with kernels.using("numpy"):
+            ref = ballistic_deposit(box, r, seed=3, level=True)
+        with kernels.using("compiled"):
+            np.testing.assert_array_equal(ballistic_deposit(box, r, seed=3, level=True), ref)

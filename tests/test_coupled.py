@@ -1,6 +1,7 @@
 """Issue 5: the coupled PFEM-DEM step. Newton's third law over a step, the stability of the
 semi-implicit drag where the explicit one fails (h < d), and the dam break with grains."""
 
+from dataclasses import replace
 from pathlib import Path
 
 from mpi4py import MPI
@@ -97,7 +98,7 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     (the grains' side without it; the fluid's with a test-local copy of the term removed).
     The same with the fixed-width closure (issue 16: kernel of 8 radii, cut by the walls and
     the free surface, with the self-induced correction), and with the grains' volume scaled
-    by 0.8 (``grains.volume_factor``)."""
+    by 0.8 (``coupling.volume_factor``)."""
     from pfemdem_fenicsx.coupling.closure import PAPER, Closure
     from pfemdem_fenicsx.coupling.exchange import surface_loads
     from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
@@ -129,9 +130,10 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     p = rng.normal(size=len(x)) * 100
     ex = grain_exchange(
         y, r, m, rng.normal(size=(k, 2)), rng.normal(size=(k, 2)), x, cells, u_n,
-        1000.0, 1e-3, 1e-3, [0.0, -9.81], scheme=scheme,
-        closure=PAPER if closure == "paper" else Closure(8.0, volume_factor=0.8 if "0.8" in closure
-                                                          else 1.0),
+        1000.0, 1e-3, 1e-3, [0.0, -9.81],
+        closure=replace(PAPER if closure == "paper" else
+                        Closure(8.0, volume_factor=0.8 if "0.8" in closure else 1.0),
+                        scheme=scheme),
         age=np.full(k, 0.01),
     )  # fmt: skip
     for name, arr in ex.fields.items():
@@ -189,7 +191,7 @@ def settling_grains(h: float, dt: float, scheme: str, closure=None):
     from pfemdem_fenicsx.coupling.closure import PAPER
 
     rows = march_fixed_mesh(
-        solver, g, dt, 30, np.array([0.0, -9.81]), scheme=scheme, closure=closure or PAPER
+        solver, g, dt, 30, np.array([0.0, -9.81]), closure=replace(closure or PAPER, scheme=scheme)
     )
     solver.destroy()
     return rows
@@ -224,16 +226,20 @@ def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges(record_pro
 
 def test_coupled_case_sections_are_checked():
     base = load_case(ROOT / "cases" / "demo.toml")
-    assert base.grains is not None and base.pfem is not None and base.grains.drag == "semi-implicit"
+    assert (
+        base.grains is not None
+        and base.pfem is not None
+        and base.coupling.scheme == "semi-implicit"
+    )
     from dataclasses import asdict
 
     data = {k: v for k, v in asdict(base).items() if v is not None and k != "source"}
-    data["grains"]["drag"] = "lagged"
-    data["grains"]["eps_min"] = 0.0
+    data["coupling"]["scheme"] = "lagged"
+    data["coupling"]["eps_min"] = 0.0
     with pytest.raises(CaseError) as e:
         case_from_dict(data)
     text = str(e.value)
-    assert "grains.drag" in text and "grains.eps_min" in text
+    assert "coupling.scheme" in text and "coupling.eps_min" in text
     # grains in a fluid on a fixed mesh: not a coupled run this code makes
     data = {k: v for k, v in asdict(base).items() if v is not None and k not in ("source", "pfem")}
     data["domain"] = {"shape": "polygon", "vertices": [[0, 0], [1, 0], [0, 1]],

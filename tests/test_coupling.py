@@ -3,10 +3,13 @@ independent adaptive quadrature; the void fraction, the semi-implicit force of e
 and a fixed bed's pressure drop, all through ``coupling.grain_exchange``, the function the
 coupled runs call."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.integrate import quad
 
+from pfemdem_fenicsx.coupling.closure import PAPER
 from pfemdem_fenicsx.coupling.exchange import fluid_force_on_grains, grain_exchange
 from pfemdem_fenicsx.coupling.laws import drag_factor, drag_gamma, grain_void_fraction
 from pfemdem_fenicsx.coupling.overlaps import disc_triangle_overlap, grain_averages, mesh_overlaps
@@ -152,7 +155,7 @@ def test_void_fraction_conserves_grain_area_and_stays_bounded(h_over_d, record_p
     m = 2500 * np.pi * r**2
     zero = np.zeros_like(y)
     ex = grain_exchange(y, r, m, zero, zero, x, cells, np.zeros_like(x), 1e3, 1e-3, 1e-3,
-                        [0.0, -9.81], eps_min=1e-8)  # fmt: skip
+                        [0.0, -9.81], closure=replace(PAPER, eps_min=1e-8))  # fmt: skip
     eps, M = ex.fields["eps"], ex.mass
     total = np.pi * (r**2).sum()
     assert ex.volume.sum() == pytest.approx(total, rel=1e-12)  # every piece found
@@ -233,7 +236,7 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(closure, record_p
     a free-slip channel through a square lattice of grains (d = 2 mm, spacing 3 mm) held by
     their contacts (F_c = -m g, heavy enough that the semi-implicit share c_p is 1 to 1e-9).
     The fields the fluid receives come from ``grain_exchange`` at every step, as in a run,
-    with the drag's void fraction measured on the grains (``grains.drag_eps_scale``). In
+    with the drag's void fraction measured on the grains (``coupling.eps_scale``). In
     the bed the averaged momentum balance of each grain's row is eps dp/dx = eps rho G -
     (1 - eps) gamma(eps_p, Re_p) eta u_p / d^2 (u_p: the velocity the grain sees); the
     pressure drop between two sections inside the bed matches its mean over the grains

@@ -354,6 +354,28 @@ def test_dry_case_writes_its_outputs(tmp_path):
     assert final["y"].shape == (60, 2)
 
 
+def test_a_key_that_left_the_grains_section_names_its_new_place():
+    """The contact solver, the packing, the closure and rest detection have sections of
+    their own; a case that still puts their keys under [grains] is told where each went."""
+    from pfemdem_fenicsx.case import CaseError, load_case
+
+    with pytest.raises(CaseError) as e:
+        load_case(
+            Path(__file__).resolve().parents[1] / "cases" / "demo.toml",
+            [
+                "grains.friction=0.3",
+                "grains.settle=false",
+                "grains.drag=explicit",
+                "grains.rest_speed=0.1",
+            ],
+        )
+    text = str(e.value)
+    for old, new in (("friction", "contacts.friction"), ("settle", "packing.settle"),
+                     ("drag", "coupling.scheme"), ("rest_speed", "rest.speed")):  # fmt: skip
+        assert f"grains.{old}: this key is now {new}" in text
+    assert "4 problem(s)" in text
+
+
 def test_grains_case_problems_are_all_reported():
     from pfemdem_fenicsx.case import CaseError, case_from_dict
 
@@ -366,14 +388,14 @@ def test_grains_case_problems_are_all_reported():
             "density": 2500.0,
             "count": 10,
             "mass": 1.0,
-            "method": "sor",
         },
+        "contacts": {"method": "sor"},
     }
     with pytest.raises(CaseError) as e:
         case_from_dict(bad)
     text = str(e.value)
-    assert "grains.method" in text
-    bad["grains"]["method"] = "jacobi"
+    assert "contacts.method" in text
+    bad["contacts"]["method"] = "jacobi"
     with pytest.raises(CaseError) as e:
         case_from_dict(bad)
     text = str(e.value)

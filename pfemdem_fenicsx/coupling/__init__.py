@@ -2,9 +2,8 @@
 voidage laws, the closure of the grains' fluid force on the mesh, the disc-triangle overlaps
 and projections, and the forces on both sides."""
 
-from pfemdem_fenicsx.coupling.closure import BUMP_SUPPORT, KERNELS, PAPER, Closure
+from pfemdem_fenicsx.coupling.closure import BUMP_SUPPORT, DRAG_SCHEMES, KERNELS, PAPER, Closure
 from pfemdem_fenicsx.coupling.exchange import (
-    DRAG_SCHEMES,
     Exchange,
     fluid_force_on_grains,
     force_on_fluid,

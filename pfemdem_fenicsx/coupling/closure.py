@@ -1,4 +1,4 @@
-"""How the grains' fluid force is closed on the mesh: the [coupling] section of a case."""
+"""How the grains' fluid force is closed on the mesh: the ``[coupling]`` section of a case."""
 
 from __future__ import annotations
 
@@ -7,73 +7,112 @@ from dataclasses import dataclass
 import numpy as np
 
 from pfemdem_fenicsx.coupling.laws import DRAG_LAWS
+from pfemdem_fenicsx.params import field_problems, in_range, one_of, spec
 
 KERNELS = ("bump", "top-hat")
-
-
+DRAG_SCHEMES = ("semi-implicit", "explicit")
 BUMP_SUPPORT = np.sqrt(2.0)  # the bump's support over the top-hat radius of equal moment
+#: what ``closure = "paper"`` fixes: the grain's own pieces, the disc's voidage, no correction
+PAPER_CHOICES = {"kernel_radius": 1.0, "drag_eps": "disc", "self_induced": False}
+
+
+def _open_unit(x) -> str | None:
+    return None if 0.0 < x < 1.0 else f"must be in (0, 1), got {x}"
 
 
 @dataclass(frozen=True)
 class Closure:
-    """How the grains' fluid force is closed on the mesh (issue 16, docs/coupling.md).
+    """How the grains' fluid force is closed on the mesh (docs/coupling.md), and the scheme of
+    the exchange. Each field's meaning is its ``doc`` (``pfemdem keys``); in short:
 
-    - ``kernel_radius``: each grain's drag is spread over the mesh by a kernel of this many
-      radii (the drag force the fluid receives and the fluid velocity the drag sees).
-      ``kernel``: ``"bump"`` (the default), the smooth bump (1 - rho^2 / H^2)^2 taken at the
-      cell centroids (``overlaps.bump_projection``), with support H = sqrt 2 kernel_radius r
-      so that its second moment is the top-hat's; or ``"top-hat"``, the exact pieces of the disc of
-      kernel_radius r (issue 16's first kernel: eleven times the grain's own pieces, the
-      coupling's largest cost). Either is scaled so that the grain still projects
-      exactly its immersed area (near a wall or the free surface the kernel's weight stays
-      in the fluid); so are its void fraction and pressure share in the momentum equation
-      (at rest the fluid is hydrostatic only where eps and phi come from the same pieces).
-      The grains' flux in the continuity equation (phi_c, q, kappa) stays on the grain's own
-      pieces: the mesh's area changes by that flux through its boundary, and a kernel
-      reaching the free surface made the grains below it carry fluid volume through it
-      (the landslide lost 2.7% more area). 1: the grain's own pieces for everything, the
-      paper's projection (eqs 16-18).
-    - ``drag_eps``: the void fraction of eq (15), ``"surroundings"`` (a lone grain sees 1)
-      or ``"disc"`` (the grain counted in, a lone grain sees 1 - 1/eps_scale^2), over discs
-      of ``eps_scale`` radii (``grain_void_fraction``).
-    - ``self_induced``: the drag sees an estimate of the undisturbed fluid velocity: the
-      grain's own disturbance M F (``self_mobility``) is taken out implicitly, so that
-      F = beta (u_sampled - v) / (1 - beta M). ``max_beta_m`` bounds beta M: beyond it the
-      run stops (a wider kernel is needed), since the correction grows without limit as
-      beta M -> 1.
-    - ``drag_law``: gamma of eq (15), ``"paper"`` or ``"sphere"`` (``drag_gamma``).
-    - ``volume_factor``: the grains' volume in the coupling, relative to their discs' area
-      (the peer scales it by 0.8, "to account for 2D-3D discrepancies"): their projected
-      solid fraction, immersed volume (buoyancy, drag, flux) and the solid fraction their
-      drag's voidage counts. 1: the discs' area.
+    - a grain's drag is spread over a kernel of ``kernel_radius`` radii (``kernel``: the bump
+      at the cell centroids or the exact top-hat pieces), scaled to its immersed area; its
+      flux in the continuity equation stays on its own pieces; 1 is the paper's projection
+      (eqs 16-18);
+    - the drag's void fraction is that of the grain's surroundings or of the disc it is part
+      of (``drag_eps``, over discs of ``eps_scale`` radii);
+    - ``self_induced`` takes the grain's own disturbance M F out of the velocity its drag
+      sees, F = beta (u_sampled - v) / (1 - beta M); beta M at ``max_beta_m`` stops the run;
+    - ``closure = "paper"`` is the paper's choice of those three (``PAPER_CHOICES``).
 
-    ``PAPER`` is the paper's closure; the default is the one docs/coupling.md measures.
+    The fields' checks are those of the case file, applied here once (``field_problems``).
     """
 
-    kernel_radius: float = 8.0
-    drag_eps: str = "surroundings"
-    eps_scale: float = 4.0
-    self_induced: bool = True
-    max_beta_m: float = 0.5
-    drag_law: str = "paper"
-    volume_factor: float = 1.0
-    kernel: str = "bump"
+    kernel_radius: float = spec(
+        8.0,
+        in_range(1.0, 50.0),
+        "the width of the kernel each grain is spread over, in grain radii: the top-hat's "
+        "radius, or the top-hat radius with the bump's second moment (its support is sqrt 2 "
+        "times that); 1: the grain's own pieces (the paper's projection)",
+    )
+    drag_eps: str = spec(
+        "surroundings",
+        one_of("surroundings", "disc"),
+        "the drag's void fraction, of the grain's surroundings (a lone grain sees 1) or of the "
+        "disc it is part of (1 - 1/eps_scale^2)",
+    )
+    eps_scale: float = spec(
+        4.0,
+        in_range(1.0, 100.0),
+        "the drag law's void fraction is measured on the grains in a disc of this many radii "
+        "around each (docs/coupling.md)",
+    )
+    self_induced: bool = spec(
+        True,
+        doc="take the grain's own disturbance out of the velocity its drag sees (an "
+        "unsteady-Stokes estimate, docs/coupling.md)",
+    )
+    max_beta_m: float = spec(
+        0.5,
+        _open_unit,
+        "the self-induced correction's bound on beta M: beyond it the run stops (widen the "
+        "kernel), as the correction grows without limit as beta M -> 1",
+    )
+    drag_law: str = spec(
+        "paper",
+        one_of(*DRAG_LAWS),
+        "gamma of eq (15): the paper's, eps^-2.8 (0.77 sqrt(eps Re) + 5.88)^2, or the sphere's "
+        "(3/4) Cd Re, Cd = (0.63 + 4.8 / sqrt(eps Re))^2, with the same eps^-2.8 (the peer's; "
+        "half the paper's)",
+    )
+    volume_factor: float = spec(
+        1.0,
+        in_range(0.05, 1.0),
+        "the grains' volume in the coupling over their discs' area (the peer uses 0.8, for the "
+        "2D-3D difference; docs/coupling.md)",
+    )
+    kernel: str = spec(
+        "bump",
+        one_of(*KERNELS),
+        "the kernel's shape, a smooth bump taken at the cell centroids (cheap) or the exact "
+        "pieces of a top-hat disc (docs/coupling.md)",
+    )
+    closure: str = spec(
+        "fixed-width",
+        one_of("fixed-width", "paper"),
+        "fixed-width: each grain spread over a kernel of fixed width, its drag at the voidage "
+        "of its surroundings and at the undisturbed fluid velocity (kernel_radius, drag_eps, "
+        "self_induced); paper: the grain on the elements it covers, its drag at the velocity "
+        "there and at the voidage of the disc of eps_scale radii it is part of (it sets "
+        "kernel_radius = 1, drag_eps = disc, self_induced = false; leave those unset)",
+    )
+    scheme: str = spec(
+        "semi-implicit",
+        one_of(*DRAG_SCHEMES),
+        "fluid-grain force: eqs (20)-(21), or lagged (explicit; unstable once h < d)",
+    )
+    eps_min: float = spec(1e-8, in_range(1e-300, 0.5), "lower bound of the void fraction (eq 16)")
 
     def __post_init__(self):
-        if self.kernel not in KERNELS:
-            raise ValueError(f"kernel must be one of {KERNELS}, not {self.kernel!r}")
-        if not self.kernel_radius >= 1.0:
-            raise ValueError(f"kernel_radius must be >= 1, not {self.kernel_radius}")
-        if self.drag_eps not in ("surroundings", "disc"):
-            raise ValueError(f"drag_eps must be 'surroundings' or 'disc', not {self.drag_eps!r}")
-        if not self.eps_scale >= 1.0:
-            raise ValueError(f"eps_scale must be >= 1, not {self.eps_scale}")
-        if not 0.0 < self.max_beta_m < 1.0:
-            raise ValueError(f"max_beta_m must be in (0, 1), not {self.max_beta_m}")
-        if self.drag_law not in DRAG_LAWS:
-            raise ValueError(f"drag_law must be one of {DRAG_LAWS}, not {self.drag_law!r}")
-        if not 0.0 < self.volume_factor <= 1.0:
-            raise ValueError(f"volume_factor must be in (0, 1], not {self.volume_factor}")
+        problems = field_problems(self)
+        if problems:
+            raise ValueError("; ".join(problems))
+        if self.closure == "paper":
+            defaults = {k: type(self).__dataclass_fields__[k].default for k in PAPER_CHOICES}
+            for key, value in PAPER_CHOICES.items():
+                if getattr(self, key) not in (value, defaults[key]):
+                    raise ValueError(f"{key}: closure = 'paper' sets it to {value!r}")
+                object.__setattr__(self, key, value)
 
 
-PAPER = Closure(kernel_radius=1.0, drag_eps="disc", self_induced=False)
+PAPER = Closure(closure="paper")

@@ -3,13 +3,12 @@ drag law, the semi-implicit linearised force and Newton's third law between the 
 
 Leysens et al. (2025), sections 3.3, 4.5 and 4.6 (eqs 14-18 and 20-21). The geometry (exact
 disc-triangle pieces and the projection matrix) is in ``overlaps``; this module composes it
-with the fluid's nodes and the grains' state. Geometry and physics modules (particles,
-walls, grains, fluid) do not import it; the stepper does.
+with the fluid's nodes and the grains' state; the run's grain phase calls it.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -37,8 +36,6 @@ from pfemdem_fenicsx.dem.step import ContactLaw, advance
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.pfem.walls import WallSet
 from pfemdem_fenicsx.timing import StageTimer
-
-DRAG_SCHEMES = ("semi-implicit", "explicit")
 
 
 @dataclass
@@ -81,11 +78,10 @@ def grain_exchange(
     dt: float,
     gravity,
     *,
-    eps_min: float = 1e-8,
-    scheme: str = "semi-implicit",
     drag_eps: np.ndarray | None = None,
     closure: Closure = PAPER,
     age: np.ndarray | None = None,
+    pieces: Overlaps | None = None,
 ) -> Exchange:
     """Project grains (y, r, m, v) onto the mesh (x, cells) and linearise their fluid force
     for the coming fluid solve (eqs 14-18 and 20-21).
@@ -94,13 +90,14 @@ def grain_exchange(
     the grain is spread and samples the fluid, which void fraction its drag sees (unless
     ``drag_eps`` gives it) and whether its own disturbance is taken out of the velocity the
     drag sees. ``age``: how long each grain has been in the fluid (s), for the self-induced
-    correction (None: 0, no correction).
+    correction (None: 0, no correction). ``pieces``: the grains' own pieces in this mesh
+    (``mesh_overlaps``), if already computed (they are not changed).
 
     The drag factor beta_p uses gamma of eq (15) at the slip velocity of the start of the step
-    (gamma^n), times the grain's immersed area. ``scheme="semi-implicit"`` folds the
+    (gamma^n), times the grain's immersed area. ``closure.scheme = "semi-implicit"`` folds the
     prediction v* of eq (21) into the force: with a = m/dt, K_p = a beta / (a + beta),
     c_p = a / (a + beta) and v_hat = v^n + dt (g + F_c^n / m), so that the fluid sees the
-    drag implicitly and K_p never exceeds a. ``scheme="explicit"`` is the classic lagged
+    drag implicitly and K_p never exceeds a. ``"explicit"`` is the classic lagged
     force K_p = beta, c_p = 1, v_hat = v^n, applied to the fluid at u^n (kept to show where
     it fails, section 4.6). The grains' flux in the continuity equation is implicit too
     (``forms.continuity_form``, ``grain_flux``): ``phi``, ``q`` and ``kappa`` are the nodal
@@ -108,16 +105,17 @@ def grain_exchange(
     eq (17) (kept for output; the explicit scheme's flux is (1 - eps) v^n, which is what
     phi = 1 - eps, q = (1 - eps) v^n, kappa = 0 give).
     """
-    if scheme not in DRAG_SCHEMES:
-        raise ValueError(f"drag scheme must be one of {DRAG_SCHEMES}, not {scheme!r}")
+    scheme, eps_min = closure.scheme, closure.eps_min
     n = len(y)
     wide = closure.kernel_radius > 1.0
     if wide and closure.kernel == "top-hat":
         own, ov = mesh_overlaps_of(y, [r, closure.kernel_radius * np.asarray(r)], x, cells)
     else:
-        own = ov = mesh_overlaps(y, r, x, cells)
+        own = ov = pieces if pieces is not None else mesh_overlaps(y, r, x, cells)
     if closure.volume_factor != 1.0:  # the grains' volume in the coupling (2D-3D)
-        own.area = own.area * closure.volume_factor
+        scaled = replace(own, area=own.area * closure.volume_factor, _P=None, _csr=None)
+        ov = scaled if ov is own else ov
+        own = scaled
     volume = own.grain_area(n)  # the grain's immersed area (times the volume factor)
     mass = lumped_mass(x, cells)
     if wide and closure.kernel == "top-hat":
@@ -217,8 +215,8 @@ def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age, d
                 f"self-induced correction: grain {k} has beta M = {beta_m[k]:.3g} >= "
                 f"{closure.max_beta_m} (its own disturbance would be most of the velocity it "
                 f"samples; {int((beta_m >= closure.max_beta_m).sum())} grains): widen the "
-                f"kernel (grains.kernel_radius = {closure.kernel_radius:g}) or turn "
-                f"grains.self_induced off"
+                f"kernel (coupling.kernel_radius = {closure.kernel_radius:g}) or turn "
+                f"coupling.self_induced off"
             )
         und = slip / (1.0 - beta_m)
     return beta / (1.0 - beta_m), beta_m

@@ -8,6 +8,7 @@ import functools
 import numpy as np
 from scipy.spatial import cKDTree
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.coupling import overlap_kernels
 from pfemdem_fenicsx.coupling.overlaps import lens_area
 
@@ -53,7 +54,7 @@ def voidage_disc_overlaps(y: np.ndarray, r: np.ndarray, scale: float):
     if len(y) < 2:
         e = np.empty(0, dtype=np.int64)
         return e, e, np.empty(0)
-    if overlap_kernels.HAVE_NUMBA:  # the pairs whose lens is not empty, in compiled loops
+    if kernels.compiled():  # the pairs whose lens is not empty, in compiled loops
         return overlap_kernels.lens_pairs(y, R, r)
     ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
     p = np.concatenate([ij[:, 0], ij[:, 1]])

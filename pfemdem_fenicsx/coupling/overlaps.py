@@ -25,7 +25,8 @@ import numpy as np
 from scipy import sparse
 from scipy.spatial import cKDTree
 
-from pfemdem_fenicsx.coupling import overlap_kernels
+from pfemdem_fenicsx import kernels
+from pfemdem_fenicsx.coupling import matrix_kernels, overlap_kernels
 
 
 def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -133,21 +134,21 @@ class Overlaps:
 
     def project(self, x: np.ndarray, cells: np.ndarray, values: np.ndarray) -> np.ndarray:
         """P @ values: per-grain values (grains, ...) to nodal integrals (nodes, ...)."""
-        if overlap_kernels.HAVE_NUMBA:
-            return overlap_kernels.csr_dot(self._parts(x, cells, len(values)), values, len(x))
+        if kernels.compiled():
+            return matrix_kernels.csr_dot(self._parts(x, cells, len(values)), values, len(x))
         return self.matrix(x, cells, len(values)) @ values
 
     def restrict(self, x: np.ndarray, cells: np.ndarray, nodal: np.ndarray, n_grains: int):
         """P^T @ nodal: each grain's integral of a P1 field (grains, ...)."""
-        if overlap_kernels.HAVE_NUMBA:
+        if kernels.compiled():
             n = max(n_grains or 0, self.count)
-            return overlap_kernels.csr_tdot(self._parts(x, cells, n), nodal, n)
+            return matrix_kernels.csr_tdot(self._parts(x, cells, n), nodal, n)
         return self.matrix(x, cells, n_grains).T @ nodal
 
     def _parts(self, x: np.ndarray, cells: np.ndarray, n_grains: int):
         """P as CSR arrays (data, indices, indptr) over the nodes, computed once (compiled)."""
         if self._csr is None:
-            self._csr = overlap_kernels.piece_matrix(cells, self.cell, self.grain,
+            self._csr = matrix_kernels.piece_matrix(cells, self.cell, self.grain,
                                                      self.weights(x, cells), self.area, len(x),
                                                      max(n_grains, self.count))  # fmt: skip
         return self._csr
@@ -160,7 +161,7 @@ class Overlaps:
         pass per piece and component."""
         n_grains = max(n_grains or 0, self.count)
         if self._P is None or self._P.shape != (len(x), n_grains):
-            if overlap_kernels.HAVE_NUMBA:
+            if kernels.compiled():
                 csr = self._parts(x, cells, n_grains)
                 self._P = sparse.csr_matrix(csr, shape=(len(x), n_grains))
             else:
@@ -178,14 +179,12 @@ def mesh_overlaps(
     x: np.ndarray,
     cells: np.ndarray,
     tol: float = 0.0,
-    compiled: bool | None = None,
 ) -> Overlaps:
     """The pieces of discs (y, r) in triangles (x[cells]): candidates from a k-d tree of the
     cell centroids searched within r + the largest centroid-to-vertex distance, then the
-    exact overlaps of all candidates at once. Pieces with area <= tol * pi r^2 are dropped.
-    ``compiled``: the pairs in one loop of ``overlap_kernels`` (numba) instead of the numpy
-    reference; None: where numba is installed."""
-    return mesh_overlaps_of(y, [r], x, cells, tol, compiled)[0]
+    exact overlaps of all candidates at once (in the loops of ``overlap_kernels`` where the
+    compiled kernels run, ``kernels``). Pieces with area <= tol * pi r^2 are dropped."""
+    return mesh_overlaps_of(y, [r], x, cells, tol)[0]
 
 
 def mesh_overlaps_of(
@@ -194,13 +193,11 @@ def mesh_overlaps_of(
     x: np.ndarray,
     cells: np.ndarray,
     tol: float = 0.0,
-    compiled: bool | None = None,
 ) -> list[Overlaps]:
     """``mesh_overlaps`` of the same centres with several radii (a grain and its kernel),
     from one candidate search at the largest."""
     radii = [np.asarray(r, dtype=float) for r in radii]
-    if compiled is None:
-        compiled = overlap_kernels.HAVE_NUMBA
+    compiled = kernels.compiled()
     if len(y) == 0 or len(cells) == 0:
         e = np.empty(0, dtype=np.int64)
         return [Overlaps(e, e, np.empty(0), np.empty((0, 2)), len(y)) for _ in radii]
@@ -295,10 +292,10 @@ class Projection:
     def project(self, x, cells, values: np.ndarray) -> np.ndarray:
         """P @ values = C (B^T values): the cells' weighted sums, a third to each node."""
         values = np.asarray(values, dtype=float)
-        if overlap_kernels.HAVE_NUMBA:
-            per_cell = overlap_kernels.csr_tdot((self.weight, self.cell, self.indptr), values,
+        if kernels.compiled():
+            per_cell = matrix_kernels.csr_tdot((self.weight, self.cell, self.indptr), values,
                                                 len(self.cells))  # fmt: skip
-            out = overlap_kernels.cells_to_nodes(self.cells, per_cell, self.n_nodes)
+            out = matrix_kernels.cells_to_nodes(self.cells, per_cell, self.n_nodes)
         else:
             out = self._C() @ (self.B.T @ values)
         if self.extra is not None:
@@ -308,9 +305,9 @@ class Projection:
     def restrict(self, x, cells, nodal: np.ndarray, n_grains: int | None = None) -> np.ndarray:
         """P^T @ nodal = B (C^T nodal): the grains' sums of the cell averages."""
         nodal = np.asarray(nodal, dtype=float)
-        if overlap_kernels.HAVE_NUMBA:
-            mean = overlap_kernels.cell_mean(self.cells, nodal)
-            out = overlap_kernels.csr_dot((self.weight, self.cell, self.indptr), mean,
+        if kernels.compiled():
+            mean = matrix_kernels.cell_mean(self.cells, nodal)
+            out = matrix_kernels.csr_dot((self.weight, self.cell, self.indptr), mean,
                                           self.count)  # fmt: skip
         else:
             c = self.cells
@@ -332,7 +329,6 @@ def bump_projection(
     x: np.ndarray,
     cells: np.ndarray,
     fallback: Overlaps | None = None,
-    compiled: bool | None = None,
 ) -> Projection:
     """Each grain p spread over the smooth bump W_p = (1 - rho^2 / H_p^2)^2 of support H_p,
     integrated against the P1 shape functions with one point per cell, at its centroid:
@@ -346,14 +342,12 @@ def bump_projection(
     top-hat disc of radius H / sqrt 2 (``Closure``); on the nodes the P1 hat functions
     add their own spread, as they do to the top-hat's exact pieces. A grain with immersed
     area but no cell centroid in its bump (a mesh coarser than H) is projected by its own
-    pieces, ``fallback``. ``compiled``: in one loop of ``overlap_kernels`` (numba); else a
-    k-d tree of the centroids (the reference); None: where numba is installed."""
+    pieces, ``fallback``. The compiled kernels find the cells in one loop of
+    ``overlap_kernels``; the numpy reference searches a k-d tree of the centroids."""
     n = len(y)
     y, H = np.asarray(y, dtype=float), np.asarray(H, dtype=float)
     volume = np.asarray(volume, dtype=float)
-    if compiled is None:
-        compiled = overlap_kernels.HAVE_NUMBA
-    if compiled:
+    if kernels.compiled():
         indptr, cell, weight, total = overlap_kernels.bump_cells(y, H, volume, x, cells)
     else:
         t = x[cells][:, :, :2]
@@ -399,9 +393,9 @@ def p1_weights(x: np.ndarray, cells: np.ndarray, cell: np.ndarray, pts: np.ndarr
 
 def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Row sums of the P1 mass matrix: a third of each triangle's area to each node."""
-    if overlap_kernels.HAVE_NUMBA:
+    if kernels.compiled():
         out = np.zeros(len(x))
-        overlap_kernels._lumped_mass(np.ascontiguousarray(x), np.ascontiguousarray(cells), out)
+        matrix_kernels._lumped_mass(np.ascontiguousarray(x), np.ascontiguousarray(cells), out)
         return out
     t = x[cells][:, :, :2]
     area = 0.5 * np.abs(_cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]))
@@ -453,9 +447,9 @@ def nodal_gradient(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.nda
     """Lumped L2 projection of the gradient of a P1 field: G_i / M_ii with
     G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells. (In one compiled
     loop where numba is installed; the numpy below is the reference.)"""
-    if overlap_kernels.HAVE_NUMBA:
+    if kernels.compiled():
         out = np.empty((len(x), 2))
-        overlap_kernels._nodal_gradient(np.ascontiguousarray(x), np.ascontiguousarray(cells),
+        matrix_kernels._nodal_gradient(np.ascontiguousarray(x), np.ascontiguousarray(cells),
                                         np.ascontiguousarray(p, dtype=float),
                                         np.ascontiguousarray(mass, dtype=float), out)  # fmt: skip
         return out

@@ -17,13 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-try:
-    import numba
-
-    HAVE_NUMBA = True
-except ImportError:  # pragma: no cover - exercised where numba is absent
-    numba = None
-    HAVE_NUMBA = False
+from pfemdem_fenicsx.kernels import HAVE_NUMBA, numba
 
 
 def _apply(c, a, b, n, ra, rb, inv_m, inv_i, V, dpn, dpt):

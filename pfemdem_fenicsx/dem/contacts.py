@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.dem import contact_kernels as ck
 from pfemdem_fenicsx.dem.grains import Grains
 from pfemdem_fenicsx.dem.neighbours import Contacts, NeighbourList, _pairs_within
@@ -34,14 +35,14 @@ def detect(
     mu: float,
     mu_wall: float,
     neighbours: NeighbourList | None = None,
-    compiled: bool = False,
 ) -> Contacts:
     """Disc-disc and disc-wall pairs whose gap is below ``margin`` (which should cover the
     step's motion), with their normals and gaps; disc pairs come from ``neighbours`` (a
     Verlet list, sorted from the top down) if given, else from a fresh k-d tree. The disc
     contacts keep the order of the pairs, the wall contacts follow, disc by disc. A wall
     contact's friction is its wall's (``Wall.friction``), or ``mu_wall``.
-    ``compiled``: the same with the loops of ``contact_kernels``."""
+    Where the compiled kernels run (``kernels``), with the loops of ``contact_kernels``."""
+    compiled = kernels.compiled()
     nb = g.count
     rmax = float(g.r.max()) if nb else 0.0
     if neighbours is not None:

@@ -28,7 +28,8 @@ import math
 
 import numpy as np
 
-from pfemdem_fenicsx.dem.contact_kernels import HAVE_NUMBA, numba
+from pfemdem_fenicsx import kernels
+from pfemdem_fenicsx.kernels import HAVE_NUMBA, numba
 
 
 def _free(x, y, r, px, py, pr, heads, nxt, x0, y0, h, nx, ny, reach, sa, sb, snv):
@@ -309,14 +310,13 @@ def ballistic_deposit(
     polygon,
     radii: np.ndarray,
     seed: int = 0,
-    compiled: bool | None = None,
     level: bool = False,
 ) -> np.ndarray:
     """Centres of discs of ``radii`` packed into ``polygon`` (counter-clockwise, closed by
     its last edge) by the ballistic deposit above, dropped in the order given at x uniform
     over the polygon's width, from just below its top edge (so the top edges should be
     level: a column, a box). Raises ``ValueError`` if the region is full before all are
-    placed. ``compiled``: use the numba kernel (default: where numba is installed)."""
+    placed. The compiled kernels run the deposit in numba, the numpy twin in plain Python."""
     poly = np.asarray(polygon, dtype=float)
     r = np.asarray(radii, dtype=float)
     if len(r) == 0:
@@ -343,10 +343,7 @@ def ballistic_deposit(
     px, py, pr = np.zeros(n), np.zeros(n), np.zeros(n)
     px[:nv], py[:nv] = poly[:, 0], poly[:, 1]  # the vertices: fixed discs of radius 0
     box = np.array([lo[0] - rmax, lo[1] - rmax, hi[0] + rmax, hi[1]])
-    use = HAVE_NUMBA if compiled is None else compiled
-    if use and not HAVE_NUMBA:
-        raise ValueError("compiled deposit needs numba (the fast extra)")
-    kernel = _deposit_kernel if use else _deposit
+    kernel = _deposit_kernel if kernels.compiled() else _deposit
     nb = max(int((hi[0] - lo[0]) / (2.0 * rmax)), 1)
     bins = np.linspace(lo[0], hi[0], nb + 1)
     bin_top = _top(poly, np.clip(0.5 * (bins[:-1] + bins[1:]), lo[0], hi[0]))

@@ -139,8 +139,7 @@ def static_contacts(
     below 1e-9 r_min (a contact with a gap cannot carry a force at rest). Raises
     ``StaticsError`` if no forces hold them (a grain that touches nothing, one that the
     loads from above would roll off its supports)."""
-    c = detect(g, walls, 1e-9 * float(g.r.min()), law.mu, law.mu_wall,
-               compiled=law.kernel == "compiled")  # fmt: skip
+    c = detect(g, walls, 1e-9 * float(g.r.min()), law.mu, law.mu_wall)
     f = g.m[:, None] * np.asarray(gravity, dtype=float)[None, :]
     if force is not None:
         f = f + force

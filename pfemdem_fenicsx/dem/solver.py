@@ -8,15 +8,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.dem import contact_kernels as ck
 from pfemdem_fenicsx.dem.contacts import colour_contacts
 from pfemdem_fenicsx.dem.grains import Grains
 from pfemdem_fenicsx.dem.neighbours import Contacts
 
 METHODS = ("gauss-seidel", "jacobi", "apgd")
-
-
-BACKENDS = ("numpy", "compiled")
 
 
 CRITERIA = ("change", "overlap", "normal")
@@ -72,7 +70,6 @@ def solve_contacts(
     max_iter: int = 1000,
     relax: float = 1.0,
     method: str = "gauss-seidel",
-    backend: str = "numpy",
     order: np.ndarray | None = None,
     criterion: str = "change",
     queue: bool = False,
@@ -95,7 +92,7 @@ def solve_contacts(
     are not tested by the last two: with mu = 0.9 the frictional sweep stalls (docs/grains.md),
     and "change" then takes most of the sweeps.
 
-    ``backend="compiled"`` (Gauss-Seidel only; needs numba) runs the same sweep as one
+    Gauss-Seidel, where the compiled kernels run (``kernels``), is the same sweep as one
     compiled loop over the contacts (``contact_kernels``), in ``order`` if given (e.g. the
     colour order, to reproduce the numpy iterates) or else in the contacts' order (top down
     from a Verlet list: ``detect``). With ``queue`` (compiled, "change" only, no ``order``)
@@ -106,14 +103,12 @@ def solve_contacts(
     """
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, not {method!r}")
-    if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, not {backend!r}")
     if criterion not in CRITERIA:
         raise ValueError(f"criterion must be one of {CRITERIA}, not {criterion!r}")
     if c.count == 0:
         return SolveInfo(0, 0.0, c)
     V, inv, a, b, ra, rb = _body_arrays(g, c)
-    if backend == "compiled":
+    if method == "gauss-seidel" and kernels.compiled():
         return _solve_compiled(
             g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order,
             CRITERIA.index(criterion), queue=queue,
@@ -192,10 +187,6 @@ def solve_contacts(
 def _solve_compiled(
     g, c, V, inv, a, b, ra, rb, dt, tol, max_iter, method, order, criterion, queue=False
 ):
-    if method != "gauss-seidel":
-        raise ValueError(f"the compiled backend has Gauss-Seidel only, not {method!r}")
-    if not ck.HAVE_NUMBA:
-        raise ValueError("the compiled backend needs numba (pip install numba, or the fast extra)")
     if queue and order is None and criterion == 0:
         P = np.column_stack([c.p_n, c.p_t])
         upd, res, ok = ck.gauss_seidel_queue(

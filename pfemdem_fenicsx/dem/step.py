@@ -12,11 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pfemdem_fenicsx.dem import contact_kernels
 from pfemdem_fenicsx.dem.contacts import detect, warm_start
 from pfemdem_fenicsx.dem.grains import Grains
 from pfemdem_fenicsx.dem.neighbours import Contacts, NeighbourList
-from pfemdem_fenicsx.dem.solver import BACKENDS, CRITERIA, METHODS, SolveInfo, solve_contacts
+from pfemdem_fenicsx.dem.solver import CRITERIA, METHODS, SolveInfo, solve_contacts
 from pfemdem_fenicsx.pfem.walls import WallSet
 
 
@@ -25,8 +24,8 @@ from pfemdem_fenicsx.pfem.walls import WallSet
 class ContactLaw:
     """Coulomb friction between grains (mu) and with walls (mu_wall); the contact problem's
     tolerance ``tol`` on a displacement (m): the solver has converged when its residual
-    (``criterion``, see ``contacts.solve_contacts``) times dt is below it. ``method`` and
-    ``backend`` choose the solver and its kernel, ``skin`` the neighbour list's skin (in
+    (``criterion``, see ``contacts.solve_contacts``) times dt is below it. ``method`` chooses the
+    solver (its compiled kernel or numpy twin: ``kernels``), ``skin`` the neighbour list's skin (in
     units of the smallest radius)."""
 
     mu: float = 0.5
@@ -35,7 +34,6 @@ class ContactLaw:
     max_iter: int = 1000
     method: str = "gauss-seidel"
     relax: float = 1.0
-    backend: str = "auto"  # "numpy" (the reference), "compiled" (numba), "auto": compiled if any
     skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
     criterion: str = "change"  # the largest change of a sweep; "normal"; "overlap"
     queue: bool = True  # compiled Gauss-Seidel with "change": solve from a queue of contacts
@@ -51,21 +49,6 @@ class ContactLaw:
             raise ValueError("tol must be positive and max_iter at least 1")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
-        if self.backend not in (*BACKENDS, "auto"):
-            raise ValueError(f"backend must be auto or one of {BACKENDS}, not {self.backend!r}")
-        if self.backend == "compiled" and not contact_kernels.HAVE_NUMBA:
-            raise ValueError("backend 'compiled' needs numba (the fast extra); 'auto' falls back")
-        if self.backend == "compiled" and self.method != "gauss-seidel":
-            raise ValueError(f"the compiled backend has Gauss-Seidel only, not {self.method!r}")
-
-    @property
-    def kernel(self) -> str:
-        """The backend the solver runs: ``auto`` is the compiled Gauss-Seidel where numba is
-        installed, numpy otherwise (and for the other methods)."""
-        if self.backend != "auto":
-            return self.backend
-        ok = contact_kernels.HAVE_NUMBA and self.method == "gauss-seidel"
-        return "compiled" if ok else "numpy"
 
 
 def step(
@@ -93,13 +76,13 @@ def step(
         g.neighbours = NeighbourList(law.skin * float(g.r.min()))
     # a step that moves the grains by more than the skin takes a fresh search
     nl = g.neighbours if margin < g.neighbours.skin else None
-    c = detect(g, walls, margin, law.mu, law.mu_wall, nl, compiled=law.kernel == "compiled")
+    c = detect(g, walls, margin, law.mu, law.mu_wall, nl)
     c.dt = dt
     warm_start(c, g.last_contacts)
     t1 = time.perf_counter()
     info = solve_contacts(
         g, c, dt, law.tol / dt, max_iter=law.max_iter, relax=law.relax, method=law.method,
-        backend=law.kernel, criterion=law.criterion, queue=law.queue,
+        criterion=law.criterion, queue=law.queue,
     )  # fmt: skip
     g.last_contacts = c
     g.y += dt * g.v

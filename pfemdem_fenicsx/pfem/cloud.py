@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.pfem import alpha_shape
 from pfemdem_fenicsx.pfem.budget import AreaBudget
 from pfemdem_fenicsx.pfem.particles import FluidParticles, advect
@@ -26,11 +25,19 @@ from pfemdem_fenicsx.tags import Boundary
 
 
 # -- the remesher's side of a step (rank 0 arrays) ----------------------------------------------
-def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidParticles:
-    """Particles at the nodes of gmsh meshes of the initial regions, fine at their free edges
-    (the edges not lying on a wall), coarsening inwards as the size field does."""
+def initial_particles(
+    regions: list[np.ndarray],
+    walls: WallSet,
+    s: RemeshSettings,
+    velocity: np.ndarray | None = None,
+    gradient: np.ndarray | None = None,
+) -> FluidParticles:
+    """Particles at the nodes of gmsh meshes of the initial ``regions`` (polygons), fine at
+    their free edges (the edges not lying on a wall), coarsening inwards as the size field
+    does, moving at u(x) = ``velocity`` + ``gradient`` (x - x_c), x_c the first region's
+    centroid (its vertices' mean)."""
     xs, surface = [], []
-    for region in [case.pfem.region, *case.pfem.more_regions]:
+    for region in regions:
         region = np.asarray(region, dtype=float)
         ends = np.roll(region, -1, axis=0)
         tol = np.full(len(region), s.wall_tol * s.h_min)
@@ -45,9 +52,12 @@ def initial_particles(case: Case, walls: WallSet, s: RemeshSettings) -> FluidPar
     x = np.concatenate(xs)
     surface = np.concatenate(surface) if surface else np.empty((0, 2))
     n = len(x)
-    region = np.asarray(case.pfem.region, dtype=float)
-    G = np.asarray(case.pfem.initial_velocity_gradient, dtype=float)
-    u = np.asarray(case.pfem.initial_velocity, dtype=float) + (x - region.mean(axis=0)) @ G.T
+    centre = np.asarray(regions[0], dtype=float).mean(axis=0)
+    u = np.zeros_like(x)
+    if velocity is not None:
+        u += np.asarray(velocity, dtype=float)
+    if gradient is not None:
+        u += (x - centre) @ np.asarray(gradient, dtype=float).T
     return FluidParticles(x=x, u=u, p=np.zeros(n), h=size_field(x, surface, s))
 
 
@@ -64,7 +74,7 @@ def remesh_particles(
 
     The size field for the next adaptation is set from this step's free surface. With
     ``adapt_now`` the cloud is adapted here and triangulated a second time, which keeps the
-    area budget's alpha-shape and adaptation terms apart; otherwise the stepper adapts the
+    area budget's alpha-shape and adaptation terms apart; otherwise the run adapts the
     advected cloud on this step's elements before the next triangulation, and one
     triangulation per step serves (the alpha term then includes the re-triangulation of the
     adapted cloud). ``memory`` holds the last steps' elements for the ``fill_air = False``

@@ -1,7 +1,7 @@
 """The objects of a run, built from its validated case: fluid solver, walls, remesher
 settings, grains and their contact law, the fixed mesh of a verification case.
 
-One place maps case keys to the library's own dataclasses, so that the drivers (``stepper``,
+One place maps case keys to the library's own dataclasses, so that the drivers (``loop``,
 ``dry``, ``verification``) read as algorithms rather than as key look-ups.
 """
 
@@ -15,7 +15,6 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
-from pfemdem_fenicsx.coupling.closure import Closure
 from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
 from pfemdem_fenicsx.dem.settle import SettleInfo, SettlingError, settle
 from pfemdem_fenicsx.dem.step import ContactLaw
@@ -51,7 +50,7 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         petsc_options=dict(o.split("=", 1) for o in case.solver.petsc),
         grain_exchange=coupled,
         grain_fields=coupled,  # water alone: eps = 1 and v = 0 compiled into the forms
-        explicit_drag=coupled and case.grains.drag == "explicit",
+        explicit_drag=coupled and case.coupling.scheme == "explicit",
     )
     return FluidSolver(comm, props, settings)
 
@@ -101,31 +100,30 @@ def grains_for(case: Case) -> Grains:
         count=gs.count or None,
         mass=gs.mass or None,
         seed=gs.seed,
-        packing=gs.packing,
-        direction=gs.packing_direction,
+        packing=case.packing.method,
+        direction=case.packing.direction,
     )
 
 
 def contact_law_for(case: Case, settling: bool = False) -> ContactLaw:
-    gs = case.grains
+    cs = case.contacts
     return ContactLaw(
-        mu=gs.friction,
-        mu_wall=gs.wall_friction,
-        tol=gs.tolerance * gs.radius,
-        max_iter=gs.settle_max_iter if settling else gs.max_iter,
-        method=gs.method,
-        backend=gs.backend,
-        skin=gs.verlet_skin,
-        criterion=gs.convergence,
-        queue=gs.queue,
+        mu=cs.friction,
+        mu_wall=cs.wall_friction,
+        tol=cs.tolerance * case.grains.radius,
+        max_iter=case.packing.settle_max_iter if settling else cs.max_iter,
+        method=cs.method,
+        skin=cs.verlet_skin,
+        criterion=cs.convergence,
+        queue=cs.queue,
     )
 
 
 def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm: MPI.Comm):
-    """Pack the case's grains under gravity with the walls held (``grains.settle`` with the
-    case's settling settings), printing a progress line (rank 0) every
+    """Pack the case's grains under gravity with the walls held (``[packing]``'s settling
+    settings), printing a progress line (rank 0) every
     ``output.progress_every`` seconds; returns the time and steps it took."""
-    gs = case.grains
+    gs = case.packing
     every = case.output.progress_every
     last = [time.perf_counter()]
     start = last[0]
@@ -164,12 +162,3 @@ def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm
             )
         except SettlingError as e:
             raise SimulationError(f"settling: {e}") from e
-
-
-def closure_for(case: Case) -> Closure:
-    """The exchange's closure a case asks for (``grains.closure`` and its keys)."""
-    gs = case.grains
-    kw = dict(drag_law=gs.drag_law, volume_factor=gs.volume_factor, kernel=gs.kernel)
-    if gs.closure == "paper":
-        return Closure(1.0, "disc", gs.drag_eps_scale, False, **kw)
-    return Closure(gs.kernel_radius, gs.drag_eps, gs.drag_eps_scale, gs.self_induced, **kw)

@@ -16,26 +16,26 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.dem.contacts import max_overlap
 from pfemdem_fenicsx.dem.grains import Grains, main_body
 from pfemdem_fenicsx.dem.step import advance
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains, walls_for
-from pfemdem_fenicsx.run.output import grain_metrics
 from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
 from pfemdem_fenicsx.timing import StageTimer
 
 
 class RestDetector:
-    """Whether the pile has come to rest: every ``grains.rest_check_every`` steps the rms
+    """Whether the pile has come to rest: every ``rest.check_every`` steps the rms
     speed of the main body (``metrics.main_body_gap``; not the grains that rolled away) is
-    compared with ``grains.rest_speed``, and the pile is at rest once it has stayed below
-    it for ``grains.rest_hold`` seconds. Off when rest_speed is 0."""
+    compared with ``rest.speed``, and the pile is at rest once it has stayed below
+    it for ``rest.hold`` seconds. Off when rest_speed is 0."""
 
     def __init__(self, case: Case):
-        gs = case.grains
-        self.speed, self.every, self.hold = gs.rest_speed, gs.rest_check_every, gs.rest_hold
-        self.gap = case.metrics.main_body_gap * gs.radius
+        rest = case.rest
+        self.speed, self.every, self.hold = rest.speed, rest.check_every, rest.hold
+        self.gap = case.metrics.main_body_gap * case.grains.radius
         self.quiet = 0.0
 
     def __call__(self, g: Grains, step: int, dt: float) -> bool:
@@ -76,7 +76,8 @@ class DiscOutput:
     def _files(self, step: int, t: float, g: Grains) -> None:
         walls, speed = self.walls, np.linalg.norm(g.v, axis=1)
         if self.series is not None:
-            write_disc_frame(self.series, self.out, t, g, speed=speed)
+            data = {"radius": g.r, "velocity": g.v, "angular_velocity": g.w, "speed": speed}
+            write_disc_frame(self.series, self.out, t, g.y, data)
         if not self.case.output.png:
             return
         if self.extent is None:  # the whole box the walls span, fixed for all frames
@@ -93,13 +94,12 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()
-    gs = case.grains
     gravity = np.asarray(case.physics.gravity, dtype=float)
     walls = walls_for(case)
     with timer("dem"):
         g = grains_for(case)
     say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
-    if gs.settle:
+    if case.packing.settle:
         ts, ns = settle_grains(case, g, walls, timer, comm)
         wall = f"{timer.totals['settle']:.1f} s wall"
         how = f"settled in {ts:.3g} s ({ns} steps, {wall})" if ns else (
@@ -117,8 +117,16 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         while step < n_steps:
             step_dt = min(dt, t_end - t)
             with timer("dem"):
-                info = advance(g, t, step_dt, gravity, walls, law,
-                                          fraction=gs.substep_fraction, timer=timer)  # fmt: skip
+                info = advance(
+                    g,
+                    t,
+                    step_dt,
+                    gravity,
+                    walls,
+                    law,
+                    timer=timer,
+                    fraction=case.contacts.substep_fraction,
+                )
             t += step_dt
             step += 1
             if not np.isfinite(g.y).all():
@@ -128,7 +136,7 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
                 output.write(step, t, dt, g, info)
             progress(step, t, step_dt, f"{info.iterations} ({info.substeps} sub-steps)")
             if rest:
-                say(comm, f"  at rest at t = {t:.4g} s (pile rms speed < {gs.rest_speed} m/s)")
+                say(comm, f"  at rest at t = {t:.4g} s (pile rms speed < {case.rest.speed} m/s)")
                 break
     finally:
         output.csv.close()
@@ -140,3 +148,26 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         last = grain_metrics(case, g, walls)
         say(comm, f"  deposit: runout {last['runout']:.3f}, height {last['height']:.3f} (/ L0)")
     return summary
+
+
+def grain_metrics(case: Case, g: Grains, walls) -> dict:
+    """Kinetic energy, overlap, and the deposit's front and height measured on the main body
+    of the contact network (grains within ``metrics.main_body_gap`` mean radii of one
+    another; grains that rolled away from the pile do not count)."""
+    body = main_body(g, case.metrics.main_body_gap * case.grains.radius)
+    yb, rb = g.y[body], g.r[body]
+    front = float((yb[:, 0] + rb).max())
+    height = float((yb[:, 1] + rb).max() - (yb[:, 1] - rb).min())
+    row = {
+        "kinetic_energy": g.kinetic_energy(),
+        "max_speed": g.max_speed(),
+        "max_overlap": max_overlap(g, walls),
+        "front_grain_x": front,
+        "grain_height": height,
+        "main_body": int(body.sum()),
+    }
+    L0 = case.metrics.column_width
+    if L0 > 0:
+        row["runout"] = (front - case.metrics.front_origin - L0) / L0
+        row["height"] = height / L0
+    return row

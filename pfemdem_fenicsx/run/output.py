@@ -1,178 +1,122 @@
-"""What a run reports: progress lines, the metrics.csv rows, the area budget, the volume
-target of the correction, ParaView files and PNGs, the cost table.
+"""Everything a PFEM run writes besides its checkpoint: metrics.csv, gauges.csv, the ParaView
+series of the fluid and the grains, the PNGs, timings.csv, grains_final.npz and front.png.
 
-Everything is collective unless its docstring says "rank 0": the arrays of the particles,
-the triangulation and the grains live on rank 0 (``None`` on the others), and the numbers
-made from them are broadcast so that every rank writes the same row.
+The output asks each phase for its columns (``columns(fe)``) and for what it draws (the
+fluid's ``fields()``, the grains' ``discs()``); it never steps a phase. Collective unless a
+docstring says "rank 0": the numbers are the same on every rank, and rank 0 writes.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Protocol
 
 from mpi4py import MPI
 
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
-from pfemdem_fenicsx.dem.contacts import max_overlap
-from pfemdem_fenicsx.dem.grains import Grains, main_body
-from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.io import (
     CSVWriter,
     PVDWriter,
+    SeriesWriter,
     gather_p1,
     plot_front,
     plot_state,
     read_csv,
     read_reference,
+    write_disc_frame,
 )
-from pfemdem_fenicsx.pfem import alpha_shape
-from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS, AreaBudget
-from pfemdem_fenicsx.pfem.surface import surface_elevation
-from pfemdem_fenicsx.run.progress import on_root
-from pfemdem_fenicsx.tags import Boundary
+from pfemdem_fenicsx.pfem.walls import WallSet
+from pfemdem_fenicsx.run.clock import TimeControl
+from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
 from pfemdem_fenicsx.timing import StageTimer
 
 
-# -- rows of metrics.csv -------------------------------------------------------------------------
-def pfem_metrics(case: Case, t: float, msh, solver, parts, tri, counts, comm: MPI.Comm) -> dict:
-    """Diagnostics of the step's mesh and the velocities at its start; ``parts``, ``tri`` and
-    ``counts`` (inserted, removed) are rank 0's."""
+class Reporting(Protocol):
+    """What a phase gives an output: its columns of metrics.csv on this step's mesh."""
 
-    def of_cloud():
-        xs = parts.x[tri.used]
-        up = -np.asarray(case.physics.gravity, dtype=float)
-        up = up / max(float(np.linalg.norm(up)), 1e-300)
-        return dict(
-            front_x=float(xs[:, 0].max()),
-            top_height=float((xs @ up).max()),  # the fluid's highest point against gravity
-            n_regions=alpha_shape.n_regions(tri.cells, parts.n),
-            min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
-            n_free=len(tri.free),
-            inserted=counts[0],
-            removed=counts[1],
-        )
-
-    local = comm.bcast(on_root(comm, of_cloud), root=0)
-    n_nodes, n_cells = metrics.sizes(msh)
-    ke = metrics.kinetic_energy(solver.fields["u_n"], case.fluid.density)
-    pe = metrics.potential_energy(msh, case.fluid.density, case.physics.gravity)
-    row = {
-        "n_nodes": n_nodes,
-        "n_cells": n_cells,
-        "fluid_area": metrics.fluid_area(msh),
-        "kinetic_energy": ke,
-        "potential_energy": pe,
-        "mechanical_energy": ke + pe,
-        "max_speed": metrics.max_abs(solver.fields["u_n"]),
-        **local,
-    }
-    a = case.metrics.front_length
-    if a > 0:
-        gmag = float(np.linalg.norm(case.physics.gravity))
-        row["T"] = t * np.sqrt(2 * gmag / a)
-        row["Z"] = (local["front_x"] - case.metrics.front_origin) / a
-    return row
+    def columns(self, fe: FEMesh) -> dict: ...
 
 
-def grain_metrics(case: Case, g: Grains, walls) -> dict:
-    """Kinetic energy, overlap, and the deposit's front and height measured on the main body
-    of the contact network (grains within ``metrics.main_body_gap`` mean radii of one
-    another; grains that rolled away from the pile do not count)."""
-    body = main_body(g, case.metrics.main_body_gap * case.grains.radius)
-    yb, rb = g.y[body], g.r[body]
-    front = float((yb[:, 0] + rb).max())
-    height = float((yb[:, 1] + rb).max() - (yb[:, 1] - rb).min())
-    row = {
-        "kinetic_energy": g.kinetic_energy(),
-        "max_speed": g.max_speed(),
-        "max_overlap": max_overlap(g, walls),
-        "front_grain_x": front,
-        "grain_height": height,
-        "main_body": int(body.sum()),
-    }
-    L0 = case.metrics.column_width
-    if L0 > 0:
-        row["runout"] = (front - case.metrics.front_origin - L0) / L0
-        row["height"] = height / L0
-    return row
-
-
-# -- the outputs of a PFEM run -------------------------------------------------------------------
 class PFEMOutput:
-    """metrics.csv, fluid.pvd and the PNGs of a PFEM run (collective; rank 0 writes), for the
-    run's fluid solver, area budget, grains (or None) and walls."""
+    """The files of a PFEM run in ``out``: a row of metrics.csv and, as the case asks, a VTU,
+    a VTP of the grains and a PNG every ``output.every`` steps and at the end; a row of
+    gauges.csv every ``output.gauges_every`` steps."""
 
-    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer, solver,
-                 budget: AreaBudget, grains, walls):  # fmt: skip
+    def __init__(self, case: Case, out: Path, comm: MPI.Comm, timer: StageTimer,
+                 cloud: CloudPhase, fluid, grains, walls: WallSet):  # fmt: skip
         self.case, self.out, self.comm, self.timer = case, out, comm, timer
-        self.solver, self.budget, self.grains, self.walls = solver, budget, grains, walls
+        self.cloud, self.fluid, self.grains, self.walls = cloud, fluid, grains, walls
+        self.phases: tuple[Reporting, ...] = (cloud, fluid, grains)
+        root, o = comm.rank == 0, case.output
         self.csv = CSVWriter(out / "metrics.csv", comm)
         self.gauges = CSVWriter(out / "gauges.csv", comm) if case.gauges else None
-        self.pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
-        self.area0: float | None = None
+        self.pvd = PVDWriter(out, "fluid", comm) if o.vtk else None
+        grains_vtk = o.vtk and root and case.grains is not None
+        self.series = SeriesWriter(out, "grains", "vtp") if grains_vtk else None
 
-    def due(self, step: int, done: bool) -> bool:
-        return step % self.case.output.every == 0 or done
-
-    def write(self, s, fe) -> None:
-        """One row of metrics.csv and, as the case asks, a VTU and a PNG of the step's mesh
-        (the velocity at the start of the step), with the grains and walls drawn. ``s`` is
-        the loop's state (t, dt, step, iterations; rank 0: the particles, the
-        triangulation and the adaptation's counts), ``fe`` the step's mesh (msh, ft)."""
-        comm, solver, budget, grains = self.comm, self.solver, self.budget, self.grains
-        with self.timer("output"):
-            area = metrics.fluid_area(fe.msh)
-            self.area0 = area if self.area0 is None else self.area0
-            counts = (s.inserted, s.removed)
-            row = pfem_metrics(self.case, s.t, fe.msh, solver, s.parts, s.tri, counts, comm)
-            shares = on_root(comm, lambda: {f"area_{k}": getattr(budget, k) / self.area0
-                                            for k in BUDGET_TERMS})  # fmt: skip
-            row = {
-                "t": s.t,
-                "dt": s.dt,
-                "step": s.step,
-                **row,
-                "area_change": area / self.area0 - 1,
-                **comm.bcast(shares, root=0),
-                "iterations": s.iterations,
-                "fallbacks": solver.fallbacks,
-            }
-            discs = None
-            if grains is not None:
-                row.update(grains.metrics(s.parts, s.tri, area, self.walls))
-                discs = on_root(comm, grains.write, s.t)
-            self.csv.write(row)
-            write_state(self.case, self.out, self.pvd, fe.msh, solver, fe.ft, s.t, s.step, comm,
-                        discs, self.walls)  # fmt: skip
-
-    def write_gauges(self, s, done: bool) -> None:
-        """A row of gauges.csv every ``output.gauges_every`` steps and at the end."""
-        if self.gauges is not None and (s.step % self.case.output.gauges_every == 0 or done):
+    def write(self, clock: TimeControl, fe: FEMesh) -> None:
+        """At the step's mesh (the velocity at its start): the outputs that are due."""
+        done = clock.done
+        if clock.step % self.case.output.every == 0 or done:
             with self.timer("output"):
-                self.gauges.write(self.gauge_row(s))
+                row = {"t": clock.t, "dt": clock.dt, "step": clock.step}
+                for phase in self.phases:
+                    row.update(phase.columns(fe))
+                discs = self.grains.discs() if self.comm.rank == 0 else None
+                if discs is not None and self.series is not None:
+                    write_disc_frame(self.series, self.out, clock.t, discs[0], discs[2])
+                self.csv.write(row)
+                self.picture(clock, fe, discs)
+        if self.gauges is not None and (clock.step % self.case.output.gauges_every == 0 or done):
+            with self.timer("output"):
+                at = [gg.x for gg in self.case.gauges]
+                h = self.cloud.surface_heights(at)
+                self.gauges.write(
+                    {
+                        "t": clock.t,
+                        "step": clock.step,
+                        **{gg.name: float(v) for gg, v in zip(self.case.gauges, h)},
+                    }
+                )
 
-    def gauge_row(self, s) -> dict:
-        """A row of gauges.csv: the free surface's height at each gauge (rank 0's mesh)."""
-        gauges = self.case.gauges
+    def picture(self, clock: TimeControl, fe: FEMesh, discs) -> None:
+        """VTU (velocity at the start of the step, pressure) and PNG of the mesh, with the
+        grains and the walls (where they are now) drawn over it."""
+        case = self.case
+        if self.pvd is None and not case.output.png:
+            return
+        u, p = self.fluid.fields()
+        name = u.name
+        u.name = "velocity"
+        try:
+            got = (self.pvd.write(clock.t, fe.msh, [u, p], fe.ft) if self.pvd is not None
+                   else gather_p1(fe.msh, [u, p], fe.ft))  # fmt: skip
+        finally:
+            u.name = name
+        if case.output.png and self.comm.rank == 0:
+            segments = np.stack([self.walls.a, self.walls.b], axis=1)
+            plot_state(self.out / f"snapshot_{clock.step:06d}.png", got,
+                       f"{case.case.name}, t = {clock.t:.4g} s",
+                       discs=discs[:2] if discs is not None else None,
+                       segments=segments)  # fmt: skip
 
-        def heights():
-            free = s.tri.edges[s.tri.colours == Boundary.FREE_SURFACE]
-            return surface_elevation(s.parts.x, free, [gg.x for gg in gauges])
-
-        h = self.comm.bcast(on_root(self.comm, heights), root=0)
-        return {"t": s.t, "step": s.step, **{gg.name: float(v) for gg, v in zip(gauges, h)}}
-
-    def close(self) -> None:
+    def close(self, t: float) -> None:
+        """Close the tables; rank 0 writes timings.csv and the grains' final state."""
         self.csv.close()
         if self.gauges is not None:
             self.gauges.close()
+        if self.comm.rank == 0:
+            self.timer.write_csv(self.out / "timings.csv")
+            final = self.grains.final()
+            if final is not None:
+                np.savez(self.out / "grains_final.npz", **final, t=t)
 
     def front_plot(self) -> None:
         """Rank 0: front.png, Z(T) of this run against the case's reference data, if any."""
         case, out = self.case, self.out
-        if not (case.metrics.front_length > 0 and case.output.png):
+        if self.comm.rank != 0 or not (case.metrics.front_length > 0 and case.output.png):
             return
         m = read_csv(out / "metrics.csv")
         ref = None
@@ -181,27 +125,39 @@ class PFEMOutput:
         more = {"grain front": m["Z_grain"]} if "Z_grain" in m else None
         plot_front(out / "front.png", m["T"], m["Z"], ref, case.case.name, more=more)
 
+    def state(self) -> dict:
+        """The rows and frames written so far, and the cost so far."""
+        return {
+            "metrics": (self.csv.columns, self.csv.rows),
+            "gauges": (self.gauges.columns, self.gauges.rows) if self.gauges else None,
+            "pvd": list(self.pvd.entries) if self.pvd is not None else None,
+            "series": list(self.series.entries) if self.series is not None else None,
+            "timer": (dict(self.timer.totals), dict(self.timer.calls)),
+        }
 
-def write_state(case, out, pvd, msh, solver, ft, t, step, comm, discs=None, walls=None) -> None:
-    """VTU (velocity at the start of the step, pressure) and PNG of the current mesh, with
-    ``discs`` (centres, radii) and the ``walls`` (a WallSet, where they are now) drawn over
-    it."""
-    if pvd is None and not case.output.png:
+    def restore(self, state: dict) -> None:
+        """Continue the outputs as the checkpoint left them: the tables cut back to the rows
+        it had written (rank 0) and appended to, the series' frames listed again."""
+        root = self.comm.rank == 0
+        for writer, kept in ((self.csv, state["metrics"]), (self.gauges, state["gauges"])):
+            if writer is None:
+                continue
+            columns, rows = kept if kept is not None else (None, 0)
+            if root:
+                _truncate(writer.path, rows)
+            writer.resume(columns, rows)
+        if self.pvd is not None and state["pvd"] is not None:
+            self.pvd.entries = list(state["pvd"])
+        if self.series is not None and state["series"] is not None:
+            self.series.entries = list(state["series"])
+        totals, calls = state["timer"]
+        self.timer.totals.update(totals)
+        self.timer.calls.update(calls)
+
+
+def _truncate(path: Path, rows: int) -> None:
+    """Keep the header and the first ``rows`` data rows of a CSV file."""
+    if not path.exists():
         return
-    u = solver.fields["u_n"]
-    name = u.name
-    u.name = "velocity"
-    try:
-        fields = [u, solver.p]
-        g = pvd.write(t, msh, fields, ft) if pvd is not None else gather_p1(msh, fields, ft)
-    finally:
-        u.name = name
-    if case.output.png and comm.rank == 0:
-        segments = np.stack([walls.a, walls.b], axis=1) if walls is not None else None
-        plot_state(
-            out / f"snapshot_{step:06d}.png",
-            g,
-            f"{case.case.name}, t = {t:.4g} s",
-            discs=discs,
-            segments=segments,
-        )
+    lines = path.read_text().splitlines(keepends=True)
+    path.write_text("".join(lines[: rows + 1]))

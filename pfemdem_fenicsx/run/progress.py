@@ -21,7 +21,7 @@ T = TypeVar("T")
 
 def on_root(comm: MPI.Comm, f: Callable[..., T], *args, **kwargs) -> T | None:
     """``f(*args, **kwargs)`` on rank 0, the rank that holds the particles and the grains;
-    None on the others. The one place the stepper branches on the rank."""
+    None on the others. The run layer branches on the rank through it."""
     return f(*args, **kwargs) if comm.rank == 0 else None
 
 

@@ -120,7 +120,6 @@ def march_fixed_mesh(
     gravity,
     walls: WallSet | None = None,
     law: ContactLaw | None = None,
-    scheme: str = "semi-implicit",
     blow_up: float = 1e3,
     closure: coupling.Closure = coupling.PAPER,
 ) -> list[dict]:
@@ -143,7 +142,7 @@ def march_fixed_mesh(
         u_n = solver.fields["u_n"].x.array.reshape(-1, solver.gdim).copy()
         ex = coupling.grain_exchange(
             g.y, g.r, g.m, g.v, f_contact, x, cells, u_n, pr.density, pr.viscosity, dt, gravity,
-            scheme=scheme, closure=closure, age=age,
+            closure=closure, age=age,
         )  # fmt: skip
         age = np.where(ex.volume > 0, age + dt, 0.0)
         for name, arr in ex.fields.items():

@@ -1,0 +1,258 @@
+"""The case sections of the scene, the fluid, the mesh, the time, the remesher, the walls,
+the measurements, the fluid solver and the outputs: typed, frozen dataclasses whose fields
+carry their default, check, unit and meaning (``params.spec``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from pfemdem_fenicsx.case.grains import polygon_area, polygon_problems
+from pfemdem_fenicsx.params import in_range, nonnegative, one_of, positive, spec
+from pfemdem_fenicsx.tags import Boundary
+
+
+def _boundary_names(x) -> str | None:
+    names = {m.name.lower() for m in Boundary}
+    bad = [b for b in x if b not in names]
+    return f"unknown boundary kind(s) {bad}; expected {sorted(names)}" if bad else None
+
+
+# -- sections ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CaseInfo:
+    name: str = spec(doc="short identifier of the case")
+    description: str = spec("", doc="what the case reproduces")
+    reference: str = spec("", doc="where the reference data or solution comes from")
+
+
+@dataclass(frozen=True)
+class PhysicsSection:
+    gravity: list[float] = spec([0.0, -9.81], doc="gravitational acceleration", unit="m/s^2")
+
+
+@dataclass(frozen=True)
+class FluidSection:
+    density: float = spec(check=positive, doc="fluid density rho", unit="kg/m^3")
+    viscosity: float = spec(check=positive, doc="dynamic viscosity eta", unit="Pa s")
+    surface_tension: float = spec(0.0, nonnegative, "surface tension gamma", "N/m")
+    p0: float = spec(0.0, doc="external (atmospheric) pressure at the free surface", unit="Pa")
+
+
+@dataclass(frozen=True)
+class DomainSection:
+    shape: str = spec(check=one_of("polygon", "disc"), doc="polygon or disc")
+    vertices: list[list[float]] = spec([], doc="polygon vertices in order (polygon)", unit="m")
+    boundaries: list[str] = spec(
+        [], _boundary_names, "boundary kind of each polygon edge i -> i+1 (polygon)"
+    )
+    center: list[float] = spec([0.0, 0.0], doc="disc centre (disc)", unit="m")
+    radius: float = spec(0.0, nonnegative, "disc radius (disc)", "m")
+    boundary: str = spec("free_surface", doc="boundary kind of the disc (disc)")
+
+    def problems(self) -> list[str]:
+        out = []
+        if self.shape == "polygon":
+            if len(self.vertices) < 3:
+                out.append("domain.vertices: a polygon needs at least 3 vertices")
+            elif any(len(v) != 2 for v in self.vertices):
+                out.append("domain.vertices: each vertex must have 2 coordinates")
+            elif len(self.boundaries) != len(self.vertices):
+                out.append(
+                    f"domain.boundaries: {len(self.vertices)} vertices need "
+                    f"{len(self.vertices)} edge kinds, got {len(self.boundaries)}"
+                )
+            elif polygon_area(self.vertices) <= 0:
+                out.append("domain.vertices: polygon must be counter-clockwise with positive area")
+        elif self.shape == "disc":
+            if not self.radius > 0:
+                out.append("domain.radius: a disc needs a positive radius")
+            if len(self.center) != 2:
+                out.append("domain.center: must have 2 coordinates")
+            if (msg := _boundary_names([self.boundary])) is not None:
+                out.append(f"domain.boundary: {msg}")
+        return out
+
+
+@dataclass(frozen=True)
+class MeshSection:
+    h: float = spec(check=positive, doc="element size", unit="m")
+
+
+@dataclass(frozen=True)
+class TimeSection:
+    end: float = spec(check=positive, doc="end time", unit="s")
+    dt: float = spec(0.0, nonnegative, "time step (fixed-mesh runs; PFEM runs use [pfem])", "s")
+
+
+@dataclass(frozen=True)
+class PFEMSection:
+    region: list[list[float]] = spec(
+        doc="polygon of the initial fluid, counter-clockwise", unit="m"
+    )
+    h_min: float = spec(check=positive, doc="element size at the free surface", unit="m")
+    h_max: float = spec(check=positive, doc="largest element size in the bulk", unit="m")
+    more_regions: list[list[list[float]]] = spec([], doc="further initial fluid polygons")
+    initial_velocity: list[float] = spec(
+        [0.0, 0.0], doc="u0 of u(x) = u0 + G (x - x_c)", unit="m/s"
+    )
+    initial_velocity_gradient: list[list[float]] = spec(
+        [[0.0, 0.0], [0.0, 0.0]], doc="G of u(x) = u0 + G (x - x_c), x_c the region's centroid"
+    )
+    growth: float = spec(0.5, positive, "growth of the size with distance to the surface")
+    alpha: float = spec(1.2, in_range(1.0, 10.0), "alpha-shape tolerance of eq (19)")
+    cfl: float = spec(0.5, positive, "C in dt = C h_min / max|u|")
+    dt_min: float = spec(1e-6, positive, "smallest time step", "s")
+    dt_max: float = spec(1e-3, positive, "largest time step", "s")
+    advection: str = spec(
+        "eq22-half", one_of("eq22-half", "eq22", "euler", "trapezoidal"), "scheme of eq (22)"
+    )
+    insert_ratio: float = spec(0.75, positive, "insert a node when circumradius > ratio * h")
+    remove_ratio: float = spec(0.5, in_range(0.0, 1.0), "remove a node when an edge < ratio * h")
+    wall_tol: float = spec(0.01, positive, "on a wall: within wall_tol * h (section 4.3)")
+    alpha_surface: float = spec(
+        10.0,
+        in_range(0.5, 10.0),
+        "alpha of eq (19) for elements whose nodes all lie on the free surface",
+    )
+    fill_air: bool = spec(
+        True, doc="accept alpha-shape elements lying in the last steps' air (gaps, cavities)"
+    )
+    air_memory: int = spec(2, nonnegative, "with fill_air off: steps fluid is remembered")
+    volume_correction: bool = spec(
+        False,
+        doc="give back the area the remeshing lost (fluid volume with grains) by moving the "
+        "free surface along its normal, at most volume_correction_cap h_min per step",
+    )
+    volume_correction_cap: float = spec(
+        0.05,
+        in_range(0.0, 1.0),
+        "largest offset of the free surface per step of the volume correction, in h_min "
+        "(a small fraction: the surface is moved, not re-shaped)",
+    )
+    triangulator: str = spec(
+        "auto",
+        one_of("auto", "triangle", "gmsh", "qhull"),
+        "Delaunay triangulation of the cloud (auto: Triangle if installed, else gmsh from 30k"
+        " points, else Qhull)",
+    )
+    adapt_now: bool = spec(
+        False, doc="adapt before the solve and triangulate twice (exact area split)"
+    )
+
+    def problems(self) -> list[str]:
+        out = polygon_problems("pfem.region", self.region)
+        for i, r in enumerate(self.more_regions):
+            if len(r) < 3 or any(len(v) != 2 for v in r) or polygon_area(r) <= 0:
+                out.append(f"pfem.more_regions[{i}]: a counter-clockwise polygon of >= 3 points")
+        if len(self.initial_velocity) != 2:
+            out.append("pfem.initial_velocity: must have 2 components")
+        G = self.initial_velocity_gradient
+        if len(G) != 2 or any(len(r) != 2 for r in G):
+            out.append("pfem.initial_velocity_gradient: must be a 2 x 2 matrix")
+        elif abs(G[0][0] + G[1][1]) > 1e-12 * (1 + max(abs(v) for r in G for v in r)):
+            out.append("pfem.initial_velocity_gradient: must be trace-free (incompressible)")
+        if self.h_min > self.h_max:
+            out.append(f"pfem.h_min: {self.h_min} exceeds pfem.h_max = {self.h_max}")
+        if self.dt_min > self.dt_max:
+            out.append(f"pfem.dt_min: {self.dt_min} exceeds pfem.dt_max = {self.dt_max}")
+        if self.triangulator == "triangle":
+            from pfemdem_fenicsx.pfem import alpha_shape
+
+            if not alpha_shape.HAVE_TRIANGLE:
+                out.append(
+                    "pfem.triangulator: 'triangle' needs the triangle package (pip install"
+                    " triangle, or the fast extra); 'auto' falls back to gmsh / Qhull"
+                )
+        return out
+
+
+@dataclass(frozen=True)
+class WallSection:
+    name: str = spec(doc="wall name")
+    points: list[list[float]] = spec(doc="polyline; the fluid is on the left of each segment")
+    velocity: list[float] = spec([0.0, 0.0], doc="rigid translation velocity", unit="m/s")
+    angular_velocity: float = spec(0.0, doc="rotation rate, counter-clockwise", unit="rad/s")
+    centre: list[float] | None = spec(
+        None, doc="pivot of the rotation at t = 0 (default: the first point)", unit="m"
+    )
+    start: float = spec(0.0, nonnegative, "time the wall starts moving", "s")
+    stop: float = spec(1e30, nonnegative, "time the wall stops moving (default: never)", "s")
+    remove: float = spec(1e30, nonnegative, "time after which the wall is gone (a gate)", "s")
+    friction: float | None = spec(
+        None,
+        lambda x: None if x is None else nonnegative(x),
+        "Coulomb coefficient between grains and this wall (default: grains.wall_friction)",
+    )
+
+
+@dataclass(frozen=True)
+class MetricsSection:
+    front_length: float = spec(0.0, nonnegative, "a: adds T = t sqrt(2 g / a), Z = x_front / a")
+    front_origin: float = spec(0.0, doc="x from which the front is measured", unit="m")
+    front_reference: str = spec("", doc="CSV of measured (T, Z), relative to the case file")
+    column_width: float = spec(
+        0.0, nonnegative, "L0: adds runout = (x_front - origin - L0) / L0, height = H / L0", "m"
+    )
+    grain_front_layer: float = spec(
+        2.0,
+        positive,
+        "grain front (coupled runs): the furthest grain whose bottom lies within this many mean "
+        "radii of the lowest grain's (the layer along the floor)",
+    )
+    main_body_gap: float = spec(
+        0.05,
+        positive,
+        "grains closer than this many mean radii belong to one contact network; the dry "
+        "runout, height and rest are measured on the largest",
+    )
+
+
+@dataclass(frozen=True)
+class SolverSection:
+    kind: str = spec("gmres-fieldsplit", one_of("gmres-fieldsplit", "mumps"), "linear solver")
+    rtol: float = spec(1e-10, in_range(0.0, 1.0), "relative tolerance of GMRES")
+    max_it: int = spec(1000, positive, "maximum GMRES iterations")
+    nitsche_beta: float = spec(10.0, positive, "Nitsche penalty factor on walls")
+    implicit_tension: bool = spec(True, doc="semi-implicit surface tension (x + dt u)")
+    fallback_to_direct: bool = spec(True, doc="retry a failed GMRES solve with MUMPS")
+    warm_start: bool = spec(True, doc="GMRES starts from the previous velocity and pressure")
+    schur: str = spec(
+        "selfp", one_of("selfp", "laplacian"), "GAMG's Schur matrix (laplacian: water only)"
+    )
+    petsc: list[str] = spec(
+        [], doc='extra PETSc options under the solver prefix: ["fieldsplit_u_pc_type=jacobi"]'
+    )
+
+    def problems(self) -> list[str]:
+        return [f"solver.petsc: {o!r} is not key=value" for o in self.petsc if "=" not in o]
+
+
+@dataclass(frozen=True)
+class OutputSection:
+    every: int = spec(10, positive, "steps between outputs")
+    gauges_every: int = spec(1, positive, "steps between rows of gauges.csv ([[gauges]])")
+    vtk: bool = spec(True, doc="write ParaView files (VTU + PVD)")
+    png: bool = spec(True, doc="write PNG snapshots")
+    progress_every: float = spec(5.0, nonnegative, "seconds between progress lines (0: off)")
+    checkpoint_every: int = spec(
+        0, nonnegative, "PFEM runs: a checkpoint (checkpoint.pkl) every this many steps (0: off)"
+    )
+    keep_last_state: bool = spec(
+        True,
+        doc="PFEM runs: keep each step's starting state in memory, so that a step that fails "
+        "(a solver failure, a non-finite state) writes it as the checkpoint, with failure.json",
+    )
+    checkpoint_minutes: float = spec(
+        10.0,
+        nonnegative,
+        "PFEM runs: a checkpoint at the first step after this many minutes of wall time since "
+        "the last (0: off); SIGINT and SIGTERM write one too",
+    )
+
+
+@dataclass(frozen=True)
+class GaugeSection:
+    name: str = spec(doc="the gauge's column in gauges.csv")
+    x: float = spec(
+        doc="abscissa of the wave gauge: gauges.csv has the free surface's height there", unit="m"
+    )
