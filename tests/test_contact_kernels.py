@@ -263,3 +263,24 @@ def test_level_deposit_keeps_its_top_level(compiled, record_property):
             ref = ballistic_deposit(box, r, seed=3, level=True)
         with kernels.using("compiled"):
             np.testing.assert_array_equal(ballistic_deposit(box, r, seed=3, level=True), ref)
+
+
+def test_apgd_reaches_the_gauss_seidel_answer_without_friction(loaded_pile, record_property):
+    """Without friction the contact problem has one solution in velocities, and APGD's
+    convex relaxation is the problem itself: APGD and the Gauss-Seidel sweeps (both numpy)
+    reach it on the loaded pile to their tolerance. Measured 2.2e-7 of the largest speed at
+    1e-9 m/s; bound 1e-5, as for the queue above."""
+    g, c, dt = loaded_pile
+    out = {}
+    with kernels.using("numpy"):
+        for method in ("gauss-seidel", "apgd"):
+            gg, cc = copy.deepcopy(g), copy.deepcopy(c)
+            cc.mu[:] = 0.0
+            info = solve_contacts(gg, cc, dt, 1e-9, max_iter=200_000, method=method,
+                                  criterion="change")  # fmt: skip
+            assert info.converged, method
+            out[method] = gg.v.copy()
+    scale = np.abs(out["gauss-seidel"]).max()
+    dv = np.abs(out["apgd"] - out["gauss-seidel"]).max() / scale
+    record_property("measured", f"|dv| {dv:.1e} of the largest speed")
+    assert dv < 1e-5

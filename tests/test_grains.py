@@ -16,24 +16,29 @@ G = 9.81
 R = 0.01
 
 
-def on_slope(theta_deg, mu, T=0.3, dt=1e-3, wall_mu=None, law_mu=None):
+def on_slope(theta_deg, mu, T=0.3, dt=1e-3, wall_mu=None, law_mu=None, method="gauss-seidel"):
     """A disc on a slope; ``wall_mu``: the slope's own friction (``Wall.friction``), with the
-    contact law's wall friction ``law_mu`` (default mu)."""
+    contact law's wall friction ``law_mu`` (default mu); ``method``: the contact solver."""
     th = np.radians(theta_deg)
     down = np.array([np.cos(th), -np.sin(th)])
     normal = np.array([np.sin(th), np.cos(th)])  # fluid (free) side of the slope
     walls = WallSet([Wall("slope", [-0.1 * down, 2.0 * down], friction=wall_mu)])
     g = Grains.discs(normal * R, R, 2500.0)
-    law = ContactLaw(mu=mu, mu_wall=mu if law_mu is None else law_mu, tol=1e-10 * dt)
+    law = ContactLaw(mu=mu, mu_wall=mu if law_mu is None else law_mu, tol=1e-10 * dt, method=method)
     for _ in range(round(T / dt)):
         info = step(g, dt, [0.0, -G], walls, law)
     return g, down, normal, T, info
 
 
+METHODS = ["gauss-seidel", "jacobi", "apgd"]
+
+
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("theta,mu", [(20, 0.3), (10, 0.1)])
-def test_disc_rolls_without_slipping(theta, mu, record_property):
+def test_disc_rolls_without_slipping(theta, mu, method, record_property):
+    """Every contact solver a case can choose (``contacts.method``)."""
     assert np.tan(np.radians(theta)) < 3 * mu
-    g, down, _, T, _ = on_slope(theta, mu)
+    g, down, _, T, _ = on_slope(theta, mu, method=method)
     a = g.v[0] @ down / T
     record_property("measured", f"{a / (2 / 3 * G * np.sin(np.radians(theta))) - 1:+.1e}")
     # implicit Euler with exact contact impulses gives the constant acceleration exactly:
@@ -42,16 +47,23 @@ def test_disc_rolls_without_slipping(theta, mu, record_property):
     assert -g.w[0] * R == pytest.approx(g.v[0] @ down, rel=1e-12)  # omega r = v
 
 
+@pytest.mark.parametrize("method", METHODS)
 @pytest.mark.parametrize("theta,mu", [(30, 0.1), (45, 0.2)])
-def test_disc_slides_and_spins(theta, mu, record_property):
+def test_disc_slides_and_spins(theta, mu, method, record_property):
+    """Gauss-Seidel and Jacobi solve Coulomb's law exactly. APGD solves its convex
+    relaxation (Anitescu's: a sliding contact separates at mu |u_t| instead of staying
+    closed, docs/grains.md), so a sliding disc hops off the slope by a little every step:
+    measured 1.9e-5 and 6.7e-5 in the acceleration, 9e-5 and 2.7e-4 in the spin; bound 1e-3,
+    and its rolling above is exact."""
     th = np.radians(theta)
     assert np.tan(th) > 3 * mu
-    g, down, _, T, _ = on_slope(theta, mu)
+    g, down, _, T, _ = on_slope(theta, mu, method=method)
     a = g.v[0] @ down / T
     record_property("measured", f"{a / (G * (np.sin(th) - mu * np.cos(th))) - 1:+.1e}")
-    assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=1e-12)  # 4e-16 measured
+    rel = 1e-3 if method == "apgd" else 1e-12  # Coulomb's exactly: 4e-16 measured
+    assert a == pytest.approx(G * (np.sin(th) - mu * np.cos(th)), rel=rel)
     # the friction torque spins it up at 2 mu g cos(theta) / r
-    assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=1e-12)
+    assert -g.w[0] == pytest.approx(2 * mu * G * np.cos(th) / R * T, rel=rel)
 
 
 def test_a_wall_of_its_own_friction_overrides_the_law():
