@@ -146,5 +146,19 @@ def test_the_graph_sees_the_package():
     """The checks above read real imports: the loop imports the phases, the exchange the
     overlaps, and no module outside the package is in the graph."""
     assert f"{NAME}.coupling.overlaps" in GRAPH[f"{NAME}.coupling.exchange"]
-    assert any(part(d) == "pfem" for d in GRAPH[f"{NAME}.run.loop"])
+    assert f"{NAME}.run.cloud" in GRAPH[f"{NAME}.run.loop"]
+    assert any(part(d) == "pfem" for d in GRAPH[f"{NAME}.run.cloud"])
     assert all(d.startswith(NAME) for deps in GRAPH.values() for d in deps)
+
+
+def test_the_loop_is_short_and_docs_pfem_shows_it_as_it_stands():
+    """``run_pfem`` is at most 40 lines, and docs/pfem.md quotes its body verbatim beside
+    Figure 4."""
+    path = MODULES[f"{NAME}.run.loop"]
+    source = path.read_text()
+    (fn,) = [n for n in ast.parse(source).body
+             if isinstance(n, ast.FunctionDef) and n.name == "run_pfem"]  # fmt: skip
+    assert fn.end_lineno - fn.lineno + 1 <= 40
+    lines = source.splitlines()[fn.body[1].lineno - 1 : fn.end_lineno]  # after the docstring
+    body = "\n".join(line[4:] for line in lines)
+    assert body in (ROOT / "docs" / "pfem.md").read_text()
