@@ -64,7 +64,7 @@ PAPER_REGIME = {1: "transition", 2: "solitary", 3: "bore"}
 #: the free-surface size the study picks for each case (see docs/collapse_into_water.md)
 PICK = {1: 0.003, 2: 0.003, 3: 0.003}
 #: the end time of each case's main run: case 1's grains go under after 1 s (the paper:
-#: "grains fully submerged, the front going to zero"; session 14's run lost its front at
+#: "grains fully submerged, the front going to zero"; an earlier run lost its front at
 #: 1.94 s), so it runs to 2.5 s; its other runs, and the other cases, stop at 1 s
 END = {1: 2.5, 2: 1.0, 3: 1.0}
 #: the settings of the sensitivity study, one for all three cases

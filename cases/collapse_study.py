@@ -3,7 +3,7 @@
 Runs ``granular_collapse_dry.toml`` with the column resized to each aspect ratio a = H0/L0
 (the same number of grains, so L0 shrinks as a grows), until the deposit is at rest, and
 compares the final runout (L - L0)/L0 and height H/L0 with the 2D fits of Lube, Huppert,
-Sparks and Freundt (2005), J. Fluid Mech. 508, 175-199, as quoted in issue 4:
+Sparks and Freundt (2005), J. Fluid Mech. 508, 175-199:
 
     runout = 1.6 a (a < 1.8),  2.2 a^(2/3) (a > 2.8);   height = a (a < 1.15),  a^(2/5) above.
 

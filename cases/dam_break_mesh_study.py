@@ -30,7 +30,7 @@ from pfemdem_fenicsx.run.loop import run_case
 
 HERE = Path(__file__).parent
 REFERENCE = HERE / "data" / "martin_moyce_1952_front.csv"
-T_RANGE = (1.0, 3.3)  # issue 3, item 1
+T_RANGE = (1.0, 3.3)  # the window compared with the data
 
 
 def run_name(h: float) -> str:

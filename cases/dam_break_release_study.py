@@ -5,13 +5,13 @@ study runs the same case with the column held by a vertical gate at x = a that i
 constant speed v_g from t = 0 (a moving wall, removed once it clears the column), for several
 v_g, and compares the surge front Z = x / a against T = t sqrt(2 g / a) with the measurements
 in ``cases/data/martin_moyce_1952_front.csv`` (Martin, J.C. and Moyce, W.J. (1952), Phil.
-Trans. R. Soc. A 244, 312-324, Tables 2 and 6) over issue 3's window 1 <= T <= 3.3.
+Trans. R. Soc. A 244, 312-324, Tables 2 and 6) over the window 1 <= T <= 3.3.
 
 For every run it reports the front's deviation from the data and the time shift Delta T that
 best aligns the run with the data (least squares on Z over the window) together with the
 deviation that remains after that shift: a release model that only delays the flow shows as
 a change of Delta T with an unchanged residual. Nothing here changes the case's defaults: it
-is the information for choosing a release model (issue 3, item 1).
+is the information for choosing a release model.
 
 Writes into --out one directory per run, ``release_study.csv`` and ``release_study.png``.
 
@@ -142,7 +142,7 @@ def plot(rows: list[dict], out: Path) -> None:
                 ("front_dev_min", "C1", "smallest"),
             ):
                 a2.axhline(100 * r[key], color=c, lw=0.8, ls=":", label=f"instant, {what}")
-    a2.axhspan(-5, 5, color="0.9", zorder=0, label="issue 3: ±5%")
+    a2.axhspan(-5, 5, color="0.9", zorder=0, label="±5%")
     a2.set_xscale("log")
     a2.set_xlabel("gate speed v_g (m/s)")
     a2.set_ylabel("front against the data, 1 <= T <= 3.3 (%)")

@@ -1,4 +1,4 @@
-"""Issue 18: checkpoints and restarts of PFEM runs (``checkpoint``). A restarted run repeats
+"""Checkpoints and restarts of PFEM runs (``checkpoint``). A restarted run repeats
 the uninterrupted one's metrics.csv bit for bit on one rank, with the runs' own solver
 (GMRES with the fieldsplit; repeatable since ``linear.repeatable_vector_kernels``) and with
 MUMPS, and to 1e-12 on two ranks; SIGTERM stops a run cleanly with a checkpoint to continue
@@ -111,7 +111,7 @@ def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
 
 @pytest.mark.mpi
 def test_restart_on_the_ranks_of_the_run(tmp_path):
-    """Issue 18's restart criterion on every rank of the run (two under ``mpiexec -n 2``):
+    """The restart criterion on every rank of the run (two under ``mpiexec -n 2``):
     the coupled grains dam break runs 2k steps straight through, and again stopped at step k
     and restarted (the checkpoint is rank 0's; the other ranks rebuild their part from it).
     The rows written before the checkpoint are kept as they were, every digit, and every

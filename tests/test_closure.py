@@ -1,4 +1,4 @@
-"""Issue 16: the closure of the grains' fluid force on the mesh (``coupling.Closure``): the
+"""The closure of the grains' fluid force on the mesh (``coupling.Closure``): the
 fixed-width kernel, the voidage of a grain's surroundings and the self-induced velocity
 correction, each against a fact it must reproduce."""
 
@@ -190,7 +190,7 @@ def settling_speed(regime: str, closure: Closure, h_over_d: float = 4.0) -> tupl
 
 @pytest.mark.parametrize("regime", ["viscous", "water"])
 def test_fixed_width_closure_settles_a_lone_grain_at_the_law_speed(regime, record_property):
-    """Issue 16, the cheap cases of ``benchmarks/settling_grain.py`` (h = 4d, its tanks): with
+    """The cheap cases of ``benchmarks/settling_grain.py`` (h = 4d, its tanks): with
     the fixed-width closure (the bump of 8 radii, the surroundings' voidage, the self-induced
     correction) a lone grain settles within 5% of the drag law's terminal speed in unbounded
     fluid (measured 0.996 at Re 0.2, 0.985 at Re 500), where the paper's closure is 49% and
@@ -236,7 +236,7 @@ def test_compiled_overlaps_equal_the_numpy_reference(k):
     "closure", [PAPER, Closure(8.0, self_induced=False)], ids=["paper", "kernel"]
 )
 def test_volume_factor_scales_the_grains_volume_in_the_coupling(closure, record_property):
-    """``coupling.volume_factor`` (issue 17: the peer's 0.8 for the 2D-3D difference): with
+    """``coupling.volume_factor`` (the peer's 0.8 for the 2D-3D difference): with
     f = 0.8 the projected solid integrates to 0.8 of the immersed area, and in hydrostatic
     water a grain resting on its contacts receives 0.8 of its disc's buoyancy (to 1e-12:
     a linear pressure, exact grain averages)."""

@@ -1,4 +1,4 @@
-"""Issue 5: the coupled PFEM-DEM step. Newton's third law over a step, the stability of the
+"""The coupled PFEM-DEM step. Newton's third law over a step, the stability of the
 semi-implicit drag where the explicit one fails (h < d), and the dam break with grains."""
 
 from dataclasses import replace
@@ -96,7 +96,7 @@ def test_third_law_holds_against_the_assembled_fluid_residual(scheme, closure, n
     coarser (n = 6) and finer (n = 60) than the grains, with grains cut by the free surface.
     Leaving the free-surface term out of either side breaks it by far more than the bound
     (the grains' side without it; the fluid's with a test-local copy of the term removed).
-    The same with the fixed-width closure (issue 16: kernel of 8 radii, cut by the walls and
+    The same with the fixed-width closure (kernel of 8 radii, cut by the walls and
     the free surface, with the self-induced correction), and with the grains' volume scaled
     by 0.8 (``coupling.volume_factor``)."""
     from pfemdem_fenicsx.coupling.closure import PAPER, Closure
@@ -198,10 +198,10 @@ def settling_grains(h: float, dt: float, scheme: str, closure=None):
 
 
 def test_semi_implicit_drag_is_stable_where_the_explicit_one_diverges(record_property):
-    """Issue 5, item 6: five glass grains settling in water on a mesh with h = d/4, so that
+    """Five glass grains settling in water on a mesh with h = d/4, so that
     elements are fully covered (eps = eps_min). At the fluid's time step (1 ms) the
     semi-implicit scheme of eqs (20)-(21) runs 30 steps with speeds bounded by free fall
-    (g t = 0.3 m/s), with the paper's closure and with the fixed-width one (issue 16); the
+    (g t = 0.3 m/s), with the paper's closure and with the fixed-width one; the
     explicit (lagged) drag exceeds 1e3 m/s within the same steps. On a mesh coarser than the
     grains (h = 4d) both are stable: the failure is the covered elements', as section 4.6
     says."""
@@ -252,7 +252,7 @@ def test_coupled_case_sections_are_checked():
 @pytest.mark.slow
 @pytest.mark.mpi
 def test_dam_break_with_grains_until_the_far_wall(tmp_path, record_property):
-    """Issue 5, item 7 (shortened): the dam break with 279 grains to t = 0.25 s, with the
+    """The dam break with 279 grains to t = 0.25 s, with the
     volume measured, not steered (``pfem.volume_correction = false``). The fluid front
     leads the grain front along the floor at every output once the gate is open (T > 1;
     to the fluid front's resolution h_min),
@@ -293,7 +293,7 @@ def test_dam_break_with_grains_until_the_far_wall(tmp_path, record_property):
 
 @pytest.mark.slow
 def test_dam_break_with_grains_to_one_second_without_filling_air(tmp_path, record_property):
-    """Issue 5, item 7: the dam break with 279 grains to t = 1 s, through the impact on the far
+    """The dam break with 279 grains to t = 1 s, through the impact on the far
     wall and the splash, as the case runs it: ``pfem.fill_air = false`` (with the plain alpha
     shape the fluid area grows without bound from about 0.5 s) and ``pfem.volume_correction``,
     which gives back each step what the alpha shape's cuts and the wall projection removed.
@@ -372,7 +372,7 @@ def test_landslide_into_water_raises_a_wave(tmp_path, record_property):
 
 @pytest.mark.slow
 def test_fine_mesh_grains_dam_break_stays_bounded(tmp_path):
-    """At twice the default resolution (h_min = 0.75 mm = r / 1.8), with the issue's
+    """At twice the default resolution (h_min = 0.75 mm = r / 1.8), with the default
     eps_min = 1e-8, the grains dam break stays sound to t = 0.15 s: the kinetic energy stays
     below the energy the column had to give (its potential energy at the start; the grains'
     own is 2% of it, hence the 1.1), and the time step never collapses towards dt_min

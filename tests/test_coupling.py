@@ -232,7 +232,7 @@ def test_run_exchange_is_the_semi_implicit_force_of_eqs_20_21(density, record_pr
 
 @pytest.mark.parametrize("closure", ["paper", "fixed-width"])
 def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(closure, record_property):
-    """Issue 5, item 5, through the runs' own exchange: water driven by a body force G along
+    """Through the runs' own exchange: water driven by a body force G along
     a free-slip channel through a square lattice of grains (d = 2 mm, spacing 3 mm) held by
     their contacts (F_c = -m g, heavy enough that the semi-implicit share c_p is 1 to 1e-9).
     The fields the fluid receives come from ``grain_exchange`` at every step, as in a run,
@@ -241,7 +241,7 @@ def test_pressure_drop_across_a_fixed_bed_matches_the_drag_law(closure, record_p
     (1 - eps) gamma(eps_p, Re_p) eta u_p / d^2 (u_p: the velocity the grain sees); the
     pressure drop between two sections inside the bed matches its mean over the grains
     there within 3% (measured +1.7%: the P1 velocity between grain rows). With the
-    fixed-width closure (issue 16) the law is taken at the voidage of each grain's
+    fixed-width closure the law is taken at the voidage of each grain's
     surroundings and at the undisturbed velocity u_p / (1 - beta M) the closure estimates
     (measured -0.8%, with the sections 14 mm from the ends: the kernels of the grains
     between them stay inside the bed; at 8 mm, +3.0%)."""

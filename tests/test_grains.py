@@ -1,4 +1,4 @@
-"""NSCD discs (issue 4): analytic single-disc motions with Coulomb friction, packing, sub-steps,
+"""NSCD discs: analytic single-disc motions with Coulomb friction, packing, sub-steps,
 the resting column, the gate release and the dry runner's outputs."""
 
 from pathlib import Path
@@ -67,7 +67,7 @@ def test_disc_slides_and_spins(theta, mu, method, record_property):
 
 
 def test_a_wall_of_its_own_friction_overrides_the_law():
-    """Issue 17's gate has no friction while the other walls have 0.9: ``Wall.friction``. A
+    """The collapse cases' gate has no friction while the other walls have 0.9: ``Wall.friction``. A
     disc on a 30 degree slope of friction 0 slides without turning at g sin(theta) although
     the contact law's wall friction (0.9) would make it roll at 2/3 of that; a slope of
     friction 0.1 under a frictionless law slides at g (sin - 0.1 cos) (to 1e-12, as above)."""
@@ -445,7 +445,7 @@ def test_warm_start_survives_a_wall_removal_and_a_step_change():
 def test_settling_stops_on_the_test_it_states_and_says_so_when_it_fails():
     """Settling ends at the first window whose speed (rms displacement / window) is below the
     rest speed and no higher than the window before's; when it gives up, its message names
-    the lowest window speed, which is the lowest the progress reports saw (issue 15: a
+    the lowest window speed, which is the lowest the progress reports saw (a
     message said 0.0167 m/s was not below 0.02)."""
     import itertools
     import re

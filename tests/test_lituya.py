@@ -24,7 +24,7 @@ H0 = 122.0
 @pytest.mark.slow
 def test_lituya_bay_at_test_size(tmp_path, record_property):
     """The slab slides 1.3 km, hits the water at about 100 m/s (Fr about 3) and raises a wave.
-    Asserted: the volume correction holds the fluid to 1% (issue 18's figure) through the
+    Asserted: the volume correction holds the fluid to 1% (the target) through the
     impact; Newton's third law between the phases to round-off (1e-13) at every step; the
     energy bound: the grains' and the water's kinetic energy (the grains' translation only)
     never exceeds the potential energy both have given up, to 1% of the grains' drop (no

@@ -92,7 +92,7 @@ def test_a_deposit_held_by_its_static_forces_stays_at_rest(record_property):
         step(g, 1e-3, [0.0, -G], walls, law)
     drift = float(np.abs(g.y - y0).max() / rmin)
     record_property("measured", f"drift {drift:.1e} r_min in 0.3 s")
-    # measured 1.6e-7 r_min; the bound is a tenth of the 1e-4 r_min in 1 s. Without
+    # measured 1.6e-7 r_min; the bound is a tenth of the target's 1e-4 r_min in 1 s. Without
     # the static forces (settled dynamically) the 2,000-disc column drifted 0.16 r_min
     assert drift < 1e-5
     assert max_overlap(g, walls) < 1e-6 * rmin
