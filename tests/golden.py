@@ -52,14 +52,15 @@ def golden_path(name: str, ranks: int) -> Path:
     return DATA / f"golden_{name}_np{ranks}.csv"
 
 
-def run(name: str, out: Path, comm: MPI.Comm) -> Path:
-    """Run golden ``name`` into ``out``; returns the metrics.csv path."""
+def run(name: str, out: Path, comm: MPI.Comm, more: list[str] | None = None) -> Path:
+    """Run golden ``name`` into ``out`` (``more``: further overrides); returns the
+    metrics.csv path."""
     from pfemdem_fenicsx.case import load_case
     from pfemdem_fenicsx.run.loop import run_case
 
     case_file, overrides = RUNS[name]
     solve = SOLVE[min(comm.size, 2)] if "dam_break" in name else []
-    case = load_case(ROOT / "cases" / case_file, [*overrides, *solve, *QUIET])
+    case = load_case(ROOT / "cases" / case_file, [*overrides, *solve, *QUIET, *(more or [])])
     run_case(case, out, comm)
     comm.barrier()
     return out / "metrics.csv"

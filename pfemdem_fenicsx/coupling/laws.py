@@ -110,15 +110,13 @@ def self_mobility(
 
     a = sigma2 + nu tau, l = slip tau, phi(x) = (1 - exp(-x)) / x. The memory T is the
     grain's ``age`` in the fluid, or the time it takes to cross its kernel (2 sigma / slip)
-    if that is shorter: the force it applied further back acts on the fluid it has left.
-    (Unbounded, the older forcing would still reach it through the far dipole field of the
-    momentum it put into the fluid; in a closed tank the walls take that momentum. Measured
-    in ``benchmarks/settling_grain.py``, the disturbance of the runs is this near part, to
-    a few percent of the grain's speed, at Re 0.2 to 500; docs/coupling.md.) At rest M is
+    if that is shorter: the force it applied further back acts on the fluid it has left
+    (in a closed tank the walls take the older forcing's momentum; docs/coupling.md). At
+    rest M is
     ln(1 + nu age / sigma2) / (8 pi eta), the slow growth of the Stokes paradox. The
     integral is taken with ``points`` Gauss-Legendre nodes in s = ln(1 + tau / t0), t0 the
     shorter of sigma2 / nu and sigma / slip (8 nodes: 6e-12 of the closed form at rest,
-    where 32 trapezoids gave 9e-5)."""
+    ``tests/test_closure.py``)."""
     sigma2, nu, rho, slip, age, screening = np.broadcast_arrays(
         *(np.asarray(v, dtype=float) for v in (sigma2, nu, rho, slip, age, screening))
     )
