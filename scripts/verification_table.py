@@ -56,13 +56,18 @@ ROWS = [
     ),
     (
         "test_grains.py::test_disc_rolls_without_slipping",
-        "disc rolling down a slope: a = (2/3) g sin(theta)",
+        "disc rolling down a slope: a = (2/3) g sin(theta); Gauss-Seidel, Jacobi, APGD",
         "1e-12",
     ),
     (
         "test_grains.py::test_disc_slides_and_spins",
-        "disc sliding down a slope: a = g (sin - mu cos)",
-        "1e-12",
+        "disc sliding down a slope: a = g (sin - mu cos); Gauss-Seidel, Jacobi, APGD",
+        "1e-12; APGD (its convex relaxation) 1e-3",
+    ),
+    (
+        "test_contact_kernels.py::test_apgd_reaches_the_gauss_seidel_answer_without_friction",
+        "frictionless loaded pile (400 discs): APGD's velocities against Gauss-Seidel's",
+        "1e-5 of the largest speed",
     ),
     (
         "test_grains.py::test_packed_column_stays_at_rest_and_the_floor_carries_its_weight",
@@ -164,6 +169,11 @@ ROWS = [
         "test_golden.py::test_golden_output_is_reproduced",
         "three short runs reproduce their stored metrics.csv",
         "1e-12 of each column's scale",
+    ),
+    (
+        "test_golden.py::test_numpy_kernels_reproduce_the_compiled_golden",
+        "the grains dam break on the numpy kernels against the compiled golden (0.1 s)",
+        "fronts 3e-2 (grains 0.1), area 1e-2, energies 5e-3 of scale",
     ),
 ]
 
