@@ -6,11 +6,8 @@ from __future__ import annotations
 import functools
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from pfemdem_fenicsx import kernels
-from pfemdem_fenicsx.coupling import overlap_kernels
-from pfemdem_fenicsx.coupling.overlaps import lens_area
+from pfemdem_fenicsx.coupling.overlaps import disc_lenses
 
 # -- fluid-grain force (eqs 14-15, 20-21) ---------------------------------------------------------
 DRAG_LAWS = ("paper", "sphere")
@@ -50,16 +47,7 @@ def voidage_disc_overlaps(y: np.ndarray, r: np.ndarray, scale: float):
     """Ordered pairs (p, q), p != q, of grains whose centres are closer than the voidage
     disc's reach, and the area of grain q inside grain p's disc of ``scale * r_p``: what
     the drag's voidage and the self-induced correction's screening both sum."""
-    R = scale * r
-    if len(y) < 2:
-        e = np.empty(0, dtype=np.int64)
-        return e, e, np.empty(0)
-    if kernels.compiled():  # the pairs whose lens is not empty, in compiled loops
-        return overlap_kernels.lens_pairs(y, R, r)
-    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
-    p = np.concatenate([ij[:, 0], ij[:, 1]])
-    q = np.concatenate([ij[:, 1], ij[:, 0]])
-    return p, q, lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
+    return disc_lenses(y, scale * r, r)
 
 
 def grain_void_fraction(

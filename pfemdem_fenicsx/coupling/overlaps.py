@@ -443,6 +443,21 @@ def lens_area(d: np.ndarray, r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
     return out
 
 
+def disc_lenses(y: np.ndarray, R: np.ndarray, r: np.ndarray):
+    """Ordered pairs (p, q), p != q, of discs whose centres are within R_p + r_q, and the
+    area of disc q (radius r_q) inside the disc of radius R_p about p: compiled, the pairs
+    whose lens is not empty; numpy, every pair within the largest reach (empty lenses 0)."""
+    if len(y) < 2:
+        e = np.empty(0, dtype=np.int64)
+        return e, e, np.empty(0)
+    if kernels.compiled():
+        return overlap_kernels.lens_pairs(y, R, r)
+    ij = cKDTree(y).query_pairs(float(R.max() + r.max()), output_type="ndarray")
+    p = np.concatenate([ij[:, 0], ij[:, 1]])
+    q = np.concatenate([ij[:, 1], ij[:, 0]])
+    return p, q, lens_area(np.linalg.norm(y[q] - y[p], axis=1), R[p], r[q])
+
+
 def nodal_gradient(x: np.ndarray, cells: np.ndarray, p: np.ndarray, mass: np.ndarray):
     """Lumped L2 projection of the gradient of a P1 field: G_i / M_ii with
     G_i = int phi_i grad p (exact for P1 p). Zero at nodes without cells. (In one compiled
