@@ -95,26 +95,36 @@ class GrainPhase:
         return self._pieces[1]
 
     def project(self, fe: FEMesh, dt: float) -> None:
-        """Project the grains on this step's mesh and set the solver's exchange fields."""
+        """Project the grains on this step's mesh and set the solver's exchange fields (on
+        rank 0; a failure, the self-induced correction past its bound, stops every rank)."""
         with self.timer("coupling"):
-            f, cloud = None, self.cloud
+            f, problem = None, None
             if self.root:
-                g, c = self.g, self.closure
-                pieces = self._own_pieces(fe) if c.kernel != "top-hat" else None
-                self.ex = grain_exchange(
-                    g.y, g.r, g.m, g.v, self.f_contact, cloud.parts.x, cloud.tri.cells,
-                    cloud.parts.u, self.density, self.viscosity, dt, self.gravity,
-                    closure=c, age=self.age, pieces=pieces,
-                )  # fmt: skip
-                self._pieces = None  # this mesh is done with
-                self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
-                self.summary = {"eps_overshoot": self.ex.overshoot,
-                                "beta_m_max": float(self.ex.beta_m.max(initial=0.0))}  # fmt: skip
-                f = self.ex.fields
+                try:
+                    f = self._exchange(fe, dt)
+                except SimulationError as e:
+                    problem = str(e)
+            problem = self.comm.bcast(problem, root=0)
+            if problem:
+                raise SimulationError(problem)
             fields = fe.fields
             for names, m in ((("eps", "K", "phi", "phi_c", "kappa"), fe.qmap),
                              (("v_hat", "q", "v"), fe.vmap)):  # fmt: skip
                 m.to_functions([f[k] for k in names] if f else None, [fields[k] for k in names])
+
+    def _exchange(self, fe: FEMesh, dt: float) -> dict:
+        g, c, cloud = self.g, self.closure, self.cloud
+        pieces = self._own_pieces(fe) if c.kernel != "top-hat" else None
+        self.ex = grain_exchange(
+            g.y, g.r, g.m, g.v, self.f_contact, cloud.parts.x, cloud.tri.cells, cloud.parts.u,
+            self.density, self.viscosity, dt, self.gravity, closure=c, age=self.age,
+            pieces=pieces,
+        )  # fmt: skip
+        self._pieces = None  # this mesh is done with
+        self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
+        self.summary = {"eps_overshoot": self.ex.overshoot,
+                        "beta_m_max": float(self.ex.beta_m.max(initial=0.0))}  # fmt: skip
+        return self.ex.fields
 
     def advance(self, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
                 dt: float) -> None:  # fmt: skip
