@@ -6,7 +6,7 @@ opens and water and grains run out along the floor) at the given free-surface si
 paper's Figure 4: remesh (triangulate, alpha shape, colour, adapt), mesh (dolfinx mesh),
 setup (spaces, forms, maps), assembly, solve, coupling (overlaps, exchange fields, forces),
 dem (NSCD, sub-steps included) and advection, then whether the coupling costs no more than
-the fluid solve (issue 5, item 8). Writes benchmarks/results/coupled_step.csv.
+the fluid solve. Writes benchmarks/results/coupled_step.csv.
 
     .venv/bin/python benchmarks/coupled_step.py [--h-min 0.0025 0.0015] [--end 0.15]
 """

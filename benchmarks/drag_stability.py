@@ -1,10 +1,10 @@
-"""Largest stable time step of the semi-implicit and the explicit drag (issue 5, item 6).
+"""Largest stable time step of the semi-implicit and the explicit drag.
 
 Five glass grains (d = 2.7 mm, 2500 kg/m3) settling in water on fixed structured meshes of
 h = d/4, d and 4d (``verification.march_fixed_mesh``). A time step is stable if 30 steps run with
 every speed below 10 m/s; the largest stable step is bisected on a log scale between 1e-9 s
 and --dt-max (default 5 ms, five times the dam break's largest step). ``--closure``: the
-exchange's (``paper``, the default, or ``fixed-width``: ``coupling.Closure()``, issue 16).
+exchange's (``paper``, the default, or ``fixed-width``: ``coupling.Closure()``).
 Prints a table and writes benchmarks/results/drag_stability[_fixed-width].csv.
 
     .venv/bin/python benchmarks/drag_stability.py [--closure paper|fixed-width]

@@ -1,4 +1,4 @@
-"""Where one grain-fluid exchange's time goes (issue 16: the coupling must cost no more than the
+"""Where one grain-fluid exchange's time goes (the target: the coupling costs no more than the
 fluid solve): the grains dam break is run to --end (default 0.1 s) at its default resolution,
 the arguments of its last ``coupling.grain_exchange`` and its last fluid forces are kept, and
 the exchange, its parts and the forces are timed on them (best of --repeat): the cells'
@@ -123,7 +123,7 @@ def main() -> None:
     solve, cpl = (timings[s][1] / steps for s in ("solve", "coupling"))
     ratio = cpl / solve
     print(f"  the run's stages per step: coupling {cpl:.2f} ms (two calls), fluid solve "
-          f"{solve:.2f} ms: coupling / solve = {ratio:.2f} (issue 16: at most 1)")  # fmt: skip
+          f"{solve:.2f} ms: coupling / solve = {ratio:.2f} (the target: at most 1)")  # fmt: skip
     table = [{"part": name, "ms": round(ms, 3), "items": c} for name, ms, c in rows]
     table += [{"part": "run: fluid solve per step", "ms": round(solve, 3), "items": ""},
               {"part": "run: coupling per step", "ms": round(cpl, 3), "items": ""},

@@ -88,7 +88,7 @@ def main() -> None:
 
 def plot(rows: list[dict], cols: list[str], path: Path) -> None:
     """Stacked per-stage milliseconds per step against nodes, with the 1.5 s goal at 1e5
-    and the fixed-mesh code's 0.26 s at 17.6k nodes scaled linearly (issue 3, item 6)."""
+    and the fixed-mesh code's 0.26 s at 17.6k nodes scaled linearly."""
     import matplotlib as mpl
 
     mpl.use("Agg")

@@ -1,5 +1,5 @@
 """One grain settling in a still tank, coupled on a fixed mesh: its terminal speed against the
-drag law's, in three regimes (issue 16).
+drag law's, in three regimes.
 
 ``--regime``:
 
@@ -76,7 +76,7 @@ ap.add_argument(
     "--closure",
     choices=("paper", "fixed-width"),
     default="paper",
-    help="the exchange's closure: the paper's, or a fixed-width kernel (issue 16)",
+    help="the exchange's closure: the paper's, or a fixed-width kernel",
 )
 ap.add_argument(
     "--kernel-radius",
@@ -208,7 +208,7 @@ for f in args.h_over_d:
             "wall_s": wall,
         }
     )
-    if args.regime == "peer":  # issue 16's reference for this case: the peer's figure
+    if args.regime == "peer":  # the reference for this case: the peer's figure
         rows[-1]["ratio_to_peer_reference"] = v / PEER_REFERENCE
     print(
         f"h = {f} d: v = {v:.5g} m/s ({v / vt:.3g} x the law at eps = 1, {v / vt_lone:.3g} at "
