@@ -9,22 +9,8 @@ import math
 from dataclasses import dataclass
 
 from pfemdem_fenicsx import kernels
+from pfemdem_fenicsx.case.sections import polygon_problems
 from pfemdem_fenicsx.params import in_range, nonnegative, one_of, positive, spec
-
-
-def polygon_area(v) -> float:
-    return 0.5 * sum(
-        v[i][0] * v[(i + 1) % len(v)][1] - v[(i + 1) % len(v)][0] * v[i][1] for i in range(len(v))
-    )
-
-
-def polygon_problems(key: str, poly) -> list[str]:
-    """The problems of a region polygon given as ``key``, or none."""
-    if len(poly) < 3 or any(len(v) != 2 for v in poly):
-        return [f"{key}: a polygon of at least 3 points with 2 coordinates each"]
-    if polygon_area(poly) <= 0:
-        return [f"{key}: polygon must be counter-clockwise with positive area"]
-    return []
 
 
 @dataclass(frozen=True)
