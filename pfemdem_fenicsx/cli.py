@@ -1,8 +1,8 @@
 """Command line: ``pfemdem validate CASE.toml`` and ``pfemdem run CASE.toml --out DIR``.
 
-Exit codes: 0 success, 2 invalid case or arguments, 1 the run failed (outputs so far kept),
-128 + the signal's number when SIGINT or SIGTERM stopped it after writing a checkpoint
-(``pfemdem run CASE --restart DIR`` continues it).
+Exit codes: 0 success, 2 invalid case (its keys, or its scene: ``run.scene``) or arguments,
+1 the run failed (outputs so far kept), 128 + the signal's number when SIGINT or SIGTERM
+stopped it after writing a checkpoint (``pfemdem run CASE --restart DIR`` continues it).
 """
 
 from __future__ import annotations
@@ -56,6 +56,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         case = load_case(args.case, args.overrides)
+        if not getattr(args, "restart", None):
+            from pfemdem_fenicsx.run.scene import scene_problems
+
+            if problems := scene_problems(case):
+                raise CaseError(args.case, problems)
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -161,6 +161,10 @@ class WallSet:
     def n_segments(self) -> int:
         return len(self.a)
 
+    def names(self, seg: np.ndarray) -> list[str]:
+        """The names of the walls the present segments ``seg`` belong to, sorted, once each."""
+        return sorted({self.walls[i].name for i in np.unique(self._owner[np.asarray(seg)])})
+
     def velocity(self, seg: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Velocity of the wall material of segments ``seg`` at ``points`` (K, 2), at the
         current time: v + omega z x (x - c)."""

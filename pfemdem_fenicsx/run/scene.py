@@ -1,0 +1,118 @@
+"""Checks of a case's scene, beyond its keys: what ``pfemdem validate`` and ``pfemdem run``
+refuse before anything is written.
+
+- The fluid regions lie on the fluid side of the walls (left of each segment a -> b): a wall
+  drawn with the fluid on its right, or a region outside the tank, is named.
+- The fluid and the grains rest on something: below every part of their regions, along
+  gravity, lies a wall (a region below the floor or outside the walls has none).
+- The grain region holds the count asked at the packing's fraction (the deposit itself is
+  run: it says how many it holds).
+- Every wave gauge lies over the walls' span.
+
+The walls are taken where they are at t = 0. The grains' region is not held to the walls'
+orientation: it may lie behind a thin gate, on the side the fluid does not see.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.pfem.walls import WallSet, crosses_walls, in_solid
+from pfemdem_fenicsx.run.build import grains_for, walls_for
+
+#: sample points per side of a region's bounding box
+SAMPLES = 40
+
+
+def scene_problems(case: Case) -> list[str]:
+    """Every problem of the case's scene, each naming the key to change (empty: none)."""
+    walls = walls_for(case)
+    out = []
+    gravity = np.asarray(case.physics.gravity, dtype=float)
+    if case.pfem is not None:
+        regions = [("pfem.region", case.pfem.region)]
+        regions += [(f"pfem.more_regions[{i}]", r) for i, r in enumerate(case.pfem.more_regions)]
+        for key, region in regions:
+            out += _solid_side(key, region, walls) + _unsupported(key, region, walls, gravity)
+    if case.grains is not None:
+        out += _unsupported("grains.region", case.grains.region, walls, gravity)
+        try:
+            grains_for(case)
+        except ValueError as e:
+            out.append(f"grains.count: {e} (a larger grains.region, or another "
+                       "packing.method)")  # fmt: skip
+    if case.gauges and walls.n_segments:
+        lo = min(walls.a[:, 0].min(), walls.b[:, 0].min())
+        hi = max(walls.a[:, 0].max(), walls.b[:, 0].max())
+        for i, gg in enumerate(case.gauges):
+            if not lo <= gg.x <= hi:
+                out.append(f"gauges[{i}] '{gg.name}': x = {gg.x:g} m lies outside the walls' "
+                           f"span [{lo:g}, {hi:g}] m (it would record no surface)")  # fmt: skip
+    return out
+
+
+def interior_points(polygon, n: int = SAMPLES) -> np.ndarray:
+    """Points of a regular grid over the polygon's bounding box that lie inside it (even-odd
+    rule), with its centroid of vertices if that is inside too."""
+    poly = np.asarray(polygon, dtype=float)
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    axes = [np.linspace(lo[k], hi[k], n + 2)[1:-1] for k in range(2)]
+    grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
+    pts = np.concatenate([grid, poly.mean(axis=0)[None]])
+    a, b = poly, np.roll(poly, -1, axis=0)
+    x, y = pts[:, 0:1], pts[:, 1:2]
+    straddles = (a[None, :, 1] > y) != (b[None, :, 1] > y)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
+            b[None, :, 1] - a[None, :, 1]
+        )
+    inside = (straddles & (x < cross)).sum(axis=1) % 2 == 1
+    return pts[inside]
+
+
+def _reach(walls: WallSet, pts: np.ndarray) -> float:
+    """A distance beyond which no wall lies from any of ``pts``."""
+    every = np.concatenate([walls.a, walls.b, pts])
+    return float(np.ptp(every, axis=0).max()) * 2.0 + 1.0
+
+
+def _solid_side(key: str, region, walls: WallSet) -> list[str]:
+    """The walls whose solid side (right of a -> b) holds part of ``region``."""
+    pts = interior_points(region)
+    if walls.n_segments == 0 or len(pts) == 0:
+        return []
+    solid = in_solid(walls, pts, _reach(walls, pts))
+    if not solid.any():
+        return []
+    _, seg, _ = walls.nearest(pts[solid], _reach(walls, pts))
+    names = walls.names(seg[seg >= 0])
+    share = solid.mean()
+    return [f"{key}: {share:.0%} of it lies on the solid side of wall(s) {names} (the fluid "
+            "must be on the left of each wall segment a -> b: are a wall's points in reverse "
+            "order, or does the region reach outside the walls?)"]  # fmt: skip
+
+
+def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray) -> list[str]:
+    """Points of ``region`` below which, along gravity, no wall lies."""
+    g = float(np.linalg.norm(gravity))
+    pts = interior_points(region)
+    if g == 0 or len(pts) == 0:
+        return []
+    reach = _reach(walls, pts)
+    down = gravity / g * reach
+    # a point on a wall rests on it; a ray through a wall's vertex is tried beside it too
+    tol = 1e-9 * reach
+    side = np.array([-down[1], down[0]]) / reach * 1e3 * tol
+    rests = walls.nearest(pts, tol)[0] <= tol
+    for shift in (0.0, 1.0, -1.0):
+        q = pts + shift * side
+        rests |= crosses_walls(walls, q, q + down)
+    falls = ~rests
+    if not falls.any():
+        return []
+    x, y = pts[falls][np.argmin(pts[falls] @ gravity)]
+    what = "the grains" if key.startswith("grains") else "the fluid"
+    return [f"{key}: {falls.mean():.0%} of {what} has no wall below it along gravity (at "
+            f"({x:.4g}, {y:.4g}) m, for one): it lies below the floor or outside the "
+            "walls"]  # fmt: skip
