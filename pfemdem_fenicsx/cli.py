@@ -8,6 +8,7 @@ stopped it after writing a checkpoint (``pfemdem run CASE --restart DIR`` contin
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -92,20 +93,41 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     comm = MPI.COMM_WORLD
+    # outside the time loop (start-up, settling, the end) a signal stops the run at once;
+    # inside it the loop takes SIGINT and SIGTERM over and stops at the end of a step
+    previous = signal.signal(signal.SIGTERM, _stop)
     try:
         run_case(case, args.out, comm, restart=bool(args.restart))
     except RunInterrupted as e:
         if comm.rank == 0:
             print(f"stopped: {e}", file=sys.stderr)
         return 128 + e.signum
+    except (KeyboardInterrupt, _Stopped) as e:
+        signum = e.signum if isinstance(e, _Stopped) else signal.SIGINT
+        if comm.rank == 0:
+            print(f"stopped by {signal.Signals(signum).name} outside the time loop (start-up, "
+                  "settling or the end): no step of the run was lost; run it again to start "
+                  "it, or --restart it if it has a checkpoint", file=sys.stderr)  # fmt: skip
+        return 128 + signum
     except SimulationError as e:
         if comm.rank == 0:
-            print(
-                f"error: run failed: {e}\n(outputs written so far are in {args.out})",
-                file=sys.stderr,
-            )
+            kept = (Path(args.out) / "metrics.csv").exists()
+            where = f"\n(outputs written so far are in {args.out})" if kept else ""
+            print(f"error: run failed: {e}{where}", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     return 0
+
+
+class _Stopped(Exception):
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _stop(signum, frame) -> None:
+    raise _Stopped(signum)
 
 
 if __name__ == "__main__":

@@ -54,7 +54,7 @@ class CSVWriter:
             return
         if self._fh is None:
             self._fh = open(self.path, "a" if self._append else "w", newline="")
-            self._writer = csv.writer(self._fh)
+            self._writer = csv.writer(self._fh, lineterminator="\n")
             if not self._append:
                 self._writer.writerow(self.columns)
         self._writer.writerow([_fmt(row[c]) for c in self.columns])
@@ -73,7 +73,7 @@ def write_table(path: str | Path, rows: list[Mapping[str, Any]], columns=None) -
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "w", newline="") as fh:
-        w = csv.DictWriter(fh, list(columns or rows[0]))
+        w = csv.DictWriter(fh, list(columns or rows[0]), lineterminator="\n")
         w.writeheader()
         w.writerows(rows)
     print(f"wrote {path}")

@@ -49,7 +49,7 @@ class StageTimer:
 
     def write_csv(self, path: str | Path) -> None:
         with open(path, "w", newline="") as fh:
-            w = csv.writer(fh)
+            w = csv.writer(fh, lineterminator="\n")
             w.writerow(["stage", "calls", "total_s"])
             for stage, calls, secs in self.rows():
                 w.writerow([stage, calls, f"{secs:.6f}"])

@@ -176,3 +176,38 @@ def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monke
     assert _table(tmp_path / "failed" / "metrics.csv") == _table(
         tmp_path / "straight" / "metrics.csv"
     )
+
+
+@pytest.mark.parametrize(
+    "name, end, longer, more",
+    [
+        ("dam_break_water", 0.04, 0.08, ["output.every=10", "output.vtk=true", "output.png=true"]),
+        ("dam_break_grains", 0.02, 0.04, ["output.every=3", *QUIET]),
+    ],
+)
+def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, name, end,
+                                                                    longer, more):  # fmt: skip
+    """A finished run leaves its checkpoint: the state at the start of its last step. A
+    restart with a later time.end takes that step as the longer run takes it (not cut at the
+    old end): metrics.csv is the longer run's byte for byte (one line ending throughout),
+    and the frames and PNGs are the longer run's, none left over from the shorter run's end."""
+    comm = MPI.COMM_SELF
+    sets = [*more, "output.progress_every=0"]
+    path = ROOT / "cases" / f"{name}.toml"
+    run_case(load_case(path, [*sets, f"time.end={longer}"]), tmp_path / "straight", comm)
+    run_case(load_case(path, [*sets, f"time.end={end}"]), tmp_path / "extended", comm)
+    assert (tmp_path / "extended" / "checkpoint.pkl").exists()
+    short = (tmp_path / "extended" / "metrics.csv").read_bytes()
+    run_case(load_case(path, [*sets, f"time.end={longer}"]), tmp_path / "extended", comm,
+             restart=True)  # fmt: skip
+    a = (tmp_path / "straight" / "metrics.csv").read_bytes()
+    b = (tmp_path / "extended" / "metrics.csv").read_bytes()
+    assert len(short) < len(b) and b"\r" not in b
+    assert a == b
+    for pattern in ("snapshot_*.png", "fluid_*.vtu", "fluid.pvd"):
+        names = [sorted(p.name for p in (tmp_path / d).glob(pattern))
+                 for d in ("straight", "extended")]  # fmt: skip
+        assert names[0] == names[1], pattern
+    if "output.vtk=true" in more:
+        pvd = [(tmp_path / d / "fluid.pvd").read_text() for d in ("straight", "extended")]
+        assert pvd[0] == pvd[1] and len(names[0]) > 0

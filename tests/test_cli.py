@@ -1,11 +1,14 @@
 """The command-line contract: validate, run, --set, outputs, exit codes."""
 
+import signal
 import subprocess
 import sys
+import time
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from pfemdem_fenicsx.io import read_csv
 
@@ -125,3 +128,22 @@ def test_keys_lists_every_case_key_and_the_docs_hold_the_same(capsys):
     assert "| `angular_velocity` | float | 0.0 | rad/s |" in text
     docs = Path(__file__).resolve().parents[1] / "docs" / "case_keys.md"
     assert docs.read_text() == text
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_settling_stops_cleanly(tmp_path, sig):
+    """SIGINT or SIGTERM while the grains settle (before the time loop): exit 128 + the
+    signal's number, a message that no step was lost, no traceback."""
+    demo = ROOT / "cases" / "demo.toml"
+    sets = ["packing.settle_speed=1e-9", "packing.settle_max_time=60", "output.progress_every=0"]
+    cmd = [sys.executable, "-m", "pfemdem_fenicsx.cli", "run", str(demo), "--out",
+           str(tmp_path / "out"), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    for line in proc.stdout:  # settling starts once the run has said its particles
+        if "PFEM:" in line:
+            break
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + sig, err
+    assert "no step of the run was lost" in err and "Traceback" not in err

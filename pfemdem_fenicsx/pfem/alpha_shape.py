@@ -10,6 +10,8 @@ import importlib.util
 import numpy as np
 from scipy.spatial import Delaunay, QhullError
 
+from pfemdem_fenicsx.pfem import gmsh_init
+
 DELAUNAY_METHODS = ("auto", "triangle", "gmsh", "qhull")
 #: without Triangle, "auto" uses gmsh from this many points on (2D): below it Qhull is faster
 #: here (5k points: 12.6 against 16.2 ms; 20k: 64 against 70 ms; 1e5: 480 against 376 ms).
@@ -76,8 +78,7 @@ def _delaunay_gmsh(x: np.ndarray) -> np.ndarray:
     import gmsh
 
     if not gmsh.isInitialized():
-        gmsh.initialize(interruptible=False)
-        gmsh.option.setNumber("General.Terminal", 0)
+        gmsh_init.initialize()
     # one of each group of coincident points (gmsh would make flat triangles of them)
     order = np.lexsort(x.T[::-1])
     xs = x[order]

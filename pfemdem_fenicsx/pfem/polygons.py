@@ -11,6 +11,7 @@ import dolfinx
 import numpy as np
 import numpy.typing as npt
 
+from pfemdem_fenicsx.pfem import gmsh_init
 from pfemdem_fenicsx.pfem.mesh import create_mesh, tag_facets_by_segments
 
 
@@ -35,7 +36,7 @@ def polygon_points_cells(
         raise ValueError(f"mesh size must be positive, got {h}")
     started = gmsh.isInitialized()
     if not started:
-        gmsh.initialize(interruptible=False)
+        gmsh_init.initialize()
     graded = refine_edges is not None and h_max is not None and h_max > h
     try:
         gmsh.option.setNumber("General.Terminal", 0)

@@ -113,7 +113,9 @@ class PFEMRun:
         self.clock = TimeControl(case, comm, stop_at)
         self.cloud = CloudPhase(case, comm, self.walls, self.timer, fill=not restart)
         self.fluid = FluidPhase(case, comm, self.timer, self.cloud)
-        say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} rank(s)")
+        if data is None:
+            say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
+                      "rank(s)")  # fmt: skip
         self.grains = (GrainPhase(case, comm, self.timer, self.cloud, self.walls, not restart)
                        if case.grains else NoGrains())  # fmt: skip
         if not restart:
@@ -124,9 +126,11 @@ class PFEMRun:
                        "grains": self.grains, "output": self.output}  # fmt: skip
         if data is not None:
             checkpoint.restore(self.phases, data)
-            say(comm, f"  restarted from step {self.clock.step}, t = {self.clock.t:.6g} s")
+            c = self.clock
+            say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
+                      f"rank(s), restarted from step {c.step}, t = {c.t:.6g} s")  # fmt: skip
         self.progress = Progress(comm, case.output.progress_every, case.time.end)
-        self.stage, self.last_state = "start", None
+        self.stage, self.last_state, self.step_state = "start", None, None
         self.clock.checkpointed()
 
     def at(self, stage: str) -> None:
@@ -135,9 +139,11 @@ class PFEMRun:
 
     def remember(self) -> None:
         """Rank 0: keep the state at the start of this step in memory (pickled), the last
-        good state a failure writes (``output.keep_last_state``)."""
+        good state a failure writes (``output.keep_last_state``), and the one before it: the
+        start of the last step taken, which the final checkpoint holds."""
         if self.case.output.keep_last_state and self.comm.rank == 0:
             state = checkpoint.capture(self.case, self.phases, self.comm)
+            self.step_state = self.last_state
             self.last_state = pickle.dumps(state, pickle.HIGHEST_PROTOCOL)
 
     def end_of_step(self) -> None:
@@ -191,7 +197,20 @@ class PFEMRun:
         return (f"step {c.step + 1} (t = {c.t:.6g} s), stage {self.stage}: {error}{where}; "
                 f"diagnosis in {self.out / 'failure.json'}")  # fmt: skip
 
+    def final_checkpoint(self) -> Path:
+        """The run's checkpoint at its end: the state at the start of its last step (with
+        ``output.keep_last_state``), so that a restart with a later ``time.end`` takes that
+        step as the longer run takes it, and repeats it bit for bit; else the state at the
+        end."""
+        kept = self.comm.bcast(self.step_state is not None, root=0)
+        if kept:
+            return checkpoint.write(self.out / checkpoint.FILE, self.step_state, self.comm)
+        state = checkpoint.capture(self.case, self.phases, self.comm)
+        return checkpoint.write(self.out / checkpoint.FILE, state, self.comm)
+
     def finish(self) -> RunSummary:
+        with self.timer("output"):
+            self.final_checkpoint()
         self.output.front_plot()
         c = self.clock
         return finish(self.case, self.out, self.comm, self.timer, c.step, c.t, self.wall0)

@@ -55,6 +55,7 @@ class PFEMOutput:
         self.pvd = PVDWriter(out, "fluid", comm) if o.vtk else None
         grains_vtk = o.vtk and root and case.grains is not None
         self.series = SeriesWriter(out, "grains", "vtp") if grains_vtk else None
+        self.pictures: list[int] = []  # the steps of the PNGs written
 
     def write(self, clock: TimeControl, fe: FEMesh) -> None:
         """At the step's mesh (the velocity at its start): the outputs that are due."""
@@ -96,6 +97,7 @@ class PFEMOutput:
         finally:
             u.name = name
         if case.output.png and self.comm.rank == 0:
+            self.pictures.append(clock.step)
             segments = np.stack([self.walls.a, self.walls.b], axis=1)
             plot_state(self.out / f"snapshot_{clock.step:06d}.png", got,
                        f"{case.case.name}, t = {clock.t:.4g} s",
@@ -132,12 +134,14 @@ class PFEMOutput:
             "gauges": (self.gauges.columns, self.gauges.rows) if self.gauges else None,
             "pvd": list(self.pvd.entries) if self.pvd is not None else None,
             "series": list(self.series.entries) if self.series is not None else None,
+            "pictures": list(self.pictures),
             "timer": (dict(self.timer.totals), dict(self.timer.calls)),
         }
 
     def restore(self, state: dict) -> None:
         """Continue the outputs as the checkpoint left them: the tables cut back to the rows
-        it had written (rank 0) and appended to, the series' frames listed again."""
+        it had written (rank 0) and appended to, the series' frames listed again, and the
+        frames and PNGs written after it removed (they belong to the run it continues)."""
         root = self.comm.rank == 0
         for writer, kept in ((self.csv, state["metrics"]), (self.gauges, state["gauges"])):
             if writer is None:
@@ -150,9 +154,25 @@ class PFEMOutput:
             self.pvd.entries = list(state["pvd"])
         if self.series is not None and state["series"] is not None:
             self.series.entries = list(state["series"])
+        self.pictures = list(state["pictures"])
+        if root:
+            self._remove_later_frames(state)
         totals, calls = state["timer"]
         self.timer.totals.update(totals)
         self.timer.calls.update(calls)
+
+    def _remove_later_frames(self, state: dict) -> None:
+        """Rank 0: the VTU, VTP and PNG files past those the checkpoint had written."""
+        kept = {"fluid": len(state["pvd"] or []), "grains": len(state["series"] or [])}
+        for name, count in kept.items():
+            suffix = "vtu" if name == "fluid" else "vtp"
+            for f in self.out.glob(f"{name}_*.{suffix}"):
+                if f.stem.split("_")[-1].isdigit() and int(f.stem.split("_")[-1]) >= count:
+                    f.unlink()
+        last = max(self.pictures, default=-1)
+        for f in self.out.glob("snapshot_*.png"):
+            if f.stem.split("_")[-1].isdigit() and int(f.stem.split("_")[-1]) > last:
+                f.unlink()
 
 
 def _truncate(path: Path, rows: int) -> None:
