@@ -474,3 +474,52 @@ def test_settling_stops_on_the_test_it_states_and_says_so_when_it_fails():
     assert lowest == pytest.approx(min(s.lowest_window_speed for s in seen), rel=1e-2)
     windows = [s.window_speed for s in seen if s.steps % 20 == 0]
     assert not any(b < 0.005 and b <= a for a, b in itertools.pairwise(windows))
+
+
+def test_settling_that_slides_the_grains_away_stops_before_the_run(tmp_path):
+    """A slab of grains on a slope steeper than their friction angle slides down while it
+    settles (and rolls on along the floor, never at rest): the run stops before t = 0 naming
+    packing.settle and packing.settle_statics (a slab that is to start on the slope needs
+    one of them), and with packing.settle = false it starts where it is."""
+    from mpi4py import MPI
+
+    from pfemdem_fenicsx.case import case_from_dict
+    from pfemdem_fenicsx.errors import SimulationError
+    from pfemdem_fenicsx.run.loop import run_case
+
+    data = {
+        "case": {"name": "slab_on_a_slope"},
+        "time": {"end": 0.002, "dt": 1e-3},
+        "grains": {
+            "region": [[0.0, 0.5], [0.2, 0.4], [0.2, 0.45], [0.0, 0.55]],
+            "radius": 4e-3,
+            "density": 2500.0,
+            "count": 8,
+        },
+        "packing": {"direction": [-0.447, -0.894]},  # packed towards the slope
+        "contacts": {"friction": 0.1, "wall_friction": 0.1},  # tan(26.6 degrees) = 0.5
+        "walls": [{"name": "slope", "points": [[-0.2, 0.6], [1.0, 0.0], [3.0, 0.0]]}],
+        "output": {"vtk": False, "png": False, "progress_every": 0},
+    }
+    with pytest.raises(SimulationError, match=r"packing\.settle = false") as e:
+        run_case(case_from_dict(data), tmp_path / "settled", MPI.COMM_SELF)
+    assert "did not come to rest" in str(e.value)
+    data["packing"]["settle"] = False
+    summary = run_case(case_from_dict(data), tmp_path / "kept", MPI.COMM_SELF)
+    assert summary.steps == 2
+
+
+def test_settling_that_moves_the_grains_off_their_region_is_refused():
+    """The check after settling: the grains' centroid moved by more than a fifth of the
+    region's size, or a twentieth of them left the region, is a problem that says how far;
+    the few millimetres a column sinks while it packs are not (the shipped cases that settle
+    move theirs by 4e-5 m to 3.6 mm)."""
+    from pfemdem_fenicsx.run.build import kept_scene_problem
+
+    region = np.array([[0.0, 0.0], [0.1, 0.0], [0.1, 0.2], [0.0, 0.2]])
+    y0 = np.stack(np.meshgrid(np.linspace(0.01, 0.09, 5), np.linspace(0.01, 0.19, 10)),
+                  axis=-1).reshape(-1, 2)  # fmt: skip
+    assert kept_scene_problem(y0, y0 - np.array([0.0, 0.004]), region) is None
+    slid = kept_scene_problem(y0, y0 + np.array([0.5, -0.1]), region)
+    assert slid is not None and "100% of them out of grains.region" in slid
+    assert "of the region's size" in slid

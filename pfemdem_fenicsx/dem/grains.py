@@ -81,7 +81,7 @@ def polydisperse_radii(n: int, radius: float, ratio: float, rng: np.random.Gener
     return rng.uniform(radius / ratio, radius * ratio, n)
 
 
-def _inside_polygon(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
+def inside_polygon(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
     """Even-odd point-in-polygon test, vectorised over points and edges."""
     a, b = poly, np.roll(poly, -1, axis=0)
     x, y = p[:, 0:1], p[:, 1:2]
@@ -158,7 +158,7 @@ def fill_polygon(
     X, Y = np.meshgrid(cols, rows)
     X = X + 0.5 * s * (np.arange(len(rows)) % 2)[:, None]
     p = np.column_stack([X.ravel(), Y.ravel()])
-    p = p[_inside_polygon(p, poly)]
+    p = p[inside_polygon(p, poly)]
     a, b = poly, np.roll(poly, -1, axis=0)
     if len(p):
         _, d = closest_on_segments(

@@ -15,7 +15,7 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
-from pfemdem_fenicsx.dem.grains import Grains, fill_polygon
+from pfemdem_fenicsx.dem.grains import Grains, fill_polygon, inside_polygon
 from pfemdem_fenicsx.dem.settle import SettleInfo, SettlingError, settle
 from pfemdem_fenicsx.dem.step import ContactLaw
 from pfemdem_fenicsx.errors import SimulationError
@@ -144,9 +144,11 @@ def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm
             last[0] = now
             say(comm, f"  static forces: slab {k} / {total} ({now - start:.1f} s)")
 
+    region = np.asarray(case.grains.region, dtype=float)
+    y0 = g.y.copy()
     with timer("settle"):
         try:
-            return settle(
+            done = settle(
                 g,
                 walls,
                 np.asarray(case.physics.gravity, dtype=float),
@@ -161,4 +163,33 @@ def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm
                 statics_failed=lambda e: say(comm, f"  no static forces ({e}): settling"),
             )
         except SettlingError as e:
-            raise SimulationError(f"settling: {e}") from e
+            raise SimulationError(f"settling: {e}; {KEEP}") from e
+    moved = kept_scene_problem(y0, g.y, region)
+    if moved:
+        raise SimulationError(f"settling {moved}; {KEEP}")
+    return done
+
+
+#: what a case whose grains must start where they are sets
+KEEP = (
+    "grains that are to start where they are (a slab on a slope) need packing.settle = "
+    "false, or packing.settle_statics = true to be held by static contact forces"
+)
+
+#: settling keeps the scene when the grains' centroid moves by less than this share of the
+#: region's size (the square root of its area) and this share of them stays in it
+MOVE_SHARE, OUT_SHARE = 0.2, 0.05
+
+
+def kept_scene_problem(y0: np.ndarray, y: np.ndarray, region: np.ndarray) -> str | None:
+    """Why settling from ``y0`` to ``y`` did not keep the grains' scene (None: it did): their
+    centroid moved by more than ``MOVE_SHARE`` of the region's size, or more than
+    ``OUT_SHARE`` of them left the region."""
+    x, y_ = region[:, 0], region[:, 1]
+    size = float(np.sqrt(abs(0.5 * np.sum(x * np.roll(y_, -1) - np.roll(x, -1) * y_))))
+    shift = float(np.linalg.norm(y.mean(axis=0) - y0.mean(axis=0)))
+    out = 1.0 - float(inside_polygon(y, region).mean())
+    if shift > MOVE_SHARE * size or out > OUT_SHARE:
+        return (f"moved the grains' centroid by {shift:.3g} m ({shift / size:.0%} of the region's "
+                f"size) and {out:.0%} of them out of grains.region")  # fmt: skip
+    return None

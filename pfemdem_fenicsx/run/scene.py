@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.dem.grains import inside_polygon
 from pfemdem_fenicsx.pfem.walls import WallSet, crosses_walls, in_solid
 from pfemdem_fenicsx.run.build import grains_for, walls_for
 
@@ -60,15 +61,7 @@ def interior_points(polygon, n: int = SAMPLES) -> np.ndarray:
     axes = [np.linspace(lo[k], hi[k], n + 2)[1:-1] for k in range(2)]
     grid = np.stack(np.meshgrid(*axes), axis=-1).reshape(-1, 2)
     pts = np.concatenate([grid, poly.mean(axis=0)[None]])
-    a, b = poly, np.roll(poly, -1, axis=0)
-    x, y = pts[:, 0:1], pts[:, 1:2]
-    straddles = (a[None, :, 1] > y) != (b[None, :, 1] > y)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        cross = a[None, :, 0] + (y - a[None, :, 1]) * (b[None, :, 0] - a[None, :, 0]) / (
-            b[None, :, 1] - a[None, :, 1]
-        )
-    inside = (straddles & (x < cross)).sum(axis=1) % 2 == 1
-    return pts[inside]
+    return pts[inside_polygon(pts, poly)]
 
 
 def _reach(walls: WallSet, pts: np.ndarray) -> float:
