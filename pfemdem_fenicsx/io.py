@@ -291,10 +291,13 @@ def plot_state(
     title: str = "",
     discs: tuple[np.ndarray, np.ndarray] | None = None,
     segments: np.ndarray | None = None,
+    extent: tuple[float, float, float, float] | None = None,
 ) -> None:
     """PNG of pressure (colour) and velocity (arrows) from ``gather_p1`` output on rank 0,
     with ``discs`` (centres, radii) drawn to scale over it and the walls' ``segments``
-    (K, 2, 2) as dark lines (they do not widen the view: walls may reach far above)."""
+    (K, 2, 2) as dark lines (they do not widen the view: walls may reach far above).
+    ``extent`` (x0, x1, y0, y1): the view, the same for every frame of a run; default: the
+    fluid and the discs."""
     import matplotlib as mpl
 
     mpl.use("Agg")
@@ -304,6 +307,8 @@ def plot_state(
     pts, cells, pd = g["points"], g["cells"], g["point_data"]
     tri = Triangulation(pts[:, 0], pts[:, 1], cells)
     span = np.ptp(pts, axis=0)
+    if extent is not None:
+        span = np.array([extent[1] - extent[0], extent[3] - extent[2]])
     fig, ax = plt.subplots(figsize=(7, max(2.5, 7 * span[1] / max(span[0], 1e-12))))
     if "pressure" in pd:
         tc = ax.tripcolor(tri, pd["pressure"].ravel(), shading="gouraud", cmap="viridis")
@@ -339,6 +344,9 @@ def plot_state(
         ax.add_collection(LineCollection(segments, colors="0.25", linewidths=1.5), autolim=False)
         ax.set_xlim(xl[0] - pad, xl[1] + pad)
         ax.set_ylim(yl[0] - pad, yl[1] + pad)
+    if extent is not None:
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
     _save_xy_plot(fig, ax, path, title)
 
 

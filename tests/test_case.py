@@ -181,3 +181,18 @@ def test_rotating_wall_keys():
     data["walls"][1]["angular_velocity"] = "fast"
     with pytest.raises(CaseError, match=r"angular_velocity"):
         case_from_dict(data)
+
+
+def test_an_override_names_an_entry_of_a_list_of_tables():
+    """``--set walls.NAME.key=value`` (or its index) sets one wall's key; an unknown entry,
+    or a list without an entry named, is refused naming the entries there are."""
+    demo = Path(__file__).resolve().parents[1] / "cases" / "demo.toml"
+    c = load_case(demo, ["walls.gate.velocity=[0.0, 1.5]", "walls.0.friction=0.3"])
+    assert c.walls[1].name == "gate" and c.walls[1].velocity == [0.0, 1.5]
+    assert c.walls[0].friction == 0.3 and c.walls[0].velocity == [0.0, 0.0]
+    with pytest.raises(
+        CaseError, match=r"no entry named 'door' \(the entries: \['tank', 'gate'\]\)"
+    ):
+        load_case(demo, ["walls.door.velocity=[0, 1]"])
+    with pytest.raises(CaseError, match="name an entry of walls"):
+        load_case(demo, ["walls.velocity=[0, 1]"])

@@ -241,3 +241,24 @@ def test_distributed_mesh_is_the_input_mesh_on_every_rank():
     got = sorted(g for part in comm.allgather(got) for g in part)
     want = sorted((tuple(sorted(e)), int(v)) for e, v in zip(edges.tolist(), vals))
     assert got == want
+
+
+def test_the_pngs_of_a_run_share_one_view(tmp_path):
+    """Every PNG of a PFEM run has the same view (the first frame's fluid and grains, widened
+    to the walls' span): the same image size from the first frame to the last, while the
+    water spreads along the tank."""
+    from pathlib import Path
+
+    from mpi4py import MPI
+
+    from matplotlib.image import imread
+
+    from pfemdem_fenicsx.case import load_case
+    from pfemdem_fenicsx.run.loop import run_case
+
+    demo = Path(__file__).resolve().parents[1] / "cases" / "demo.toml"
+    case = load_case(demo, ["time.end=0.1", "output.every=40", "output.vtk=false",
+                            "output.progress_every=0"])  # fmt: skip
+    run_case(case, tmp_path / "out", MPI.COMM_SELF)
+    shapes = {imread(p).shape for p in sorted((tmp_path / "out").glob("snapshot_*.png"))}
+    assert len(list((tmp_path / "out").glob("snapshot_*.png"))) >= 3 and len(shapes) == 1

@@ -163,7 +163,9 @@ def parse_override(text: str) -> tuple[list[str], Any]:
 
 
 def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
-    """A copy of ``data`` with each ``section.key=value`` set."""
+    """A copy of ``data`` with each ``section.key=value`` set. In a list of tables
+    (``[[walls]]``, ``[[gauges]]``) an entry is named by its ``name`` or its index:
+    ``walls.gate.velocity=[0, 1]``, ``gauges.0.x=0.5``."""
     import copy
 
     out = copy.deepcopy(data)
@@ -171,11 +173,24 @@ def apply_overrides(data: dict[str, Any], overrides: Sequence[str]) -> dict[str,
         keys, value = parse_override(text)
         node = out
         for k in keys[:-1]:
-            node = node.setdefault(k, {})
-            if not isinstance(node, dict):
+            node = _entry(node, k, text) if isinstance(node, list) else node.setdefault(k, {})
+            if not isinstance(node, dict | list):
                 raise ValueError(f"override {text!r}: {k} is not a table")
+        if isinstance(node, list):
+            raise ValueError(f"override {text!r}: name an entry of {keys[-2]}, then its key")
         node[keys[-1]] = value
     return out
+
+
+def _entry(entries: list, key: str, text: str) -> dict:
+    """The entry of a list of tables named ``key`` (its ``name``, or its index)."""
+    named = [e for e in entries if isinstance(e, dict) and e.get("name") == key]
+    if named:
+        return named[0]
+    if key.isdigit() and int(key) < len(entries):
+        return entries[int(key)]
+    names = [e.get("name") for e in entries if isinstance(e, dict)]
+    raise ValueError(f"override {text!r}: no entry named {key!r} (the entries: {names})")
 
 
 def _type_name(hint: Any) -> str:

@@ -56,6 +56,7 @@ class PFEMOutput:
         grains_vtk = o.vtk and root and case.grains is not None
         self.series = SeriesWriter(out, "grains", "vtp") if grains_vtk else None
         self.pictures: list[int] = []  # the steps of the PNGs written
+        self.extent: tuple | None = None  # the PNGs' view, fixed at the first
 
     def write(self, clock: TimeControl, fe: FEMesh) -> None:
         """At the step's mesh (the velocity at its start): the outputs that are due."""
@@ -99,10 +100,12 @@ class PFEMOutput:
         if case.output.png and self.comm.rank == 0:
             self.pictures.append(clock.step)
             segments = np.stack([self.walls.a, self.walls.b], axis=1)
+            if self.extent is None:
+                self.extent = view(got["points"], discs, segments)
             plot_state(self.out / f"snapshot_{clock.step:06d}.png", got,
                        f"{case.case.name}, t = {clock.t:.4g} s",
                        discs=discs[:2] if discs is not None else None,
-                       segments=segments)  # fmt: skip
+                       segments=segments, extent=self.extent)  # fmt: skip
 
     def close(self, t: float) -> None:
         """Close the tables; rank 0 writes timings.csv and the grains' final state."""
@@ -135,6 +138,7 @@ class PFEMOutput:
             "pvd": list(self.pvd.entries) if self.pvd is not None else None,
             "series": list(self.series.entries) if self.series is not None else None,
             "pictures": list(self.pictures),
+            "extent": self.extent,
             "timer": (dict(self.timer.totals), dict(self.timer.calls)),
         }
 
@@ -154,7 +158,7 @@ class PFEMOutput:
             self.pvd.entries = list(state["pvd"])
         if self.series is not None and state["series"] is not None:
             self.series.entries = list(state["series"])
-        self.pictures = list(state["pictures"])
+        self.pictures, self.extent = list(state["pictures"]), state["extent"]
         if root:
             self._remove_later_frames(state)
         totals, calls = state["timer"]
@@ -173,6 +177,26 @@ class PFEMOutput:
         for f in self.out.glob("snapshot_*.png"):
             if f.stem.split("_")[-1].isdigit() and int(f.stem.split("_")[-1]) > last:
                 f.unlink()
+
+
+def view(points: np.ndarray, discs, segments: np.ndarray) -> tuple[float, float, float, float]:
+    """The PNGs' view of a run, from its first frame: the fluid and the grains, widened to the
+    walls' horizontal span and to the parts of the walls up to half the contents' height above
+    their top (a dam's crest, not a wall that reaches far up), with a margin."""
+    content = [points[:, :2]]
+    if discs is not None:
+        y, r = discs[0], discs[1]
+        content += [y - r[:, None], y + r[:, None]]
+    content = np.concatenate(content)
+    lo, hi = content.min(axis=0), content.max(axis=0)
+    ends = segments.reshape(-1, 2)
+    near = ends[ends[:, 1] <= hi[1] + 0.5 * (hi[1] - lo[1])]
+    lo, hi = (
+        np.minimum(lo, near.min(axis=0, initial=np.inf)),
+        np.maximum(hi, near.max(axis=0, initial=-np.inf)),
+    )
+    pad = 0.03 * float(max(hi - lo))
+    return (float(lo[0] - pad), float(hi[0] + pad), float(lo[1] - pad), float(hi[1] + pad))
 
 
 def _truncate(path: Path, rows: int) -> None:
