@@ -12,6 +12,7 @@ from pfemdem_fenicsx.forms.boundaries import (
     tangential_projector,
     traction_form,
 )
+from pfemdem_fenicsx.forms.rheology import power_law_viscosity, shear_rate
 from pfemdem_fenicsx.forms.vans import (
     continuity_form,
     grain_exchange_form,
@@ -34,8 +35,10 @@ __all__ = [
     "momentum_strong_residual",
     "nitsche_wall_form",
     "normal_projector",
+    "power_law_viscosity",
     "pspg_parameter",
     "pspg_parameter_with_drag",
+    "shear_rate",
     "strain_rate",
     "stress",
     "tangential_projector",

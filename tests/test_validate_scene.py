@@ -82,3 +82,11 @@ def test_interior_points_lie_inside_a_concave_region():
     pts = interior_points(L)
     assert not ((pts[:, 0] > 1) & (pts[:, 1] > 1)).any()
     assert ((pts[:, 0] > 1) & (pts[:, 1] < 1)).any() and ((pts[:, 0] < 1) & (pts[:, 1] > 1)).any()
+
+
+def test_a_form_that_cannot_be_found_is_named():
+    demo = ROOT / "cases" / "demo.toml"
+    r = pfemdem("validate", demo, "--set", "fluid.form=no_such_module:residual")
+    assert r.returncode == 2 and "fluid.form: cannot import 'no_such_module'" in r.stderr
+    r = pfemdem("validate", demo, "--set", "fluid.form=residual")
+    assert r.returncode == 2 and "fluid.form: must be module:function" in r.stderr

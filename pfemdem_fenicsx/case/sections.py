@@ -50,6 +50,17 @@ class FluidSection:
     viscosity: float = spec(check=positive, doc="dynamic viscosity eta", unit="Pa s")
     surface_tension: float = spec(0.0, nonnegative, "surface tension gamma", "N/m")
     p0: float = spec(0.0, doc="external (atmospheric) pressure at the free surface", unit="Pa")
+    form: str = spec(
+        "",
+        lambda x: (
+            None
+            if x == "" or (x.count(":") == 1 and all(x.split(":")))
+            else (f"must be module:function, got {x!r}")
+        ),
+        "the fluid's weak form, module:function with the signature of "
+        "pfemdem_fenicsx.fluid.fluid_residual; the module is found beside the case file, then "
+        "on the Python path (empty: the built-in VANS form; docs/forms.md)",
+    )
 
 
 @dataclass(frozen=True)

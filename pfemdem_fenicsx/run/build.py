@@ -7,8 +7,13 @@ One place maps case keys to the library's own dataclasses, so that the drivers (
 
 from __future__ import annotations
 
+import importlib
+import sys
 import time
+from collections.abc import Callable
 from dataclasses import fields as dataclass_fields
+from pathlib import Path
+from typing import Any
 
 from mpi4py import MPI
 
@@ -35,8 +40,31 @@ def same_named(section, target: type) -> dict:
     return {f.name: getattr(section, f.name) for f in dataclass_fields(section) if f.name in names}
 
 
-def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
-    """The case's fluid solver, its forms compiled (collective)."""
+def residual_for(case: Case) -> Callable[..., Any] | None:
+    """The residual the case names (``fluid.form = "module:function"``), its module imported
+    from beside the case file or from the Python path; None: the built-in VANS form."""
+    spec = case.fluid.form if case.fluid is not None else ""
+    if not spec:
+        return None
+    module, name = spec.split(":")
+    folder = str(Path(case.source).resolve().parent)
+    sys.path.insert(0, folder)
+    try:
+        found = importlib.import_module(module)
+    except ImportError as e:
+        raise SimulationError(f"fluid.form: cannot import {module!r} (beside the case, in "
+                              f"{folder}, or on the Python path): {e}") from e  # fmt: skip
+    finally:
+        sys.path.remove(folder)
+    residual = getattr(found, name, None)
+    if not callable(residual):
+        raise SimulationError(f"fluid.form: {module!r} has no function {name!r}")
+    return residual
+
+
+def fluid_solver_for(case: Case, comm: MPI.Comm, residual=None) -> FluidSolver:
+    """The case's fluid solver, its forms compiled (collective): with ``residual`` (a function
+    with ``fluid_residual``'s signature), else the case's ``fluid.form``, else the built-in."""
     props = FluidProperties(
         density=case.fluid.density,
         viscosity=case.fluid.viscosity,
@@ -52,7 +80,7 @@ def fluid_solver_for(case: Case, comm: MPI.Comm) -> FluidSolver:
         grain_fields=coupled,  # water alone: eps = 1 and v = 0 compiled into the forms
         explicit_drag=coupled and case.coupling.scheme == "explicit",
     )
-    return FluidSolver(comm, props, settings)
+    return FluidSolver(comm, props, settings, residual=residual or residual_for(case))
 
 
 def walls_for(case: Case) -> WallSet:

@@ -20,13 +20,15 @@ from pfemdem_fenicsx.timing import StageTimer
 class FluidPhase:
     """The fluid solver of a run and its last solve (collective)."""
 
-    def __init__(self, case: Case, comm: MPI.Comm, timer: StageTimer, cloud: CloudPhase):
-        """The fluid of ``cloud``'s particles."""
+    def __init__(self, case: Case, comm: MPI.Comm, timer: StageTimer, cloud: CloudPhase,
+                 residual=None):  # fmt: skip
+        """The fluid of ``cloud``'s particles; ``residual``: the weak form, if not the case's
+        (``run.build.fluid_solver_for``)."""
         self.comm, self.timer, self.cloud = comm, timer, cloud
         self.warm_start = case.solver.warm_start
         # the form compilation under a stage of its own (once per run)
         with timer("compile"):
-            self.solver = fluid_solver_for(case, comm)
+            self.solver = fluid_solver_for(case, comm, residual)
         self.iterations = 0  # the last solve's
 
     def largest_speed(self, walls: WallSet) -> float:

@@ -42,15 +42,22 @@ __all__ = ["SimulationError", "run_case", "run_pfem"]
 
 
 def run_case(
-    case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False, stop_at: int = 0
+    case: Case,
+    out: str | Path,
+    comm: MPI.Comm,
+    restart: bool = False,
+    stop_at: int = 0,
+    residual=None,
 ) -> RunSummary:
     """Run ``case`` writing metrics.csv, timings.csv, ParaView files and PNGs into ``out``.
     ``restart``: continue from the checkpoint in ``out`` (PFEM runs). ``stop_at``: stop as
-    a signal would, after that step (tests)."""
+    a signal would, after that step (tests). ``residual``: the fluid's weak form, a function
+    with ``fluid.fluid_residual``'s signature (default: the case's ``fluid.form``, else the
+    built-in one; docs/forms.md)."""
     backend = case.kernels.backend
     with kernels.using(backend) if backend != "auto" else nullcontext():
         if case.is_pfem:
-            return run_pfem(case, out, comm, restart, stop_at)
+            return run_pfem(case, out, comm, restart, stop_at, residual)
         if restart:
             raise SimulationError("--restart: checkpoints are written by PFEM runs only")
         if case.is_dry:
@@ -59,16 +66,21 @@ def run_case(
             return run_grains(case, out, comm)
         from pfemdem_fenicsx.run.verification import run_fixed_mesh
 
-        return run_fixed_mesh(case, out, comm)
+        return run_fixed_mesh(case, out, comm, residual)
 
 
 def run_pfem(
-    case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False, stop_at: int = 0
+    case: Case,
+    out: str | Path,
+    comm: MPI.Comm,
+    restart: bool = False,
+    stop_at: int = 0,
+    residual=None,
 ) -> RunSummary:
     """The loop of the paper's Figure 4: remesh (adapt, triangulate, alpha-shape, colour),
     build the finite-element mesh, output, choose the time step, project the grains, solve
     the VANS step, solve the contacts with the fluid force on each grain, advect the fluid."""
-    run = PFEMRun(case, out, comm, restart, stop_at)
+    run = PFEMRun(case, out, comm, restart, stop_at, residual)
     clock, cloud, fluid, grains, output = run.clock, run.cloud, run.fluid, run.grains, run.output
     with run.guarded():
         while True:
@@ -101,7 +113,7 @@ class PFEMRun:
     checkpoints and signals."""
 
     def __init__(self, case: Case, out: str | Path, comm: MPI.Comm, restart: bool = False,
-                 stop_at: int = 0):  # fmt: skip
+                 stop_at: int = 0, residual=None):  # fmt: skip
         self.case, self.comm = case, comm
         data = checkpoint.read(out, comm) if restart else None
         if data is not None:
@@ -112,7 +124,7 @@ class PFEMRun:
         self.walls = walls_for(case)
         self.clock = TimeControl(case, comm, stop_at)
         self.cloud = CloudPhase(case, comm, self.walls, self.timer, fill=not restart)
-        self.fluid = FluidPhase(case, comm, self.timer, self.cloud)
+        self.fluid = FluidPhase(case, comm, self.timer, self.cloud, residual)
         if data is None:
             say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
                       "rank(s)")  # fmt: skip

@@ -19,8 +19,9 @@ import numpy as np
 
 from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.dem.grains import inside_polygon
+from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.pfem.walls import WallSet, crosses_walls, in_solid
-from pfemdem_fenicsx.run.build import grains_for, walls_for
+from pfemdem_fenicsx.run.build import grains_for, residual_for, walls_for
 
 #: sample points per side of a region's bounding box
 SAMPLES = 40
@@ -30,6 +31,10 @@ def scene_problems(case: Case) -> list[str]:
     """Every problem of the case's scene, each naming the key to change (empty: none)."""
     walls = walls_for(case)
     out = []
+    try:
+        residual_for(case)
+    except SimulationError as e:
+        out.append(str(e))
     gravity = np.asarray(case.physics.gravity, dtype=float)
     if case.pfem is not None:
         regions = [("pfem.region", case.pfem.region)]

@@ -34,16 +34,17 @@ from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_o
 from pfemdem_fenicsx.timing import StageTimer
 
 
-def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
+def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -> RunSummary:
     """The fluid alone on the case's fixed domain (implicit Euler, no advection), writing
-    metrics.csv, timings.csv, ParaView files and PNGs into ``out``."""
+    metrics.csv, timings.csv, ParaView files and PNGs into ``out``; ``residual``: the weak
+    form, if not the case's."""
     out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()
     with timer("remesh"):
         msh, ft = domain_mesh(case, comm)
     with timer("assembly"):
-        solver = fluid_solver_for(case, comm)
+        solver = fluid_solver_for(case, comm, residual)
         solver.set_mesh(msh, ft)
     n_nodes, n_cells = metrics.sizes(msh)
     say(comm, f"[{case.case.name}] mesh: {n_nodes} nodes, {n_cells} cells, {comm.size} rank(s)")
