@@ -175,6 +175,16 @@ ROWS = [
         "the grains dam break on the numpy kernels against the compiled golden (0.1 s)",
         "fronts 3e-2 (grains 0.1), area 1e-2, energies 5e-3 of scale",
     ),
+    (
+        "test_custom_form.py::test_a_power_law_fluid_from_the_case_file_has_the_channel_profile",
+        "a power-law fluid (n = 0.5) from a case's fluid.form, pfemdem run: channel profile",
+        "1e-2 of u_max at h = H/20",
+    ),
+    (
+        "test_checkpoint.py::test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit",
+        "a finished run extended with --restart and a later time.end: metrics.csv, frames",
+        "the same bytes (1 rank)",
+    ),
 ]
 
 
