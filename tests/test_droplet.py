@@ -1,4 +1,4 @@
-"""Issue test 4: static droplet, Laplace pressure jump gamma / R and spurious currents."""
+"""Static droplet, Laplace pressure jump gamma / R and spurious currents."""
 
 from mpi4py import MPI
 

@@ -1,4 +1,4 @@
-"""Issue test 6: the form functions build and validate on an abstract UFL mesh, no dolfinx."""
+"""The form functions build and validate on an abstract UFL mesh, no dolfinx."""
 
 import subprocess
 import sys

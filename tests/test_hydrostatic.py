@@ -1,4 +1,4 @@
-"""Issue test 1: a tank of water at rest, straight and with 45-degree walls."""
+"""A tank of water at rest, straight and with 45-degree walls."""
 
 from mpi4py import MPI
 

@@ -1,4 +1,4 @@
-"""Issue test 2: manufactured solution of the VANS system with non-constant eps and v.
+"""Manufactured solution of the VANS system with non-constant eps and v.
 
 Exact fields: eps = 0.7 + 0.2 sin(pi x) cos(pi y), a grain velocity v, a mixture flux
 q = curl psi (so div(eps u + (1 - eps) v) = 0 holds with u = (q - (1 - eps) v) / eps) and

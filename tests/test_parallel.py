@@ -1,4 +1,4 @@
-"""Issue test 5: the same problem on 1 rank (COMM_SELF) and on all ranks gives the same answer.
+"""The same problem on 1 rank (COMM_SELF) and on all ranks gives the same answer.
 
 Run under ``mpiexec -n 2`` by ``make test``; on one rank there is nothing to compare, so the
 test is skipped there.

@@ -1,4 +1,4 @@
-"""Issue test 3: plane Poiseuille flow, maximum velocity against G H^2 / (8 nu)."""
+"""Plane Poiseuille flow, maximum velocity against G H^2 / (8 nu)."""
 
 from mpi4py import MPI
 
