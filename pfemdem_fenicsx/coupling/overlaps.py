@@ -402,16 +402,6 @@ def lumped_mass(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return np.bincount(cells.ravel(), np.repeat(area / 3.0, 3), minlength=len(x))
 
 
-def project_solid_fraction(
-    x: np.ndarray, cells: np.ndarray, ov: Overlaps, values: np.ndarray | None = None
-) -> np.ndarray:
-    """Nodal sums of sum_p int_{V_p} phi_i v_p, one centroid point per piece: the right-hand
-    sides of eqs (16)-(18). ``values`` per grain (n, ...) or None for v = 1 (eq 16)."""
-    if values is None:
-        return ov.project(x, cells, np.ones(ov.count))
-    return ov.project(x, cells, np.asarray(values, dtype=float))
-
-
 def grain_averages(ov: Overlaps, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
     """Average over each grain of a P1 nodal field (n_nodes, k), one point per piece at its
     centroid: exact for P1 fields, sum_pieces area phi_i / sum_pieces area."""

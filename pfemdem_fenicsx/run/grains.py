@@ -120,7 +120,6 @@ class GrainPhase:
             self.density, self.viscosity, dt, self.gravity, closure=c, age=self.age,
             pieces=pieces,
         )  # fmt: skip
-        self._pieces = None  # this mesh is done with
         self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
         self.summary = {"eps_overshoot": self.ex.overshoot,
                         "beta_m_max": float(self.ex.beta_m.max(initial=0.0))}  # fmt: skip
