@@ -12,7 +12,12 @@ from pfemdem_fenicsx.forms.boundaries import (
     tangential_projector,
     traction_form,
 )
-from pfemdem_fenicsx.forms.rheology import power_law_viscosity, shear_rate
+from pfemdem_fenicsx.forms.rheology import (
+    bingham_viscosity,
+    herschel_bulkley_viscosity,
+    power_law_viscosity,
+    shear_rate,
+)
 from pfemdem_fenicsx.forms.vans import (
     continuity_form,
     grain_exchange_form,
@@ -27,10 +32,12 @@ from pfemdem_fenicsx.forms.vans import (
 )
 
 __all__ = [
+    "bingham_viscosity",
     "continuity_form",
     "free_surface_form",
     "grain_exchange_form",
     "grain_exchange_residual",
+    "herschel_bulkley_viscosity",
     "momentum_form",
     "momentum_strong_residual",
     "nitsche_wall_form",

@@ -244,6 +244,15 @@ class SolverSection:
     schur: str = spec(
         "selfp", one_of("selfp", "laplacian"), "GAMG's Schur matrix (laplacian: water only)"
     )
+    newton: str = spec(
+        "auto",
+        one_of("auto", "always"),
+        "auto: Newton (PETSc SNES) only when the fluid's form is nonlinear in u or p; always: "
+        "Newton for any form",
+    )
+    newton_rtol: float = spec(1e-9, in_range(0.0, 1.0), "Newton: relative residual tolerance")
+    newton_atol: float = spec(1e-10, positive, "Newton: absolute residual tolerance")
+    newton_max_it: int = spec(30, positive, "Newton: maximum iterations per step")
     petsc: list[str] = spec(
         [], doc='extra PETSc options under the solver prefix: ["fieldsplit_u_pc_type=jacobi"]'
     )

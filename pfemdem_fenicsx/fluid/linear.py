@@ -290,34 +290,50 @@ class MixedSystem:
         self.setup_solver()
 
     def assemble_forms(self) -> None:
+        self.assemble_matrices()
+        self.assemble_vector(self.b)
+
+    def assemble_matrices(self) -> None:
+        """A (and the Schur matrix, if any) from the bilinear forms."""
         _assemble_shared(self._csr, self.A, self.a)
         if self.S is not None:
             _assemble_shared(self._schur_csr, self.S, self.schur)
-        with self.b.localForm() as bl:
+
+    def assemble_vector(self, b: PETSc.Vec) -> None:
+        """``b`` from the linear form."""
+        with b.localForm() as bl:
             bl.set(0.0)
-        dolfinx.fem.petsc.assemble_vector(self.b, self.L)
-        self.b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
+        dolfinx.fem.petsc.assemble_vector(b, self.L)
+        b.ghostUpdate(addv=PETSc.InsertMode.ADD, mode=PETSc.ScatterMode.REVERSE)
 
     def setup_solver(self) -> None:
         self.linear_solver.set_operator(self.A, self.fields, self.S)
 
     def set_initial_guess(self, u0: dolfinx.fem.Function, p0: dolfinx.fem.Function) -> None:
         """Start the next iterative solve from (u0, p0) instead of zero."""
+        self.put(u0, p0)
+        self.linear_solver.ksp.setInitialGuessNonzero(True)
+
+    def put(self, u0: dolfinx.fem.Function, p0: dolfinx.fem.Function) -> None:
+        """Write (u0, p0) into the solution vector x."""
         with self.x.localForm() as xl:
             w = xl.array_w.reshape(-1, self.gdim + 1)
             w[:, : self.gdim] = u0.x.array.reshape(-1, self.gdim)
             w[:, self.gdim] = p0.x.array
-        self.linear_solver.ksp.setInitialGuessNonzero(True)
 
     def solve(self) -> int:
         its = self.linear_solver.solve(self.b, self.x)
+        self.to_functions()
+        return its
+
+    def to_functions(self) -> None:
+        """Copy the solution vector x into ``u`` and ``p``; a non-finite one raises."""
         self.x.ghostUpdate(addv=PETSc.InsertMode.INSERT, mode=PETSc.ScatterMode.FORWARD)
         with self.x.localForm() as xl:
             w = xl.array_r.reshape(-1, self.gdim + 1)
             self.u.x.array[:] = w[:, : self.gdim].ravel()
             self.p.x.array[:] = w[:, self.gdim]
         _check_finite(self.u, self.p)
-        return its
 
     def destroy(self) -> None:
         for obj in (self.A, self.S, self.b, self.x):

@@ -8,6 +8,7 @@ from typing import Any
 
 SOLVER_KINDS = ("gmres-fieldsplit", "mumps")
 SCHUR_KINDS = ("selfp", "laplacian")
+NEWTON_KINDS = ("auto", "always")
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,12 @@ class SolverSettings:
     quadrature_degree: int | None = None
     grain_exchange: bool = False  # grain reaction: fields K, v_hat and phi (coupling)
     explicit_drag: bool = False  # the exchange's drag at u_n (lagged) instead of u
+    # "auto": Newton (PETSc SNES) only for a residual nonlinear in u or p, the linear solve
+    # otherwise; "always": Newton for any residual (a linear one converges in one iteration)
+    newton: str = "auto"
+    newton_rtol: float = 1e-9  # Newton stops at |F| < rtol |F(guess)| or |F| < atol
+    newton_atol: float = 1e-10
+    newton_max_it: int = 30
     petsc_options: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self):
@@ -50,6 +57,8 @@ class SolverSettings:
             raise ValueError(f"solver kind must be one of {SOLVER_KINDS}, not {self.kind!r}")
         if self.quadrature_degree is None:
             object.__setattr__(self, "quadrature_degree", 3 if self.grain_exchange else 2)
+        if self.newton not in NEWTON_KINDS:
+            raise ValueError(f"newton must be one of {NEWTON_KINDS}, not {self.newton!r}")
         if self.schur not in SCHUR_KINDS:
             raise ValueError(f"schur must be one of {SCHUR_KINDS}, not {self.schur!r}")
         if self.grain_exchange and not self.grain_fields:

@@ -20,6 +20,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from mpi4py import MPI
+from petsc4py import PETSc
 
 import basix.ufl
 import dolfinx
@@ -243,23 +244,48 @@ class FluidSolver:
         md = {"quadrature_degree": qd} if qd > 0 else {}  # <= 0: UFL's estimate per term
         dx = ufl.Measure("dx", domain=domain, metadata=md)
         ds = ufl.Measure("ds", domain=domain, metadata=md)
-        F = self._residual(
-            u,
-            p,
-            u_t,
-            p_t,
-            c,
+        measures = dict(
             dx=dx,
             ds=ds,
             beta=self.settings.nitsche_beta,
             implicit_tension=self.settings.implicit_tension,
             **extra,
         )
-        a, L = ufl.lhs(F), ufl.rhs(F)
-        if a.empty() or L.empty():
-            raise ValueError("the residual must have a bilinear and a linear part")
-        self._compiled_a = dolfinx.fem.compile_form(self.comm, a)
-        self._compiled_L = dolfinx.fem.compile_form(self.comm, L)
+        # the residual at an iterate w_k (a Coefficient): it is linear in (u, p) exactly when
+        # its Jacobian does not contain w_k
+        w_k = ufl.Coefficient(W)
+        F_k = self._residual(
+            ufl.as_vector([w_k[i] for i in range(self.gdim)]), w_k[self.gdim], u_t, p_t, c,
+            **measures,
+        )  # fmt: skip
+        if F_k.empty():
+            raise ValueError("the residual is empty")
+        J = ufl.derivative(F_k, w_k, w)
+        self.nonlinear = w_k in ufl.algorithms.extract_coefficients(
+            ufl.algorithms.expand_derivatives(J)
+        )
+        self.newton = self.nonlinear or self.settings.newton == "always"
+        self.newton_iterations = 0  # the last step's
+        if self.newton:
+            # Newton on PETSc's SNES: F(w_k) = 0 with the Jacobian dF/dw (set_mesh, solve_linear)
+            self._ufl_coeffs["w_k"] = w_k
+            self._compiled_a = dolfinx.fem.compile_form(self.comm, J)
+            self._compiled_L = dolfinx.fem.compile_form(self.comm, F_k)
+            self._snes = PETSc.SNES().create(self.comm)
+            self._snes.setOptionsPrefix(self.linear_solver.prefix + "newton_")
+            self._snes.setType("newtonls")
+            s = self.settings
+            self._snes.setTolerances(
+                rtol=s.newton_rtol, atol=s.newton_atol, stol=0.0, max_it=s.newton_max_it
+            )
+            self._snes.setKSP(self.linear_solver.ksp)
+        else:
+            F = self._residual(u, p, u_t, p_t, c, **measures)
+            a, L = ufl.lhs(F), ufl.rhs(F)
+            if a.empty() or L.empty():
+                raise ValueError("the residual must have a bilinear and a linear part")
+            self._compiled_a = dolfinx.fem.compile_form(self.comm, a)
+            self._compiled_L = dolfinx.fem.compile_form(self.comm, L)
         compiled = [self._compiled_a, self._compiled_L]
         self._compiled_S = None
         if self.settings.schur == "laplacian":
@@ -289,7 +315,7 @@ class FluidSolver:
         f = creator(
             cf.module.ffi.cast("uintptr_t", cf.module.ffi.addressof(cf.ufcx_form)),
             [V._cpp_object for V in spaces],
-            {f"w{i}": self.fields[n]._cpp_object for i, n in enumerate(coeff_names)},
+            {f"w{i}": self._functions[n]._cpp_object for i, n in enumerate(coeff_names)},
             {f"c{i}": self.constants[n]._cpp_object for i, n in enumerate(const_names)},
             subdomains,
             [],
@@ -344,12 +370,18 @@ class FluidSolver:
         for domains in subdomains.values():
             domains.sort(key=lambda d: d[0])
         self.W = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (self.gdim + 1,)))
+        self._functions = dict(self.fields)
+        if self.newton:
+            self._functions["w_k"] = self.iterate = dolfinx.fem.Function(self.W)
         self.a = self._create_form(self._compiled_a, [self.W, self.W], msh, subdomains)
         self.L = self._create_form(self._compiled_L, [self.W], msh, subdomains)
         schur = None
         if self._compiled_S is not None:
             schur = self._create_form(self._compiled_S, [self.Q, self.Q], msh, subdomains)
         self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver, schur)
+        if self.newton:
+            self._snes.setFunction(self._newton_residual, self.system.b)
+            self._snes.setJacobian(self._newton_jacobian, self.system.A)
 
     # -- once per step ----------------------------------------------------------------------
     def assemble(self, dt: float) -> None:
@@ -359,7 +391,39 @@ class FluidSolver:
         if not dt > 0.0:
             raise ValueError(f"time step must be positive, got {dt}")
         self.constants["dt"].value = dt
-        self.system.assemble()
+        if not self.newton:  # Newton assembles at each iterate, in solve_linear
+            self.system.assemble()
+
+    def _set_iterate(self, x: PETSc.Vec) -> None:
+        x.copy(self.iterate.x.petsc_vec)
+        self.iterate.x.scatter_forward()
+
+    def _newton_residual(self, snes, x: PETSc.Vec, b: PETSc.Vec) -> None:
+        self._set_iterate(x)
+        self.system.assemble_vector(b)
+
+    def _newton_jacobian(self, snes, x: PETSc.Vec, A: PETSc.Mat, P: PETSc.Mat) -> None:
+        self._set_iterate(x)
+        self.system.assemble_matrices()
+        self.system.setup_solver()
+
+    def _solve_newton(self, guess) -> int:
+        u0, p0 = guess if guess is not None else (self.fields["u_n"], self.p)
+        self.system.put(u0, p0)
+        self.system.linear_solver.ksp.setInitialGuessNonzero(False)  # it solves for updates
+        self._snes.setKSP(self.system.linear_solver.ksp)
+        self._snes.solve(None, self.system.x)
+        reason = self._snes.getConvergedReason()
+        self.newton_iterations = self._snes.getIterationNumber()
+        if reason < 0:
+            names = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items() if k.isupper()}
+            raise SolverError(
+                f"Newton (SNES) failed: {names.get(reason, reason)} after "
+                f"{self.newton_iterations} iterations, residual {self._snes.getFunctionNorm():.3e}"
+                " (a shorter time step, or a form whose viscosity varies less, helps Newton)"
+            )
+        self.system.to_functions()
+        return self._snes.getLinearSolveIterations()
 
     def solve_linear(
         self, guess: tuple[dolfinx.fem.Function, dolfinx.fem.Function] | None = None
@@ -371,15 +435,26 @@ class FluidSolver:
         With ``warm_start`` GMRES starts from ``guess`` = (velocity, pressure) Functions, by
         default (``u_n``, ``p``): the previous velocity and the pressure the Function holds
         (a PFEM step passes u^n + dt du/dt and p^n + dt dp/dt of the particles instead).
+
+        With ``newton`` (a nonlinear residual, or ``SolverSettings.newton = "always"``) this is
+        PETSc's SNES (Newton with a backtracking line search) from ``guess``, on the same
+        linear solver; ``newton_iterations`` holds its count and the return value the linear
+        iterations summed over them. Newton assembles at every iterate, here, not in
+        ``assemble``.
         """
+        if self.newton:
+            return self._with_fallback(lambda: self._solve_newton(guess))
         if self.settings.kind != "mumps":
             if self.settings.warm_start:
                 u0, p0 = guess if guess is not None else (self.fields["u_n"], self.p)
                 self.system.set_initial_guess(u0, p0)
             else:
                 self.linear_solver.ksp.setInitialGuessNonzero(False)
+        return self._with_fallback(self.system.solve)
+
+    def _with_fallback(self, solve: Callable[[], int]) -> int:
         try:
-            return self.system.solve()
+            return solve()
         except SolverError:
             if not self.settings.fallback_to_direct or self.settings.kind == "mumps":
                 raise
@@ -392,8 +467,9 @@ class FluidSolver:
         self.fallbacks += 1
         self.system.linear_solver = self._direct
         try:
-            self.system.setup_solver()
-            return self.system.solve()
+            if not self.newton:
+                self.system.setup_solver()
+            return solve()
         finally:
             self.system.linear_solver = self.linear_solver
 
@@ -406,5 +482,7 @@ class FluidSolver:
         if getattr(self, "system", None) is not None:
             self.system.destroy()
         self.linear_solver.destroy()
+        if self.newton:
+            self._snes.destroy()
         if self._direct is not None:
             self._direct.destroy()

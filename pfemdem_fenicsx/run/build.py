@@ -83,6 +83,14 @@ def fluid_solver_for(case: Case, comm: MPI.Comm, residual=None) -> FluidSolver:
     return FluidSolver(comm, props, settings, residual=residual or residual_for(case))
 
 
+def newton_note(case: Case, solver: FluidSolver) -> str | None:
+    """The line a run prints when its fluid steps by Newton (None: the linear solve)."""
+    if not solver.newton:
+        return None
+    why = "the form is nonlinear in u or p" if solver.nonlinear else "solver.newton = always"
+    return f"[{case.case.name}] fluid: Newton (PETSc SNES) at every step: {why}"
+
+
 def walls_for(case: Case) -> WallSet:
     return WallSet(
         [

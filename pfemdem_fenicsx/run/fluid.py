@@ -11,9 +11,9 @@ from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.pfem.walls import WallSet
-from pfemdem_fenicsx.run.build import fluid_solver_for
+from pfemdem_fenicsx.run.build import fluid_solver_for, newton_note
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
-from pfemdem_fenicsx.run.progress import on_root
+from pfemdem_fenicsx.run.progress import on_root, say
 from pfemdem_fenicsx.timing import StageTimer
 
 
@@ -29,6 +29,9 @@ class FluidPhase:
         # the form compilation under a stage of its own (once per run)
         with timer("compile"):
             self.solver = fluid_solver_for(case, comm, residual)
+        note = newton_note(case, self.solver)
+        if note:
+            say(comm, note)
         self.iterations = 0  # the last solve's
 
     def largest_speed(self, walls: WallSet) -> float:
@@ -63,15 +66,29 @@ class FluidPhase:
         pressure (their names as the files give them)."""
         return [self.solver.fields["u_n"], self.solver.p]
 
+    def report(self) -> int | str:
+        """The last solve's iterations, as the progress line shows them."""
+        if self.solver.newton:
+            return f"{self.iterations} in {self.solver.newton_iterations} Newton"
+        return self.iterations
+
     def columns(self, fe: FEMesh) -> dict:
-        return {"iterations": self.iterations, "fallbacks": self.solver.fallbacks}
+        cols = {"iterations": self.iterations, "fallbacks": self.solver.fallbacks}
+        if self.solver.newton:
+            cols["newton_iterations"] = self.solver.newton_iterations
+        return cols
 
     def state(self) -> dict:
-        return {"iterations": self.iterations, "fallbacks": self.solver.fallbacks}
+        return {
+            "iterations": self.iterations,
+            "fallbacks": self.solver.fallbacks,
+            "newton_iterations": self.solver.newton_iterations,
+        }
 
     def restore(self, state: dict) -> None:
         self.iterations = state["iterations"]
         self.solver.fallbacks = state["fallbacks"]
+        self.solver.newton_iterations = state.get("newton_iterations", 0)
 
     def close(self) -> None:
         self.solver.destroy()

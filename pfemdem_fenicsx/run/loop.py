@@ -162,7 +162,7 @@ class PFEMRun:
         """Progress; a checkpoint when due or when a signal asks the run to stop, which
         then ends it."""
         c = self.clock
-        self.progress(c.step, c.t, c.dt, self.fluid.iterations)
+        self.progress(c.step, c.t, c.dt, self.fluid.report())
         signum = c.stop_requested()
         if signum or c.checkpoint_due():
             self.at("checkpoint")

@@ -29,7 +29,7 @@ from pfemdem_fenicsx.fluid.solver import FREE_TAGS, OPEN_TAGS, FluidSolver
 from pfemdem_fenicsx.io import CSVWriter, PVDWriter, gather_p1, plot_state
 from pfemdem_fenicsx.pfem.alpha_shape import boundary_edges, orient
 from pfemdem_fenicsx.pfem.walls import WallSet
-from pfemdem_fenicsx.run.build import domain_mesh, fluid_solver_for
+from pfemdem_fenicsx.run.build import domain_mesh, fluid_solver_for, newton_note
 from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
 from pfemdem_fenicsx.timing import StageTimer
 
@@ -48,6 +48,9 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -
         solver.set_mesh(msh, ft)
     n_nodes, n_cells = metrics.sizes(msh)
     say(comm, f"[{case.case.name}] mesh: {n_nodes} nodes, {n_cells} cells, {comm.size} rank(s)")
+    note = newton_note(case, solver)
+    if note:
+        say(comm, note)
 
     metrics_csv = CSVWriter(out / "metrics.csv", comm)
     pvd = PVDWriter(out, "fluid", comm) if case.output.vtk else None
@@ -74,6 +77,7 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -
                     "p_max": pmax,
                     "p_mean": metrics.integral(solver.p) / area,
                     "iterations": its,
+                    **({"newton_iterations": solver.newton_iterations} if solver.newton else {}),
                 }
             )
             if pvd is not None or case.output.png:
@@ -102,7 +106,12 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -
             step += 1
             if step % case.output.every == 0 or step == n_steps:
                 output(step, t, its)
-            progress(step, t, step_dt, its)
+            progress(
+                step,
+                t,
+                step_dt,
+                f"{its} in {solver.newton_iterations} Newton" if solver.newton else its,
+            )
     except SolverError as e:
         raise SimulationError(f"step {step + 1} (t = {t:.6g} s): {e}") from e
     finally:
