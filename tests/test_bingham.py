@@ -160,3 +160,27 @@ def test_the_bingham_plug_flow_converges_under_refinement(tmp_path, record_prope
                     f"{edge[0]:.1e} to {edge[-1]:.1e} m (rate {edge_rate:.2f})")  # fmt: skip
     assert (rates > 1.3).all(), profile
     assert edge_rate > 1.2, edge
+
+
+def test_newton_steps_a_pfem_run_as_the_linear_solve_does(tmp_path):
+    """A water dam break (cases/demo_water.toml, 30 steps, a new mesh each) stepped by Newton
+    (``solver.newton = always``) follows the linear run: the kinetic energy and the fluid's
+    area agree to 1e-7 (measured 1.0e-9 and 3.0e-9; the two stop at different residuals,
+    Newton's 1e-9 and GMRES's 1e-10, and remeshing carries the difference on), and Newton
+    takes at most 2 iterations a step."""
+    rows = {}
+    for name, sets in (("linear", []), ("newton", ["solver.newton=always"])):
+        out = tmp_path / name
+        sets = [*sets, "time.end=0.03", "output.every=1", "output.png=false", "output.vtk=false"]
+        r = subprocess.run([sys.executable, "-m", "pfemdem_fenicsx.cli", "run",
+                            str(ROOT / "cases" / "demo_water.toml"), "--out", str(out),
+                            *[a for s in sets for a in ("--set", s)]],
+                           capture_output=True, text=True, timeout=600)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        with open(out / "metrics.csv") as f:
+            rows[name] = list(csv.DictReader(f))
+    lin, new = rows["linear"][-1], rows["newton"][-1]
+    assert len(rows["newton"]) > 25 and "newton_iterations" not in lin
+    for key in ("kinetic_energy", "fluid_area"):
+        assert float(new[key]) == pytest.approx(float(lin[key]), rel=1e-7), key
+    assert max(int(r["newton_iterations"]) for r in rows["newton"]) <= 2

@@ -380,6 +380,7 @@ class FluidSolver:
             schur = self._create_form(self._compiled_S, [self.Q, self.Q], msh, subdomains)
         self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver, schur)
         if self.newton:
+            self._snes.reset()  # its work vectors have the last mesh's size
             self._snes.setFunction(self._newton_residual, self.system.b)
             self._snes.setJacobian(self._newton_jacobian, self.system.A)
 
