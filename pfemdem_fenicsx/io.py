@@ -394,6 +394,28 @@ def plot_front(
     plt.close(fig)
 
 
+def plot_gauges(
+    path: str | Path, t: np.ndarray, heights: Mapping[str, np.ndarray], title: str = ""
+) -> None:
+    """PNG of the free surface's height at each wave gauge against time (label: heights)."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for label, h in heights.items():
+        ax.plot(t, h, "-", label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("free surface height [m]")
+    ax.grid(alpha=0.3)
+    ax.legend(title="gauge", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 # -- grains -------------------------------------------------------------------------------------
 def write_vtp_discs(path: str | Path, y: np.ndarray, point_data: Mapping[str, np.ndarray]) -> None:
     """Discs as VTK polydata: one vertex per disc centre with its point data (``radius``,

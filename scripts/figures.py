@@ -44,6 +44,17 @@ FIGURES = {
         [str(BIN / "pfemdem"), "run", "cases/flap_wavemaker.toml", "--out", "{out}", "--overwrite"],
         [(lambda d: snapshot_at(d, 0.4), "flap_wavemaker.png")],
     ),
+    "slope": (
+        [str(BIN / "pfemdem"), "run", "cases/slope_into_reservoir.toml", "--out", "{out}",
+         "--overwrite"],
+        [(lambda d: snapshot_at(d, 0.3), "slope_into_reservoir_0.3.png"),
+         (lambda d: snapshot_at(d, 0.9), "slope_into_reservoir_0.9.png"),
+         ("gauges.png", "slope_into_reservoir_gauges.png")],
+    ),
+    "bingham": (
+        [PY, "cases/bingham_channel_study.py", "--out", "{out}"],
+        [("bingham_profile.png", "bingham_profile.png")],
+    ),
     "dam_break_mesh_study": (
         [PY, "cases/dam_break_mesh_study.py", "--out", "{out}"],
         [("mesh_study.png", "dam_break_mesh_study.png")],

@@ -11,7 +11,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.analysis.channel import herschel_bulkley_channel, plug_edges
+from pfemdem_fenicsx.analysis.channel import channel_errors
 from pfemdem_fenicsx.fluid import FluidProperties, FluidSolver, SolverSettings, fluid_residual
 from pfemdem_fenicsx.forms import bingham_viscosity, power_law_viscosity
 from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
@@ -119,14 +119,9 @@ def measure(out: Path, h: float) -> tuple[float, float]:
     assert t == pytest.approx(6.0)
     m = pv.read(str(path))
     x, ux = m.points[:, :2], m.point_data["velocity"][:, 0]
-    exact = herschel_bulkley_channel(x[:, 1], G=G, K=ETA_P, n=1.0, tau_y=TAU_Y, H=H)
-    line = np.abs(x[:, 0] - 2.0) < 0.6 * h
-    profile = float(np.abs(ux[line] - exact[line]).max() / exact.max())
     cells = m.cells_dict[pv.CellType.TRIANGLE]
-    middle = np.abs(x[cells].mean(axis=1)[:, 0] - 2.0) < 1.0  # away from the open ends
-    lo, hi = plug_edges(x, cells[middle], ux, n=1.0, H=H)
-    y0 = TAU_Y / G
-    return profile, max(abs(lo - (H / 2 - y0)), abs(hi - (H / 2 + y0)))
+    return channel_errors(x, cells, ux, G=G, K=ETA_P, n=1.0, tau_y=TAU_Y, H=H, x_line=2.0,
+                          h=h, half_band=1.0)  # fmt: skip
 
 
 def test_a_bingham_fluid_has_the_plug_flow_of_the_channel(tmp_path, record_property):
@@ -147,10 +142,10 @@ def test_a_bingham_fluid_has_the_plug_flow_of_the_channel(tmp_path, record_prope
 
 @pytest.mark.slow
 def test_the_bingham_plug_flow_converges_under_refinement(tmp_path, record_property):
-    """h = H/20, H/40, H/80: the profile's error falls at rates 1.56 and 1.52 (4.0e-3, 1.35e-3,
-    4.7e-4), the plug edges' from 1.7e-3 to 1.8e-4 m (rate 1.61). The profile's kink in curvature at the
-    yield surface, which no mesh line follows, bounds the rate below 2. Bounds: rates of 1.3
-    for the profile, 1.2 for the edges over the two halvings."""
+    """h = H/20, H/40, H/80: the profile's error falls at rates 1.56 and 1.52 (4.0e-3,
+    1.35e-3, 4.7e-4), the plug edges' from 1.7e-3 to 1.8e-4 m (rate 1.61). The profile's kink
+    in curvature at the yield surface, which no mesh line follows, bounds the rate below 2.
+    Bounds: rates of 1.3 for the profile, 1.2 for the edges over the two halvings."""
     errors = [measure(run_channel(tmp_path, h, every=30)[0], h) for h in (0.05, 0.025, 0.0125)]
     profile = np.array([e[0] for e in errors])
     edge = np.array([e[1] for e in errors])

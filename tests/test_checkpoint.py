@@ -183,13 +183,15 @@ def test_a_failed_step_says_where_and_leaves_the_last_good_state(tmp_path, monke
     [
         ("dam_break_water", 0.04, 0.08, ["output.every=10", "output.vtk=true", "output.png=true"]),
         ("dam_break_grains", 0.02, 0.04, ["output.every=3", *QUIET]),
+        # the end 1e-7 s past ten steps of dt_max: the last two steps share 1.0001e-3 s
+        ("dam_break_water", 0.0100001, 0.02, ["output.every=1", *QUIET]),
     ],
 )
 def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, name, end,
                                                                     longer, more):  # fmt: skip
-    """A finished run leaves its checkpoint: the state at the start of its last step. A
-    restart with a later time.end takes that step as the longer run takes it (not cut at the
-    old end): metrics.csv is the longer run's byte for byte (one line ending throughout),
+    """A finished run leaves its checkpoint: the state at the start of its last step, or of
+    the two that share the time left. A restart with a later time.end takes those steps as
+    the longer run takes them (not cut at the old end): metrics.csv is the longer run's byte for byte (one line ending throughout),
     and the frames and PNGs are the longer run's, none left over from the shorter run's end."""
     comm = MPI.COMM_SELF
     sets = [*more, "output.progress_every=0"]
@@ -198,6 +200,9 @@ def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, na
     run_case(load_case(path, [*sets, f"time.end={end}"]), tmp_path / "extended", comm)
     assert (tmp_path / "extended" / "checkpoint.pkl").exists()
     short = (tmp_path / "extended" / "metrics.csv").read_bytes()
+    if end == 0.0100001:
+        dts = [float(line.split(b",")[1]) for line in short.splitlines()[-2:]]
+        assert dts == pytest.approx([0.50005e-3, 0.50005e-3], rel=1e-9)
     run_case(load_case(path, [*sets, f"time.end={longer}"]), tmp_path / "extended", comm,
              restart=True)  # fmt: skip
     a = (tmp_path / "straight" / "metrics.csv").read_bytes()
@@ -211,3 +216,20 @@ def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, na
     if "output.vtk=true" in more:
         pvd = [(tmp_path / d / "fluid.pvd").read_text() for d in ("straight", "extended")]
         assert pvd[0] == pvd[1] and len(names[0]) > 0
+
+
+@pytest.mark.parametrize("left", [1.0001e-3, 1.04e-3, 1.06e-3, 1.5e-3, 2.5e-3])
+def test_no_sliver_of_a_last_step(left):
+    """With dt_max = 1 ms and the end ``left`` away, the steps reach it exactly, none shorter
+    than TAIL (5%) of dt_max: 1.0001 ms and 1.04 ms in two halves, 1.06 ms as 1 ms and
+    0.06 ms."""
+    from pfemdem_fenicsx.run.clock import TAIL, TimeControl
+
+    case = load_case(ROOT / "cases" / "dam_break_water.toml", [f"time.end={left}"])
+    clock = TimeControl(case, MPI.COMM_SELF)
+    steps = []
+    while not clock.done:
+        steps.append(clock.choose_step(1e-9))  # at rest: dt_max
+        clock.tick()
+    assert sum(steps) == pytest.approx(left, rel=1e-12)
+    assert min(steps) >= TAIL * case.pfem.dt_max and max(steps) <= case.pfem.dt_max

@@ -27,12 +27,12 @@ BAD = {
     "grains under the floor": (
         None,
         ["grains.region=[[0.0, -0.06], [0.05, -0.06], [0.05, -0.01], [0.0, -0.01]]"],
-        "grains.region: 100% of the grains has no wall below it",
+        "grains.region: 100% of the grains' region has no wall below it",
     ),
     "grains outside the walls": (
         None,
         ["grains.region=[[0.25, 0.0], [0.3, 0.0], [0.3, 0.05], [0.25, 0.05]]"],
-        "grains.region: 100% of the grains has no wall below it",
+        "grains.region: 100% of the grains' region has no wall below it",
     ),
     "a gauge outside": (
         ("[metrics]", '[[gauges]]\nname = "far"\nx = 0.5\n\n[metrics]'),

@@ -57,3 +57,24 @@ def plug_edges(
         slope, icpt = np.polyfit(y[use], rate[use] ** n, 1)
         edges.append(-icpt / slope)
     return edges[0], edges[1]
+
+
+def channel_errors(
+    x: np.ndarray, cells: np.ndarray, ux: np.ndarray, *, G: float, K: float, n: float,
+    tau_y: float = 0.0, H: float = 1.0, x_line: float, h: float, half_band: float,
+) -> tuple[float, float]:  # fmt: skip
+    """How far a computed channel flow is from the analytic one: the largest difference of
+    u_x on the nodes of the line x = ``x_line`` (within 0.6 ``h``), over the analytic
+    largest speed, and, with a yield stress, the largest error of the plug's two edges (m;
+    0 without one) from the cells within ``half_band`` of the line."""
+    exact = herschel_bulkley_channel(x[:, 1], G=G, K=K, n=n, tau_y=tau_y, H=H)
+    line = np.abs(x[:, 0] - x_line) < 0.6 * h
+    if not line.any():
+        raise ValueError(f"no node within {0.6 * h:g} of x = {x_line:g}")
+    profile = float(np.abs(ux[line] - exact[line]).max() / exact.max())
+    if tau_y == 0.0:
+        return profile, 0.0
+    band = np.abs(x[cells][:, :, 0].mean(axis=1) - x_line) < half_band
+    lo, hi = plug_edges(x, cells[band], ux, n=n, H=H)
+    y0 = tau_y / G
+    return profile, float(max(abs(lo - (H / 2 - y0)), abs(hi - (H / 2 + y0))))

@@ -181,3 +181,30 @@ def crossing_speeds(
     w = (h[k, j] - level) / (h[k, j] - h[k + 1, j])  # the crossing's share of the interval
     out[j] = (1 - w) * v[k, j] + w * v[k + 1, j]
     return out
+
+
+def linear_phase_speed(period: float, depth: float, g: float = 9.81) -> float:
+    """The phase speed omega / k of a linear water wave of ``period`` on water ``depth`` deep:
+    k solves the dispersion relation omega^2 = g k tanh(k depth) (Newton's method from the
+    shallow-water guess; it is monotone in k). Long waves tend to sqrt(g depth), short ones
+    to g / omega."""
+    if not (period > 0 and depth > 0 and g > 0):
+        raise ValueError("period, depth and g must be positive")
+    w = 2.0 * np.pi / period
+    k = w / np.sqrt(g * depth)
+    for _ in range(50):
+        th = np.tanh(k * depth)
+        f = g * k * th - w**2
+        k_new = k - f / (g * th + g * k * depth * (1.0 - th**2))
+        if abs(k_new - k) < 1e-14 * k:
+            break
+        k = k_new
+    return float(w / k)
+
+
+def crest_times(t: np.ndarray, heights: np.ndarray) -> tuple[float, float]:
+    """The time of a gauge record's highest point and of the lowest point after it (the
+    first crest and its trough: half a period apart for a wave of one period)."""
+    i = int(np.argmax(heights))
+    j = i + int(np.argmin(heights[i:]))
+    return float(t[i]), float(t[j])

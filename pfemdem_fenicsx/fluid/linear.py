@@ -43,6 +43,9 @@ def repeatable_vector_kernels() -> None:
     for name in ("vec_mdot_use_gemv", "vec_maxpy_use_gemv"):
         if not opts.hasName(name):
             opts[name] = 0
+            # read once, so that a run that stops before its first vector exists does not
+            # end with PETSc's "options you set that were not used" warning
+            opts.getBool(name)
 
 
 class BlockLinearSolver:

@@ -57,6 +57,10 @@ class StopRequest:
         self._old.clear()
 
 
+#: the shortest last step, as a fraction of the one before it (``choose_step``)
+TAIL = 0.05
+
+
 class TimeControl:
     """The clock of a PFEM run and when it checkpoints or stops (collective where it asks
     the ranks: ``checkpoint_due``, ``stop_requested``).
@@ -70,6 +74,7 @@ class TimeControl:
         self.dt_min, self.dt_max = pf.dt_min, pf.dt_max
         self.every, self.minutes = out.checkpoint_every, out.checkpoint_minutes
         self.t, self.dt, self.step = 0.0, pf.dt_max, 0
+        self.shortened = False
         self.stop_at = stop_at
         self.stop = StopRequest(comm)
         self.last_checkpoint = time.perf_counter()
@@ -80,9 +85,18 @@ class TimeControl:
 
     def choose_step(self, speed: float) -> float:
         """Section 4.7: dt = C h_min / (the largest speed at the start of the step, the
-        walls' among them), within [dt_min, dt_max], and no step past the end."""
+        walls' among them), within [dt_min, dt_max], and no step past the end. Where that
+        step would leave less than ``TAIL`` of itself to the end, the two steps left share
+        the time (no sliver of a last step); ``shortened`` says the end cut this one."""
         dt = float(np.clip(self.cfl * self.h_min / max(speed, 1e-300), self.dt_min, self.dt_max))
-        self.dt = min(dt, self.end - self.t)
+        left = self.end - self.t
+        if left <= dt:
+            self.dt = left
+        elif left < dt * (1.0 + TAIL):
+            self.dt = 0.5 * left
+        else:
+            self.dt = dt
+        self.shortened = self.dt < dt
         return self.dt
 
     def tick(self) -> None:

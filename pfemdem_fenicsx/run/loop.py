@@ -143,6 +143,7 @@ class PFEMRun:
                       f"rank(s), restarted from step {c.step}, t = {c.t:.6g} s")  # fmt: skip
         self.progress = Progress(comm, case.output.progress_every, case.time.end)
         self.stage, self.last_state, self.step_state = "start", None, None
+        self.end_state = None  # the start of the first step the end cut short
         self.clock.checkpointed()
 
     def at(self, stage: str) -> None:
@@ -162,6 +163,8 @@ class PFEMRun:
         """Progress; a checkpoint when due or when a signal asks the run to stop, which
         then ends it."""
         c = self.clock
+        if c.shortened and self.end_state is None:
+            self.end_state = self.last_state
         self.progress(c.step, c.t, c.dt, self.fluid.report())
         signum = c.stop_requested()
         if signum or c.checkpoint_due():
@@ -210,19 +213,20 @@ class PFEMRun:
                 f"diagnosis in {self.out / 'failure.json'}")  # fmt: skip
 
     def final_checkpoint(self) -> Path:
-        """The run's checkpoint at its end: the state at the start of its last step (with
-        ``output.keep_last_state``), so that a restart with a later ``time.end`` takes that
-        step as the longer run takes it, and repeats it bit for bit; else the state at the
-        end."""
-        kept = self.comm.bcast(self.step_state is not None, root=0)
+        """The run's checkpoint at its end: the state at the start of the first step the end
+        cut short, or of the last step (with ``output.keep_last_state``), so that a restart
+        with a later ``time.end`` takes those steps as the longer run takes them, and repeats
+        it bit for bit; else the state at the end."""
+        state = self.end_state if self.end_state is not None else self.step_state
+        kept = self.comm.bcast(state is not None, root=0)
         if kept:
-            return checkpoint.write(self.out / checkpoint.FILE, self.step_state, self.comm)
+            return checkpoint.write(self.out / checkpoint.FILE, state, self.comm)
         state = checkpoint.capture(self.case, self.phases, self.comm)
         return checkpoint.write(self.out / checkpoint.FILE, state, self.comm)
 
     def finish(self) -> RunSummary:
         with self.timer("output"):
             self.final_checkpoint()
-        self.output.front_plot()
+        self.output.plots()
         c = self.clock
         return finish(self.case, self.out, self.comm, self.timer, c.step, c.t, self.wall0)

@@ -1,5 +1,6 @@
 """Everything a PFEM run writes besides its checkpoint: metrics.csv, gauges.csv, the ParaView
-series of the fluid and the grains, the PNGs, timings.csv, grains_final.npz and front.png.
+series of the fluid and the grains, the PNGs, timings.csv, grains_final.npz, front.png and
+gauges.png.
 
 The output asks each phase for its columns (``columns(fe)``) and for what it draws (the
 fluid's ``fields()``, the grains' ``discs()``); it never steps a phase. Collective unless a
@@ -22,6 +23,7 @@ from pfemdem_fenicsx.io import (
     SeriesWriter,
     gather_p1,
     plot_front,
+    plot_gauges,
     plot_state,
     read_csv,
     read_reference,
@@ -117,6 +119,15 @@ class PFEMOutput:
             final = self.grains.final()
             if final is not None:
                 np.savez(self.out / "grains_final.npz", **final, t=t)
+
+    def plots(self) -> None:
+        """Rank 0: the run's charts, front.png and gauges.png, where the case has them."""
+        self.front_plot()
+        case = self.case
+        if self.comm.rank == 0 and case.gauges and case.output.png:
+            g = read_csv(self.out / "gauges.csv")
+            heights = {gg.name: g[gg.name] for gg in case.gauges}
+            plot_gauges(self.out / "gauges.png", g["t"], heights, case.case.name)
 
     def front_plot(self) -> None:
         """Rank 0: front.png, Z(T) of this run against the case's reference data, if any."""

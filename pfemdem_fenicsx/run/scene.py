@@ -110,7 +110,7 @@ def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray) -> list[
     if not falls.any():
         return []
     x, y = pts[falls][np.argmin(pts[falls] @ gravity)]
-    what = "the grains" if key.startswith("grains") else "the fluid"
+    what = "the grains' region" if key.startswith("grains") else "the fluid's region"
     return [f"{key}: {falls.mean():.0%} of {what} has no wall below it along gravity (at "
             f"({x:.4g}, {y:.4g}) m, for one): it lies below the floor or outside the "
             "walls"]  # fmt: skip
