@@ -191,8 +191,9 @@ def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, na
                                                                     longer, more):  # fmt: skip
     """A finished run leaves its checkpoint: the state at the start of its last step, or of
     the two that share the time left. A restart with a later time.end takes those steps as
-    the longer run takes them (not cut at the old end): metrics.csv is the longer run's byte for byte (one line ending throughout),
-    and the frames and PNGs are the longer run's, none left over from the shorter run's end."""
+    the longer run takes them (not cut at the old end): metrics.csv is the longer run's byte
+    for byte (one line ending throughout), and the frames and PNGs are the longer run's,
+    none left over from the shorter run's end."""
     comm = MPI.COMM_SELF
     sets = [*more, "output.progress_every=0"]
     path = ROOT / "cases" / f"{name}.toml"
