@@ -57,16 +57,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     try:
         case = load_case(args.case, args.overrides)
+        notes = []
         if not getattr(args, "restart", None):
-            from pfemdem_fenicsx.run.scene import scene_problems
+            from pfemdem_fenicsx.run.scene import scene_notes, scene_problems
 
             if problems := scene_problems(case):
                 raise CaseError(args.case, problems)
+            notes = scene_notes(case)
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if args.command == "validate":
         print(f"{args.case}: valid case '{case.case.name}'")
+        for note in notes:
+            print(f"  note: {note}")
         return 0
 
     from mpi4py import MPI
@@ -93,6 +97,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
         return 2
     comm = MPI.COMM_WORLD
+    if comm.rank == 0:
+        for note in notes:
+            print(f"note: {note}", flush=True)
     # outside the time loop (start-up, settling, the end) a signal stops the run at once;
     # inside it the loop takes SIGINT and SIGTERM over and stops at the end of a step
     previous = signal.signal(signal.SIGTERM, _stop)

@@ -90,3 +90,28 @@ def test_a_form_that_cannot_be_found_is_named():
     assert r.returncode == 2 and "fluid.form: cannot import 'no_such_module'" in r.stderr
     r = pfemdem("validate", demo, "--set", "fluid.form=residual")
     assert r.returncode == 2 and "fluid.form: must be module:function" in r.stderr
+
+
+SLOPE = ROOT / "cases" / "slope_into_reservoir.toml"
+
+
+@pytest.mark.parametrize("waterline, note", [(-0.1732, False), (-0.170, True)])
+def test_a_waterline_drawn_off_the_slope_is_noted(waterline, note):
+    """The reservoir's waterline vertex 3 mm short of the 30-degree slope leaves a gap (up to
+    1.6 mm) between the water and the slope, into which the water starts to flow at t = 0
+    (0.04 m/s at once): validate passes the case and notes the edge and the wall; the shipped
+    vertex (-0.1732, on the wall to 1e-5 m) has no note. Every shipped case has none."""
+    region = f"pfem.region=[[0.0, 0.0], [0.6, 0.0], [0.6, 0.1], [{waterline}, 0.1]]"
+    r = pfemdem("validate", SLOPE, "--set", region)
+    assert r.returncode == 0, r.stderr
+    assert ("note: pfem.region: the edge from (-0.17, 0.1) to (0, 0) m runs beside wall(s) "
+            "['slope'], up to 0.0016 m" in r.stdout) == note  # fmt: skip
+    if not note:
+        assert "note" not in r.stdout
+
+
+def test_no_shipped_case_has_a_note():
+    from pfemdem_fenicsx.run.scene import scene_notes
+
+    for path in sorted((ROOT / "cases").glob("*.toml")):
+        assert scene_notes(load_case(path)) == [], path.name

@@ -9,6 +9,9 @@ refuse before anything is written.
   run: it says how many it holds).
 - Every wave gauge lies over the walls' span.
 
+``scene_notes`` names what a scene may hold but seldom means: a fluid region's edge beside a
+wall but off it.
+
 The walls are taken where they are at t = 0. The grains' region is not held to the walls'
 orientation: it may lie behind a thin gate, on the side the fluid does not see.
 """
@@ -58,6 +61,40 @@ def scene_problems(case: Case) -> list[str]:
     return out
 
 
+def scene_notes(case: Case) -> list[str]:
+    """What a scene may hold but seldom means (``validate`` and ``run`` print them; empty:
+    none): an edge of a fluid region that runs beside a wall, closer than ``pfem.h_max``,
+    without lying on it (within a hundredth of ``pfem.h_min``). The water starts to flow
+    into the gap at t = 0, as from a waterline drawn a little off a slope."""
+    if case.pfem is None:
+        return []
+    walls = walls_for(case)
+    if walls.n_segments == 0:
+        return []
+    far, near = case.pfem.h_max, 0.01 * case.pfem.h_min
+    regions = [("pfem.region", case.pfem.region)]
+    regions += [(f"pfem.more_regions[{i}]", r) for i, r in enumerate(case.pfem.more_regions)]
+    out = []
+    s = np.linspace(0.0, 1.0, 21)[:, None]
+    for key, region in regions:
+        poly = np.asarray(region, dtype=float)
+        for a, b in zip(poly, np.roll(poly, -1, axis=0)):
+            d, seg, _ = walls.nearest(a + s * (b - a), far)
+            if not (np.isfinite(d).all() and d.max() > near):
+                continue
+            out.append(f"{key}: the edge from ({a[0]:.4g}, {a[1]:.4g}) to ({b[0]:.4g}, "
+                       f"{b[1]:.4g}) m runs beside wall(s) {walls.names(seg)}, up to "
+                       f"{d.max():.2g} m from it, without lying on it: the fluid starts to "
+                       "flow into the gap at t = 0 (put the region's vertices on the "
+                       "wall)")  # fmt: skip
+    return out
+
+
+def _share(x: float) -> str:
+    """A fraction as a percentage that is not 0% when it is not 0."""
+    return "under 1%" if 0.0 < x < 0.005 else f"{x:.0%}"
+
+
 def interior_points(polygon, n: int = SAMPLES) -> np.ndarray:
     """Points of a regular grid over the polygon's bounding box that lie inside it (even-odd
     rule), with its centroid of vertices if that is inside too."""
@@ -85,10 +122,9 @@ def _solid_side(key: str, region, walls: WallSet) -> list[str]:
         return []
     _, seg, _ = walls.nearest(pts[solid], _reach(walls, pts))
     names = walls.names(seg[seg >= 0])
-    share = solid.mean()
-    return [f"{key}: {share:.0%} of it lies on the solid side of wall(s) {names} (the fluid "
-            "must be on the left of each wall segment a -> b: are a wall's points in reverse "
-            "order, or does the region reach outside the walls?)"]  # fmt: skip
+    return [f"{key}: {_share(solid.mean())} of it lies on the solid side of wall(s) {names} "
+            "(the fluid must be on the left of each wall segment a -> b: are a wall's points "
+            "in reverse order, or does the region reach outside the walls?)"]  # fmt: skip
 
 
 def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray) -> list[str]:
@@ -111,6 +147,6 @@ def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray) -> list[
         return []
     x, y = pts[falls][np.argmin(pts[falls] @ gravity)]
     what = "the grains' region" if key.startswith("grains") else "the fluid's region"
-    return [f"{key}: {falls.mean():.0%} of {what} has no wall below it along gravity (at "
+    return [f"{key}: {_share(falls.mean())} of {what} has no wall below it along gravity (at "
             f"({x:.4g}, {y:.4g}) m, for one): it lies below the floor or outside the "
             "walls"]  # fmt: skip
