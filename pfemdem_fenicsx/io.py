@@ -86,14 +86,15 @@ def _fmt(v: Any) -> str:
 
 
 def read_csv(path: str | Path) -> dict[str, np.ndarray]:
-    """Columns of a CSV written by ``CSVWriter`` as float arrays (strings left as they are)."""
+    """Columns of a CSV written by ``CSVWriter`` as float arrays, an empty cell as NaN (a
+    probe in the air); columns of other strings are left as they are."""
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     out: dict[str, np.ndarray] = {}
     for key in rows[0] if rows else []:
         col = [r[key] for r in rows]
         try:
-            out[key] = np.array(col, dtype=float)
+            out[key] = np.array([v if v != "" else "nan" for v in col], dtype=float)
         except ValueError:
             out[key] = np.array(col)
     return out
@@ -361,59 +362,6 @@ def read_reference(path: str | Path) -> np.ndarray:
         except ValueError:
             continue  # the header
     return np.array(rows)
-
-
-def plot_front(
-    path: str | Path,
-    T: np.ndarray,
-    Z: np.ndarray,
-    ref: np.ndarray | None,
-    title: str = "",
-    more: Mapping[str, np.ndarray] | None = None,
-) -> None:
-    """PNG of the dimensionless front Z(T) against measured points; ``more`` adds curves
-    (label: Z values at the same T), e.g. the grain front of a coupled run."""
-    import matplotlib as mpl
-
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 4))
-    ax.plot(T, Z, "-", label="fluid front" if more else "pfemdem-fenicsx")
-    for label, z in (more or {}).items():
-        ax.plot(T, z, "-", label=label)
-    if ref is not None and len(ref):
-        ax.plot(ref[:, 0], ref[:, 1], "o", mfc="none", label="Martin & Moyce (1952)")
-    ax.set_xlabel("T = t sqrt(2 g / a)")
-    ax.set_ylabel("Z = x_front / a")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_gauges(
-    path: str | Path, t: np.ndarray, heights: Mapping[str, np.ndarray], title: str = ""
-) -> None:
-    """PNG of the free surface's height at each wave gauge against time (label: heights)."""
-    import matplotlib as mpl
-
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    for label, h in heights.items():
-        ax.plot(t, h, "-", label=label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("free surface height [m]")
-    ax.grid(alpha=0.3)
-    ax.legend(title="gauge", fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # -- grains -------------------------------------------------------------------------------------

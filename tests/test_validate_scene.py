@@ -115,3 +115,23 @@ def test_no_shipped_case_has_a_note():
 
     for path in sorted((ROOT / "cases").glob("*.toml")):
         assert scene_notes(load_case(path)) == [], path.name
+
+
+@pytest.mark.parametrize(
+    "change, says",
+    [
+        ("probes.mid.point=[0.9, 0.05]",
+         "probes[0] 'mid': (0.9, 0.05) m has no wall below it along gravity"),
+        ("pressure_sensors.dam_2cm.centre=[0.59, 0.02]",
+         "pressure_sensors[0] 'dam_2cm': its centre (0.59, 0.02) m is 0.01 m from wall 'dam'"),
+        ("pressure_sensors.dam_2cm.wall=damm",
+         "pressure_sensors[0].wall: no wall is named 'damm'"),
+    ],
+)  # fmt: skip
+def test_a_probe_or_sensor_off_its_place_is_named(tmp_path, change, says):
+    """A probe outside the tank, a sensor off its wall or on a wall that does not exist:
+    exit 2, the problem named, nothing written by run."""
+    r = pfemdem("validate", SLOPE, "--set", change)
+    assert r.returncode == 2 and says in r.stderr, r.stderr
+    r = pfemdem("run", SLOPE, "--out", tmp_path / "out", "--set", change)
+    assert r.returncode == 2 and not (tmp_path / "out").exists()

@@ -25,6 +25,8 @@ from pfemdem_fenicsx.case.sections import (
     OutputSection,
     PFEMSection,
     PhysicsSection,
+    PressureSensorSection,
+    ProbeSection,
     SolverSection,
     TimeSection,
     WallSection,
@@ -47,6 +49,8 @@ class Case:
     rest: RestSection = field(default_factory=RestSection)
     walls: list[WallSection] = field(default_factory=list)
     gauges: list[GaugeSection] = field(default_factory=list)
+    probes: list[ProbeSection] = field(default_factory=list)
+    pressure_sensors: list[PressureSensorSection] = field(default_factory=list)
     metrics: MetricsSection = field(default_factory=MetricsSection)
     physics: PhysicsSection = field(default_factory=PhysicsSection)
     solver: SolverSection = field(default_factory=SolverSection)
@@ -114,6 +118,24 @@ class Case:
             out.append("[[gauges]]: 't' and 'step' are gauges.csv's own columns")
         if self.gauges and self.pfem is None:
             out.append("[[gauges]]: wave gauges need a free surface ([pfem])")
+        for key, items in (("probes", self.probes), ("pressure_sensors", self.pressure_sensors)):
+            names = [it.name for it in items]
+            if len(set(names)) != len(names):
+                out.append(f"[[{key}]]: names must differ, got {names}")
+            if items and self.pfem is None:
+                out.append(f"[[{key}]]: they need a PFEM run ([pfem])")
+        for i, pr in enumerate(self.probes):
+            if len(pr.point) != 2:
+                out.append(f"probes[{i}].point: must have 2 coordinates")
+        wall_names = {w.name for w in self.walls}
+        for i, s in enumerate(self.pressure_sensors):
+            if s.wall not in wall_names:
+                out.append(f"pressure_sensors[{i}].wall: no wall is named {s.wall!r} "
+                           f"(walls: {sorted(wall_names)})")  # fmt: skip
+            if len(s.centre) != 2:
+                out.append(f"pressure_sensors[{i}].centre: must have 2 coordinates")
+        if self.output.wall_loads and self.pfem is None:
+            out.append("output.wall_loads: wall loads are measured in PFEM runs ([pfem])")
         if len(self.physics.gravity) != 2:
             out.append("physics.gravity: must have 2 components (2D)")
         if self.time.dt > self.time.end:

@@ -264,7 +264,16 @@ class SolverSection:
 @dataclass(frozen=True)
 class OutputSection:
     every: int = spec(10, positive, "steps between outputs")
-    gauges_every: int = spec(1, positive, "steps between rows of gauges.csv ([[gauges]])")
+    gauges_every: int = spec(
+        1,
+        positive,
+        "steps between rows of gauges.csv, probes.csv, pressure_sensors.csv and wall_loads.csv",
+    )
+    wall_loads: bool = spec(
+        False,
+        doc="PFEM runs: wall_loads.csv, each wall's force and moment from the fluid and from "
+        "the grains' contacts, and a moving wall's power",
+    )
     vtk: bool = spec(True, doc="write ParaView files (VTU + PVD)")
     png: bool = spec(True, doc="write PNG snapshots")
     progress_every: float = spec(5.0, nonnegative, "seconds between progress lines (0: off)")
@@ -281,6 +290,29 @@ class OutputSection:
         nonnegative,
         "PFEM runs: a checkpoint at the first step after this many minutes of wall time since "
         "the last (0: off); SIGINT and SIGTERM write one too",
+    )
+
+
+@dataclass(frozen=True)
+class ProbeSection:
+    name: str = spec(doc="the probe's columns in probes.csv: NAME_p, NAME_ux, NAME_uy")
+    point: list[float] = spec(
+        doc="where it records the pressure and the velocity (empty in probes.csv while the "
+        "point is dry)",
+        unit="m",
+    )
+
+
+@dataclass(frozen=True)
+class PressureSensorSection:
+    name: str = spec(doc="the sensor's columns in pressure_sensors.csv: NAME_p, NAME_wet")
+    wall: str = spec(doc="the wall it is mounted flush in (its name)")
+    centre: list[float] = spec(doc="the centre of its face, a point of the wall", unit="m")
+    width: float = spec(
+        check=positive,
+        doc="the diameter of its face: it reads the mean pressure over that width of the wall "
+        "(the outer pressure fluid.p0 where dry); NAME_wet is the wetted fraction",
+        unit="m",
     )
 
 

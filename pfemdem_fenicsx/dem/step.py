@@ -115,6 +115,31 @@ class AdvanceInfo:
     residual: float
     contacts: Contacts | None
     converged: bool
+    # per wall of ``walls.walls``, over the whole step: the contact impulse the grains gave
+    # it (x, y), that impulse's moment about the origin, and the work the wall did on them
+    wall_impulse: np.ndarray | None = None
+
+
+def wall_impulses(c: Contacts, g: Grains, walls: WallSet) -> np.ndarray:
+    """Per wall (rows of ``walls.walls``): the impulse the grains' contacts of one solved
+    step gave it, p = p_n n + p_t t on the wall (``contacts``' frame), its moment about the
+    origin at the contact points y_i + r_i n, and the work the wall did on the grains,
+    -p . w with w the wall's velocity at the contact."""
+    out = np.zeros((len(walls.walls), 4))
+    on = np.flatnonzero(c.j < 0)
+    if len(on) == 0:
+        return out
+    n = c.n[on]
+    t = np.column_stack([-n[:, 1], n[:, 0]])
+    p = c.p_n[on, None] * n + c.p_t[on, None] * t
+    x = g.y[c.i[on]] + g.r[c.i[on], None] * n
+    rows = np.column_stack([
+        p,
+        x[:, 0] * p[:, 1] - x[:, 1] * p[:, 0],
+        -np.einsum("kd,kd->k", p, c.wall_velocity[on]),
+    ])  # fmt: skip
+    np.add.at(out, walls.owner(c.wall_segment[on]), rows)
+    return out
 
 
 def advance(
@@ -134,10 +159,13 @@ def advance(
     n = substeps(dt, g, fraction, force, gravity)
     its, res, ok, info = 0, 0.0, True, None
     h, tk = dt / n, t
+    impulse = np.zeros((len(walls.walls), 4)) if walls is not None else None
     for _ in range(n):
         if walls is not None:
             walls.move_to(tk)
         info = step(g, h, gravity, walls, law, force, timer)
+        if walls is not None:
+            impulse += wall_impulses(g.last_contacts, g, walls)
         its, res, ok = max(its, info.iterations), max(res, info.residual), ok and info.converged
         tk = tk + h
-    return AdvanceInfo(n, its, res, info.contacts, ok)
+    return AdvanceInfo(n, its, res, info.contacts, ok, impulse)

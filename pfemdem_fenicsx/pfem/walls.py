@@ -161,6 +161,10 @@ class WallSet:
     def n_segments(self) -> int:
         return len(self.a)
 
+    def owner(self, seg: np.ndarray) -> np.ndarray:
+        """The index in ``walls`` of the wall each present segment of ``seg`` belongs to."""
+        return self._owner[np.asarray(seg)]
+
     def names(self, seg: np.ndarray) -> list[str]:
         """The names of the walls the present segments ``seg`` belong to, sorted, once each."""
         return sorted({self.walls[i].name for i in np.unique(self._owner[np.asarray(seg)])})

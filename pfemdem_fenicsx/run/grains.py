@@ -55,6 +55,7 @@ class GrainPhase:
         self.ex = None  # this step's exchange (rank 0)
         self.summary = dict(NO_EXCHANGE)  # the last exchange's columns of metrics.csv
         self.info = None  # the last NSCD step's AdvanceInfo
+        self.dt = 0.0  # and its length
         self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
         self.volume0: float | None = None  # fluid volume of the first output
         self._pieces: tuple[int, Overlaps] | None = None  # (mesh number, own pieces on it)
@@ -149,6 +150,7 @@ class GrainPhase:
             surface,
         )  # fmt: skip
         self.balance = max(self.balance, imbalance)
+        self.dt = dt
         if not np.isfinite(g.y).all() or not np.isfinite(g.v).all():
             raise SimulationError(f"t = {t + dt:.6g} s: non-finite grain state")
         self.f_fluid = F
@@ -188,6 +190,15 @@ class GrainPhase:
         row["fluid_volume_change"] = row["fluid_volume"] / self.volume0 - 1.0
         return row
 
+    def wall_loads(self) -> np.ndarray:
+        """Rank 0: per wall, the mean force (x, y) the grains' contacts gave it over the last
+        step, its moment about the origin, and the power the wall put into the grains (zeros
+        before the first step)."""
+        info = self.info
+        if info is None or info.wall_impulse is None or not self.dt > 0:
+            return np.zeros((len(self.walls.walls), 4))
+        return info.wall_impulse / self.dt
+
     def discs(self) -> tuple | None:
         """Rank 0: the discs an output draws: centres, radii and their point data."""
         g = self.g
@@ -205,12 +216,12 @@ class GrainPhase:
         next output reports; the exchange itself is rebuilt at the next step."""
         return {"g": self.g, "f_contact": self.f_contact, "f_fluid": self.f_fluid,
                 "age": self.age, "info": self.info, "summary": self.summary,
-                "balance": self.balance, "volume0": self.volume0}  # fmt: skip
+                "balance": self.balance, "volume0": self.volume0, "dt": self.dt}  # fmt: skip
 
     def restore(self, state: dict) -> None:
         self.volume0 = state["volume0"]
         if self.root:
-            self.g, self.info = state["g"], state["info"]
+            self.g, self.info, self.dt = state["g"], state["info"], state.get("dt", 0.0)
             self.f_contact, self.f_fluid = state["f_contact"], state["f_fluid"]
             self.age = state["age"]
             self.summary, self.balance = state["summary"], state["balance"]

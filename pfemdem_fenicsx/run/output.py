@@ -17,13 +17,12 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.charts import plot_front, plot_gauges
 from pfemdem_fenicsx.io import (
     CSVWriter,
     PVDWriter,
     SeriesWriter,
     gather_p1,
-    plot_front,
-    plot_gauges,
     plot_state,
     read_csv,
     read_reference,
@@ -32,6 +31,7 @@ from pfemdem_fenicsx.io import (
 from pfemdem_fenicsx.pfem.walls import WallSet
 from pfemdem_fenicsx.run.clock import TimeControl
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
+from pfemdem_fenicsx.run.instruments import Instruments
 from pfemdem_fenicsx.timing import StageTimer
 
 
@@ -54,6 +54,7 @@ class PFEMOutput:
         root, o = comm.rank == 0, case.output
         self.csv = CSVWriter(out / "metrics.csv", comm)
         self.gauges = CSVWriter(out / "gauges.csv", comm) if case.gauges else None
+        self.instruments = Instruments(case, out, comm, cloud, grains, walls)
         self.pvd = PVDWriter(out, "fluid", comm) if o.vtk else None
         grains_vtk = o.vtk and root and case.grains is not None
         self.series = SeriesWriter(out, "grains", "vtp") if grains_vtk else None
@@ -84,6 +85,10 @@ class PFEMOutput:
                         **{gg.name: float(v) for gg, v in zip(self.case.gauges, h)},
                     }
                 )
+        # from the first step on: the pressure exists after the first solve
+        if clock.step > 0 and (clock.step % self.case.output.gauges_every == 0 or done):
+            with self.timer("output"):
+                self.instruments.write(clock.t, clock.step)
 
     def picture(self, clock: TimeControl, fe: FEMesh, discs) -> None:
         """VTU (velocity at the start of the step, pressure) and PNG of the mesh, with the
@@ -114,6 +119,7 @@ class PFEMOutput:
         self.csv.close()
         if self.gauges is not None:
             self.gauges.close()
+        self.instruments.close()
         if self.comm.rank == 0:
             self.timer.write_csv(self.out / "timings.csv")
             final = self.grains.final()
@@ -146,6 +152,7 @@ class PFEMOutput:
         return {
             "metrics": (self.csv.columns, self.csv.rows),
             "gauges": (self.gauges.columns, self.gauges.rows) if self.gauges else None,
+            "instruments": self.instruments.state(),
             "pvd": list(self.pvd.entries) if self.pvd is not None else None,
             "series": list(self.series.entries) if self.series is not None else None,
             "pictures": list(self.pictures),
@@ -165,6 +172,7 @@ class PFEMOutput:
             if root:
                 _truncate(writer.path, rows)
             writer.resume(columns, rows)
+        self.instruments.restore(state.get("instruments", {}), _truncate)
         if self.pvd is not None and state["pvd"] is not None:
             self.pvd.entries = list(state["pvd"])
         if self.series is not None and state["series"] is not None:

@@ -7,7 +7,8 @@ refuse before anything is written.
   gravity, lies a wall (a region below the floor or outside the walls has none).
 - The grain region holds the count asked at the packing's fraction (the deposit itself is
   run: it says how many it holds).
-- Every wave gauge lies over the walls' span.
+- Every wave gauge lies over the walls' span, every probe over a wall, every pressure
+  sensor on its wall.
 
 ``scene_notes`` names what a scene may hold but seldom means: a fluid region's edge beside a
 wall but off it.
@@ -51,6 +52,22 @@ def scene_problems(case: Case) -> list[str]:
         except ValueError as e:
             out.append(f"grains.count: {e} (a larger grains.region, or another "
                        "packing.method)")  # fmt: skip
+    for i, pr in enumerate(case.probes):
+        if len(pr.point) == 2 and _unsupported("p", [pr.point] * 3, walls, gravity, points=True):
+            out.append(f"probes[{i}] '{pr.name}': {tuple(pr.point)} m has no wall below it "
+                       "along gravity: it lies outside the tank (it would record "
+                       "nothing)")  # fmt: skip
+    tol = case.pfem.wall_tol * case.pfem.h_max if case.pfem is not None else 0.0
+    for i, s in enumerate(case.pressure_sensors):
+        mine = [w for w in walls.walls if w.name == s.wall]
+        if not mine or len(s.centre) != 2:
+            continue  # the case's own checks name these
+        one = WallSet(mine)
+        d, _, _ = one.nearest(np.asarray([s.centre], dtype=float), max(tol, 1e-300) * 1e3)
+        if not d[0] <= tol:
+            out.append(f"pressure_sensors[{i}] '{s.name}': its centre {tuple(s.centre)} m is "
+                       f"{d[0]:.3g} m from wall {s.wall!r} (a sensor is mounted on its "
+                       f"wall: within pfem.wall_tol * pfem.h_max = {tol:.3g} m)")  # fmt: skip
     if case.gauges and walls.n_segments:
         lo = min(walls.a[:, 0].min(), walls.b[:, 0].min())
         hi = max(walls.a[:, 0].max(), walls.b[:, 0].max())
@@ -127,10 +144,12 @@ def _solid_side(key: str, region, walls: WallSet) -> list[str]:
             "in reverse order, or does the region reach outside the walls?)"]  # fmt: skip
 
 
-def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray) -> list[str]:
-    """Points of ``region`` below which, along gravity, no wall lies."""
+def _unsupported(key: str, region, walls: WallSet, gravity: np.ndarray,
+                 points: bool = False) -> list[str]:  # fmt: skip
+    """Points of ``region`` (or the points themselves, with ``points``) below which, along
+    gravity, no wall lies."""
     g = float(np.linalg.norm(gravity))
-    pts = interior_points(region)
+    pts = np.asarray(region, dtype=float) if points else interior_points(region)
     if g == 0 or len(pts) == 0:
         return []
     reach = _reach(walls, pts)
