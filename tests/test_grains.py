@@ -511,7 +511,8 @@ def test_settling_that_slides_the_grains_away_stops_before_the_run(tmp_path):
 
 def test_settling_that_moves_the_grains_off_their_region_is_refused():
     """The check after settling: the grains' centroid moved by more than a fifth of the
-    region's size, or a twentieth of them left the region, is a problem that says how far;
+    region's size, or a quarter of them left the region by more than ``margin``, is a
+    problem that says how far; grains that roll a radius off a loose layer's edge are not;
     the few millimetres a column sinks while it packs are not (the shipped cases that settle
     move theirs by 4e-5 m to 3.6 mm)."""
     from pfemdem_fenicsx.run.build import kept_scene_problem
@@ -520,6 +521,10 @@ def test_settling_that_moves_the_grains_off_their_region_is_refused():
     y0 = np.stack(np.meshgrid(np.linspace(0.01, 0.09, 5), np.linspace(0.01, 0.19, 10)),
                   axis=-1).reshape(-1, 2)  # fmt: skip
     assert kept_scene_problem(y0, y0 - np.array([0.0, 0.004]), region) is None
+    # two columns of five (40%) 5 cm to the right: 2 to 4 cm out of the region
+    spread = y0 + np.where(y0[:, :1] > 0.06, 0.05, 0.0) * np.array([1.0, 0.0])
+    assert kept_scene_problem(y0, spread, region, margin=0.05) is None
+    assert "40% of them out" in kept_scene_problem(y0, spread, region, margin=0.01)
     slid = kept_scene_problem(y0, y0 + np.array([0.5, -0.1]), region)
     assert slid is not None and "100% of them out of grains.region" in slid
     assert "of the region's size" in slid

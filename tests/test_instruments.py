@@ -30,10 +30,6 @@ name = "right"
 points = [[0.2, 0.0], [0.2, 0.2]]
 
 [[probes]]
-name = "mid"
-point = [0.1, 0.05]
-
-[[probes]]
 name = "air"
 point = [0.1, 0.15]
 
@@ -72,14 +68,15 @@ def tank(tmp_path_factory) -> Path:
 
 @pytest.mark.mpi
 def test_probes_read_the_hydrostatic_pressure_and_nothing_in_the_air(tank):
-    """p = rho g (H - y) at mid-depth to 1e-10 of rho g H (measured 4e-16 with MUMPS), no
-    velocity (below 1e-12 m/s), and empty cells for the probe above the water."""
+    """p = rho g (H - y) at mid-depth (the case's own probe) to 1e-10 of rho g H (measured
+    4e-16 with MUMPS), no velocity (below 1e-12 m/s), and empty cells for the probe above the
+    water."""
     rows = read_csv(tank / "probes.csv")
     assert rows["step"][0] == 1  # from the first solve on
     assert np.abs(rows["mid_p"] - RHO * G * (H - 0.05)).max() < 1e-10 * RHO * G * H
     assert np.abs(rows["mid_ux"]).max() < 1e-12 and np.abs(rows["mid_uy"]).max() < 1e-12
     assert np.isnan(rows["air_p"]).all() and np.isnan(rows["air_ux"]).all()
-    assert (tank / "probes.csv").read_text().splitlines()[1].endswith(",,,")
+    assert ",,,," in (tank / "probes.csv").read_text().splitlines()[1]  # step, then 3 empty
 
 
 @pytest.mark.mpi
@@ -144,3 +141,45 @@ def test_locate_and_sample_interpolate_p1_exactly():
     (vals,) = ins.sample(pts, x, cells, f)
     assert vals[:2] == pytest.approx(2.0 + 3.0 * pts[:2, 0] - pts[:2, 1], abs=1e-14)
     assert np.isnan(vals[2])
+
+
+GRAINS = """
+[grains]
+region = [[0.05, 0.0], [0.15, 0.0], [0.15, 0.02], [0.05, 0.02]]
+radius = 2.5e-3
+density = 2500.0
+count = 30
+seed = 1
+
+[packing]
+method = "lattice"
+
+[contacts]
+friction = 0.5
+wall_friction = 0.5
+
+[time]"""
+
+
+def test_grains_at_rest_load_the_floor_with_their_submerged_weight(tmp_path, record_property):
+    """30 grains settled on the floor of the tank at rest, 0.3 s under water: the walls carry
+    the water's and the grains' weight together, to 1e-3 (measured 6.7e-5; what is left is
+    the grains' and the water's residual motion, 5e-4 and 2e-4 m/s), and the grains' contacts
+    load the floor with their weight less their buoyancy, (rho_s - rho) g V, to 1e-2
+    (measured 6e-4): the fluid carries the rest."""
+    text = (ROOT / "cases" / "tank_at_rest.toml").read_text()
+    wall = '[[walls]]\nname = "tank"\npoints = [[0.0, 0.2], [0.0, 0.0], [0.2, 0.0], [0.2, 0.2]]\n'
+    path = tmp_path / "tank.toml"
+    path.write_text(text.replace(wall, INSTRUMENTS).replace("[time]", GRAINS))
+    sets = ["time.end=0.3", "solver.kind=mumps", "output.wall_loads=true", "output.vtk=false"]
+    run_case(load_case(path, sets), tmp_path / "out", MPI.COMM_SELF)
+    w, m = read_csv(tmp_path / "out" / "wall_loads.csv"), read_csv(tmp_path / "out" / "metrics.csv")
+    mass = float(np.load(tmp_path / "out" / "grains_final.npz")["m"].sum())
+    weight = G * (mass + RHO * m["fluid_volume"][-1])
+    total = sum(w[k][-1] for k in w if k.endswith("_fy"))
+    submerged = G * mass * (1.0 - RHO / 2500.0)
+    record_property("measured", f"total {abs(total + weight) / weight:.1e}, floor "
+                    f"{abs(w['floor_grains_fy'][-1] + submerged) / submerged:.1e}")  # fmt: skip
+    assert abs(total + weight) < 1e-3 * weight
+    assert abs(w["floor_grains_fy"][-1] + submerged) < 1e-2 * submerged
+    assert abs(w["left_grains_fy"][-1]) + abs(w["right_grains_fy"][-1]) < 1e-2 * submerged

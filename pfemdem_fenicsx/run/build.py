@@ -28,7 +28,7 @@ from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
 from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.pfem.polygons import disc_vertices, polygon_mesh
 from pfemdem_fenicsx.pfem.remesh import RemeshSettings
-from pfemdem_fenicsx.pfem.walls import Wall, WallSet
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet, closest_on_segments
 from pfemdem_fenicsx.run.progress import say
 from pfemdem_fenicsx.tags import Boundary
 from pfemdem_fenicsx.timing import StageTimer
@@ -200,7 +200,7 @@ def settle_grains(case: Case, g: Grains, walls: WallSet, timer: StageTimer, comm
             )
         except SettlingError as e:
             raise SimulationError(f"settling: {e}; {KEEP}") from e
-    moved = kept_scene_problem(y0, g.y, region)
+    moved = kept_scene_problem(y0, g.y, region, margin=2.0 * float(g.r.max()))
     if moved:
         raise SimulationError(f"settling {moved}; {KEEP}")
     return done
@@ -213,18 +213,28 @@ KEEP = (
 )
 
 #: settling keeps the scene when the grains' centroid moves by less than this share of the
-#: region's size (the square root of its area) and this share of them stays in it
-MOVE_SHARE, OUT_SHARE = 0.2, 0.05
+#: region's size (the square root of its area) and no more than this share of them ends
+#: outside it by more than ``margin`` (a grain rolling off a loose layer's edge is not lost)
+MOVE_SHARE, OUT_SHARE = 0.2, 0.25
 
 
-def kept_scene_problem(y0: np.ndarray, y: np.ndarray, region: np.ndarray) -> str | None:
+def kept_scene_problem(y0: np.ndarray, y: np.ndarray, region: np.ndarray,
+                       margin: float = 0.0) -> str | None:  # fmt: skip
     """Why settling from ``y0`` to ``y`` did not keep the grains' scene (None: it did): their
     centroid moved by more than ``MOVE_SHARE`` of the region's size, or more than
-    ``OUT_SHARE`` of them left the region."""
+    ``OUT_SHARE`` of them ended farther than ``margin`` outside the region."""
     x, y_ = region[:, 0], region[:, 1]
     size = float(np.sqrt(abs(0.5 * np.sum(x * np.roll(y_, -1) - np.roll(x, -1) * y_))))
     shift = float(np.linalg.norm(y.mean(axis=0) - y0.mean(axis=0)))
-    out = 1.0 - float(inside_polygon(y, region).mean())
+    outside = ~inside_polygon(y, region)
+    if margin > 0 and outside.any():
+        a, b = region, np.roll(region, -1, axis=0)
+        q = np.repeat(y[outside], len(a), axis=0)
+        _, d = closest_on_segments(
+            q, np.tile(a, (outside.sum(), 1)), np.tile(b, (outside.sum(), 1))
+        )
+        outside[outside] = d.reshape(-1, len(a)).min(axis=1) > margin
+    out = float(outside.mean())
     if shift > MOVE_SHARE * size or out > OUT_SHARE:
         return (f"moved the grains' centroid by {shift:.3g} m ({shift / size:.0%} of the region's "
                 f"size) and {out:.0%} of them out of grains.region")  # fmt: skip
