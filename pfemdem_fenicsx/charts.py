@@ -1,5 +1,6 @@
 """Charts of a run's time series, drawn once at its end (rank 0): the front against the
-measured one (front.png) and the wave gauges (gauges.png)."""
+measured one (front.png), the wave gauges (gauges.png) and the instruments (probes.png,
+pressure_sensors.png, wall_loads.png)."""
 
 from __future__ import annotations
 
@@ -56,6 +57,33 @@ def plot_gauges(
     ax.set_ylabel("free surface height [m]")
     ax.grid(alpha=0.3)
     ax.legend(title="gauge", fontsize=8)
+    ax.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_series(
+    path: str | Path,
+    t: np.ndarray,
+    curves: Mapping[str, np.ndarray],
+    ylabel: str,
+    title: str = "",
+    legend: str = "",
+) -> None:
+    """PNG of named curves against time (NaN: a gap, as a dry probe's)."""
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    for label, y in curves.items():
+        ax.plot(t, y, "-", label=label)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(title=legend or None, fontsize=8)
     ax.set_title(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

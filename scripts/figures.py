@@ -49,7 +49,9 @@ FIGURES = {
          "--overwrite"],
         [(lambda d: snapshot_at(d, 0.3), "slope_into_reservoir_0.3.png"),
          (lambda d: snapshot_at(d, 0.9), "slope_into_reservoir_0.9.png"),
-         ("gauges.png", "slope_into_reservoir_gauges.png")],
+         ("gauges.png", "slope_into_reservoir_gauges.png"),
+         ("wall_loads.png", "slope_into_reservoir_wall_loads.png"),
+         ("pressure_sensors.png", "slope_into_reservoir_dam_sensor.png")],
     ),
     "bingham": (
         [PY, "cases/bingham_channel_study.py", "--out", "{out}"],

@@ -219,11 +219,12 @@ def test_a_finished_run_extended_repeats_the_longer_run_bit_for_bit(tmp_path, na
         assert pvd[0] == pvd[1] and len(names[0]) > 0
 
 
-@pytest.mark.parametrize("left", [1.0001e-3, 1.04e-3, 1.06e-3, 1.5e-3, 2.5e-3])
+@pytest.mark.parametrize("left", [1.0001e-3, 1.04e-3, 1.06e-3, 1.5e-3, 2.5e-3, 1.2])
 def test_no_sliver_of_a_last_step(left):
     """With dt_max = 1 ms and the end ``left`` away, the steps reach it exactly, none shorter
     than TAIL (5%) of dt_max: 1.0001 ms and 1.04 ms in two halves, 1.06 ms as 1 ms and
-    0.06 ms."""
+    0.06 ms; 1.2 s, where the clock's sum of 1199 steps falls short of 1.199 s by round-off,
+    in 1200 steps of dt_max, the last not halved."""
     from pfemdem_fenicsx.run.clock import TAIL, TimeControl
 
     case = load_case(ROOT / "cases" / "dam_break_water.toml", [f"time.end={left}"])
@@ -233,4 +234,7 @@ def test_no_sliver_of_a_last_step(left):
         steps.append(clock.choose_step(1e-9))  # at rest: dt_max
         clock.tick()
     assert sum(steps) == pytest.approx(left, rel=1e-12)
-    assert min(steps) >= TAIL * case.pfem.dt_max and max(steps) <= case.pfem.dt_max
+    assert min(steps) >= TAIL * case.pfem.dt_max
+    assert max(steps) <= case.pfem.dt_max * (1 + 1e-9)
+    if left == 1.2:
+        assert len(steps) == 1200

@@ -90,7 +90,7 @@ class TimeControl:
         the time (no sliver of a last step); ``shortened`` says the end cut this one."""
         dt = float(np.clip(self.cfl * self.h_min / max(speed, 1e-300), self.dt_min, self.dt_max))
         left = self.end - self.t
-        if left <= dt:
+        if left <= dt * (1.0 + 1e-9):  # the last step (longer than dt by round-off at most)
             self.dt = left
         elif left < dt * (1.0 + TAIL):
             self.dt = 0.5 * left

@@ -18,7 +18,8 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
-from pfemdem_fenicsx.io import CSVWriter
+from pfemdem_fenicsx.charts import plot_series
+from pfemdem_fenicsx.io import CSVWriter, read_csv
 from pfemdem_fenicsx.pfem import instruments as ins
 from pfemdem_fenicsx.pfem.walls import WallSet
 from pfemdem_fenicsx.run.cloud import CloudPhase
@@ -120,6 +121,34 @@ class Instruments:
             if wall.moving:
                 row[f"{wall.name}_power"] = total
         return row
+
+    def plots(self) -> None:
+        """Rank 0: probes.png (pressure), pressure_sensors.png and wall_loads.png (the size of
+        each wall's force from the fluid and from the grains), from the tables."""
+        if self.comm.rank != 0 or not self.case.output.png:
+            return
+        title = self.case.case.name
+        for name, w in self.writers.items():
+            if not w.path.exists() or w.rows == 0:
+                continue
+            d = read_csv(w.path)
+            if name == "probes":
+                curves = {pr.name: d[f"{pr.name}_p"] for pr in self.case.probes}
+                plot_series(w.path.with_suffix(".png"), d["t"], curves, "pressure [Pa]", title,
+                            "probe")  # fmt: skip
+            elif name == "pressure_sensors":
+                curves = {s.name: d[f"{s.name}_p"] for s in self.case.pressure_sensors}
+                plot_series(w.path.with_suffix(".png"), d["t"], curves, "mean pressure [Pa]",
+                            title, "sensor")  # fmt: skip
+            else:
+                curves = {}
+                for wall in self.walls.walls:
+                    for part in ("fluid", "grains"):
+                        if f"{wall.name}_{part}_fx" in d:
+                            f = np.hypot(d[f"{wall.name}_{part}_fx"], d[f"{wall.name}_{part}_fy"])
+                            curves[f"{wall.name}, {part}"] = f
+                plot_series(w.path.with_suffix(".png"), d["t"], curves, "|force| [N/m]", title,
+                            "wall")  # fmt: skip
 
     def state(self) -> dict:
         return {k: (w.columns, w.rows) for k, w in self.writers.items()}

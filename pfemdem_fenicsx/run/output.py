@@ -127,13 +127,15 @@ class PFEMOutput:
                 np.savez(self.out / "grains_final.npz", **final, t=t)
 
     def plots(self) -> None:
-        """Rank 0: the run's charts, front.png and gauges.png, where the case has them."""
+        """Rank 0: the run's charts, front.png, gauges.png and the instruments', where the case
+        has them."""
         self.front_plot()
         case = self.case
         if self.comm.rank == 0 and case.gauges and case.output.png:
             g = read_csv(self.out / "gauges.csv")
             heights = {gg.name: g[gg.name] for gg in case.gauges}
             plot_gauges(self.out / "gauges.png", g["t"], heights, case.case.name)
+        self.instruments.plots()
 
     def front_plot(self) -> None:
         """Rank 0: front.png, Z(T) of this run against the case's reference data, if any."""
