@@ -11,6 +11,7 @@ from pfemdem_fenicsx.forms.boundaries import (
     normal_projector,
     tangential_projector,
     traction_form,
+    wall_friction_form,
 )
 from pfemdem_fenicsx.forms.rheology import (
     bingham_viscosity,
@@ -51,4 +52,5 @@ __all__ = [
     "tangential_projector",
     "traction_form",
     "vans_form",
+    "wall_friction_form",
 ]

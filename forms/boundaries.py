@@ -93,3 +93,13 @@ def free_surface_form(u, u_t, *, p0, gamma, dt, ds, implicit_tension=True):
 def traction_form(u_t, t, ds):
     """A prescribed traction t = sigma n: ``-int t . u_t``."""
     return -ufl.inner(t, u_t) * ds
+
+
+def wall_friction_form(u, u_t, *, w, k, ds):
+    """A slip wall's friction, linear in u: int k ((I - n n^T)(u - w)) . u_t ds, the
+    tangential traction -k (u - w)_t on the fluid. With k = rho g n_M^2 |u_t - w_t| / d^(1/3)
+    at the last step's velocity (``pfem.friction.manning_coefficient``) it is Manning's
+    quadratic friction of an unresolved rough boundary layer, tau = rho g n_M^2 |u| u /
+    d^(1/3) (d the local depth, n_M Manning's coefficient)."""
+    P = tangential_projector(_facet_normal(u_t))
+    return k * ufl.inner(P * (u - w), u_t) * ds

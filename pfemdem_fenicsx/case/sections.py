@@ -73,9 +73,22 @@ class DomainSection:
     center: list[float] = spec([0.0, 0.0], doc="disc centre (disc)", unit="m")
     radius: float = spec(0.0, nonnegative, "disc radius (disc)", "m")
     boundary: str = spec("free_surface", doc="boundary kind of the disc (disc)")
+    manning: list[float] = spec(
+        [],
+        doc="Manning's n of each polygon edge's friction on the fluid, on edges of kind 'wall' "
+        "(0: free slip; empty: none); a fixed-mesh run with it takes one rank",
+        unit="s/m^(1/3)",
+    )
 
     def problems(self) -> list[str]:
         out = []
+        if self.manning:
+            if self.shape != "polygon" or len(self.manning) != len(self.vertices):
+                out.append("domain.manning: one value per polygon edge")
+            elif any(n < 0 for n in self.manning):
+                out.append("domain.manning: Manning's n must be >= 0")
+            elif any(n > 0 and b != "wall" for n, b in zip(self.manning, self.boundaries)):
+                out.append("domain.manning: friction acts on edges of kind 'wall' (free slip)")
         if self.shape == "polygon":
             if len(self.vertices) < 3:
                 out.append("domain.vertices: a polygon needs at least 3 vertices")
@@ -207,6 +220,14 @@ class WallSection:
         None,
         lambda x: None if x is None else nonnegative(x),
         "Coulomb coefficient between grains and this wall (default: grains.wall_friction)",
+    )
+    manning: float = spec(
+        0.0,
+        nonnegative,
+        "the fluid's friction on this wall, Manning's n (0: free slip): a rough or vegetated "
+        "shore's unresolved boundary layer, tau = rho g n^2 |u| u / d^(1/3), d the local depth "
+        "(Chow 1959, Table 5-6: 0.03 short grass to 0.10 a heavy stand of timber)",
+        "s/m^(1/3)",
     )
 
 

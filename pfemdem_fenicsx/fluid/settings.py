@@ -44,6 +44,7 @@ class SolverSettings:
     quadrature_degree: int | None = None
     grain_exchange: bool = False  # grain reaction: fields K, v_hat and phi (coupling)
     explicit_drag: bool = False  # the exchange's drag at u_n (lagged) instead of u
+    wall_friction: bool = False  # the Function k_wall: friction on slip walls (Manning)
     # "auto": Newton (PETSc SNES) only for a residual nonlinear in u or p, the linear solve
     # otherwise; "always": Newton for any residual (a linear one converges in one iteration)
     newton: str = "auto"

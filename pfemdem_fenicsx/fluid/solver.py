@@ -71,7 +71,8 @@ def fluid_residual(
     """The whole residual of one implicit-Euler step: volume (eqs 7-8) and boundary terms.
 
     ``c`` maps names to UFL objects: u_n, eps, v, w (wall velocity), rho, eta, dt, g, p0,
-    gamma, and with the grain reaction K, v_hat, phi, q and kappa (then ``dx_lumped`` is the
+    gamma, with wall friction k_wall (the slip walls' friction coefficient), and with the
+    grain reaction K, v_hat, phi, q and kappa (then ``dx_lumped`` is the
     vertex-quadrature measure); ``explicit_drag`` lags its drag to u_n. An explicit
     fluid-grain force density f of eq (8) may be given too; without it (the solver's case:
     its grains' force is the implicit exchange) f = 0. ``ds`` is a measure
@@ -99,6 +100,8 @@ def fluid_residual(
         ds_outflow=ds(FREE_TAGS + OPEN_TAGS) if dx_lumped is not None else None,
     )
     wall = dict(w=c["w"], eps=c["eps"], eta=c["eta"], rho=c["rho"], dt=c["dt"], beta=beta)
+    if "k_wall" in c:
+        vol = vol + forms.wall_friction_form(u, u_t, w=c["w"], k=c["k_wall"], ds=ds(SLIP_TAGS))
     return (
         vol
         + forms.nitsche_wall_form(u, p, u_t, p_t, ds=ds(SLIP_TAGS), projector="normal", **wall)
@@ -216,6 +219,8 @@ class FluidSolver:
         u, p = ufl.as_vector([w[i] for i in range(self.gdim)]), w[self.gdim]
         u_t, p_t = ufl.as_vector([w_t[i] for i in range(self.gdim)]), w_t[self.gdim]
         self._coeff_spaces = {"u_n": "V", "w": "V"}
+        if self.settings.wall_friction:
+            self._coeff_spaces["k_wall"] = "Q"
         if self.settings.grain_fields:
             self._coeff_spaces.update(eps="Q", v="V")
         extra = {}

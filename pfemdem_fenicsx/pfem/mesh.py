@@ -409,3 +409,13 @@ class ParticleMap:
             o = out.reshape(len(out), -1)
             for p, v in zip(self._particles, parts):
                 o[p[: len(v)]] = v
+
+
+def boundary_edge_dofs(msh: dolfinx.mesh.Mesh, Q: dolfinx.fem.FunctionSpace) -> np.ndarray:
+    """This rank's exterior facets as pairs (triples in 3D) of the P1 space ``Q``'s local
+    dofs."""
+    tdim = msh.topology.dim
+    msh.topology.create_connectivity(tdim - 1, tdim)
+    facets = dolfinx.mesh.exterior_facet_indices(msh.topology)
+    nodes = dolfinx.mesh.entities_to_geometry(msh, tdim - 1, facets)
+    return node_to_dof(Q)[nodes]

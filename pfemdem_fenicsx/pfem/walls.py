@@ -28,7 +28,8 @@ class Wall:
     ``c + v tau + R(omega tau) (x - c)``, tau the time spent moving. ``start``/``stop`` bound
     the interval in which it moves; after ``remove`` it is gone (a gate pulled out at once).
     ``moving`` selects the MOVING_WALL colour. ``friction``: the Coulomb coefficient between
-    grains and this wall (None: the contact law's wall friction)."""
+    grains and this wall (None: the contact law's wall friction). ``manning``: Manning's n of
+    the fluid's friction on it (0: free slip)."""
 
     name: str
     points: np.ndarray  # (n, 2) polyline vertices at t = 0
@@ -39,6 +40,7 @@ class Wall:
     angular_velocity: float = 0.0
     centre: np.ndarray | None = None  # pivot at t = 0 (default: the first point)
     friction: float | None = None
+    manning: float = 0.0
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -50,6 +52,8 @@ class Wall:
         self.angular_velocity = float(self.angular_velocity)
         if self.friction is not None and not self.friction >= 0:
             raise ValueError(f"wall {self.name!r}: friction must be >= 0, not {self.friction}")
+        if not self.manning >= 0:
+            raise ValueError(f"wall {self.name!r}: manning must be >= 0, not {self.manning}")
         if self.angular_velocity != 0 and self.points.shape[1] != 2:
             raise ValueError(f"wall {self.name!r}: rotation is about z, for 2D walls only")
         self.centre = np.asarray(
@@ -126,7 +130,7 @@ class WallSet:
             self.a = self.b = np.empty((0, 2))
             self.seg_velocity = self.seg_centre = np.empty((0, 2))
             self.seg_omega = np.empty(0)
-            self.seg_friction = np.empty(0)
+            self.seg_friction = self.seg_manning = np.empty(0)
             self.moving = np.empty(0, dtype=bool)
             self.free_end = np.empty((0, 2), dtype=bool)
             self._tree = None
@@ -140,6 +144,7 @@ class WallSet:
         self.seg_friction = np.array(
             [np.nan if w.friction is None else w.friction for w in owners], dtype=float
         )
+        self.seg_manning = np.array([w.manning for w in owners], dtype=float)
         on = np.array([w.moves_at(t) for w in owners], dtype=bool)
         self.seg_velocity = np.array([w.velocity for w in owners]) * on[:, None]
         self.seg_omega = np.array([w.angular_velocity for w in owners]) * on

@@ -79,6 +79,8 @@ def fluid_solver_for(case: Case, comm: MPI.Comm, residual=None) -> FluidSolver:
         grain_exchange=coupled,
         grain_fields=coupled,  # water alone: eps = 1 and v = 0 compiled into the forms
         explicit_drag=coupled and case.coupling.scheme == "explicit",
+        wall_friction=any(w.manning > 0 for w in case.walls)
+        or (case.domain is not None and any(n > 0 for n in case.domain.manning)),
     )
     return FluidSolver(comm, props, settings, residual=residual or residual_for(case))
 
@@ -104,6 +106,7 @@ def walls_for(case: Case) -> WallSet:
                 w.angular_velocity,
                 None if w.centre is None else np.asarray(w.centre),
                 w.friction,
+                w.manning,
             )
             for w in case.walls
         ]

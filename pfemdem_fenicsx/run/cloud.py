@@ -27,6 +27,7 @@ from pfemdem_fenicsx.pfem.cloud import (
     mesh_arrays,
     remesh_particles,
 )
+from pfemdem_fenicsx.pfem.friction import wall_friction
 from pfemdem_fenicsx.pfem.mesh import ParticleMap, create_mesh_with_facet_tags
 from pfemdem_fenicsx.pfem.remesh import FluidMemory
 from pfemdem_fenicsx.pfem.surface import surface_elevation
@@ -133,8 +134,19 @@ class CloudPhase:
             tol = self.settings.wall_tol * self.settings.h_max
             w = on_root(self.comm, lambda: wall_velocity(parts.x, self.walls, tol))
             vmap.to_function(w, solver.fields["w"])
+            if "k_wall" in solver.fields:  # Manning's friction on rough walls, lagged to u^n
+                qmap.to_function(on_root(self.comm, self._friction, solver, tol),
+                                 solver.fields["k_wall"])  # fmt: skip
         self.meshes += 1
         return FEMesh(msh, ft, vmap, qmap, solver.fields, t, self.meshes)
+
+    def _friction(self, solver: FluidSolver, tol: float) -> np.ndarray:
+        """Rank 0: the rough walls' friction coefficient at the particles (``pfem.friction``),
+        from the velocity at the start of the step and the depth over each wall node."""
+        pr, parts, tri = solver.properties, self.parts, self.tri
+        g = float(np.linalg.norm(pr.gravity))
+        return wall_friction(parts.x, parts.u, tri.used, tri.edges, self.walls, tol, pr.density,
+                             g, self.settings.h_min)  # fmt: skip
 
     def advect(self, u_new: np.ndarray, p_new: np.ndarray, t_end: float, dt: float,
                immersed: float) -> None:  # fmt: skip

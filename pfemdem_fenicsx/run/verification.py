@@ -28,7 +28,9 @@ from pfemdem_fenicsx.fluid.linear import SolverError
 from pfemdem_fenicsx.fluid.solver import FREE_TAGS, OPEN_TAGS, FluidSolver
 from pfemdem_fenicsx.io import CSVWriter, PVDWriter, gather_p1, plot_state
 from pfemdem_fenicsx.pfem.alpha_shape import boundary_edges, orient
-from pfemdem_fenicsx.pfem.walls import WallSet
+from pfemdem_fenicsx.pfem.friction import wall_friction
+from pfemdem_fenicsx.pfem.mesh import boundary_edge_dofs
+from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 from pfemdem_fenicsx.run.build import domain_mesh, fluid_solver_for, newton_note
 from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
 from pfemdem_fenicsx.timing import StageTimer
@@ -91,12 +93,16 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -
                         out / f"snapshot_{step:06d}.png", g, f"{case.case.name}, t = {t:.4g} s"
                     )
 
+    friction = rough_walls(case, solver, msh, comm)
     t, step, its = 0.0, 0, 0
     progress = Progress(comm, case.output.progress_every, t_end)
     try:
         output(0, t, 0)
         while step < n_steps:
             step_dt = min(dt, t_end - t) if step == n_steps - 1 else dt
+            if friction is not None:
+                with timer("setup"):
+                    friction()
             with timer("assembly"):
                 solver.assemble(step_dt)
             with timer("solve"):
@@ -120,6 +126,35 @@ def run_fixed_mesh(case: Case, out: str | Path, comm: MPI.Comm, residual=None) -
             timer.write_csv(out / "timings.csv")
         solver.destroy()
     return finish(case, out, comm, timer, step, t, wall0)
+
+
+def rough_walls(case: Case, solver: FluidSolver, msh, comm: MPI.Comm):
+    """For a domain with ``domain.manning``: a function that sets the solver's friction
+    coefficient k_wall from the velocity at the start of the step (``pfem.friction``, the
+    depth over each rough edge measured across this rank's part of the mesh; so one rank).
+    None without."""
+    d = case.domain
+    if not any(n > 0 for n in d.manning):
+        return None
+    if comm.size > 1:
+        raise SimulationError("domain.manning: a fixed-mesh run with rough walls takes one rank")
+    verts = np.asarray(d.vertices, dtype=float)
+    walls = WallSet([Wall(f"edge {i}", np.stack([verts[i], verts[(i + 1) % len(verts)]]),
+                          manning=float(n))
+                     for i, n in enumerate(d.manning) if d.boundaries[i] == "wall"])  # fmt: skip
+    x = solver.Q.tabulate_dof_coordinates()[:, : solver.gdim]
+    edges = boundary_edge_dofs(msh, solver.Q)
+    nodes = np.unique(edges)
+    tol = 1e-6 * case.mesh.h
+    pr = solver.properties
+    g = float(np.linalg.norm(pr.gravity))
+
+    def update() -> None:
+        u = solver.fields["u_n"].x.array.reshape(-1, solver.gdim)
+        k = wall_friction(x, u, nodes, edges, walls, tol, pr.density, g, case.mesh.h)
+        solver.fields["k_wall"].x.array[:] = k
+
+    return update
 
 
 def march_fixed_mesh(
