@@ -1,4 +1,5 @@
-"""Command line: ``pfemdem validate CASE.toml`` and ``pfemdem run CASE.toml --out DIR``.
+"""Command line: ``pfemdem validate CASE.toml``, ``pfemdem run CASE.toml --out DIR`` and
+``pfemdem ensemble CASE.toml --out DIR --seeds N`` (``run.ensemble``).
 
 Exit codes: 0 success, 2 invalid case (its keys, or its scene: ``run.scene``) or arguments,
 1 the run failed (outputs so far kept), 128 + the signal's number when SIGINT or SIGTERM
@@ -22,7 +23,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--version", action="version", version=f"pfemdem-fenicsx {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     sub.add_parser("keys", help="print every case-file key (Markdown)")
-    for name, help_ in (("validate", "check a case file"), ("run", "run a case")):
+    commands = (
+        ("validate", "check a case file"),
+        ("run", "run a case"),
+        ("ensemble", "run members that differ in their seed or swept values"),
+    )
+    for name, help_ in commands:
         sp = sub.add_parser(name, help=help_)
         sp.add_argument("case", help="case file (TOML)")
         sp.add_argument(
@@ -33,6 +39,15 @@ def _parser() -> argparse.ArgumentParser:
             metavar="SECTION.KEY=VALUE",
             help="override a case value, e.g. --set mesh.h=0.01 --set time.end=0.5",
         )
+        if name == "ensemble":
+            sp.add_argument("--out", required=True, help="output directory of the members")
+            sp.add_argument("--seeds", type=int, default=0,
+                            help="members with grains.seed = 1 .. SEEDS")  # fmt: skip
+            sp.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
+                            help="members over these values of a case key")  # fmt: skip
+            sp.add_argument("--jobs", type=int, default=1, help="members run at once")
+            sp.add_argument("--executor", choices=("local", "mpi"), default="local",
+                            help="mpi: mpi4py.futures' MPIPoolExecutor")  # fmt: skip
         if name == "run":
             sp.add_argument("--out", help="output directory")
             sp.add_argument(
@@ -67,6 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except CaseError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.command == "ensemble":
+        return _ensemble(args, case)
     if args.command == "validate":
         print(f"{args.case}: valid case '{case.case.name}'")
         for note in notes:
@@ -135,6 +152,37 @@ class _Stopped(Exception):
 
 def _stop(signum, frame) -> None:
     raise _Stopped(signum)
+
+
+def _ensemble(args, case) -> int:
+    from pfemdem_fenicsx.run.ensemble import members, run_ensemble
+
+    sweeps = {}
+    for sw in args.sweep:
+        key, _, values = sw.partition("=")
+        if not key or not values:
+            print(f"error: --sweep {sw!r}: give KEY=V1,V2,...", file=sys.stderr)
+            return 2
+        sweeps[key] = values.split(",")
+    try:
+        todo = members(case, args.seeds, sweeps)
+        for _, _, extra in todo:  # every member's case must load: nothing is run otherwise
+            load_case(args.case, [*args.overrides, *extra])
+    except (ValueError, CaseError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    if len(todo) < 2:
+        print("error: an ensemble needs two members at least (--seeds, --sweep)", file=sys.stderr)
+        return 2
+    print(f"[{case.case.name}] ensemble of {len(todo)} members in {args.out}", flush=True)
+    try:
+        table = run_ensemble(case, args.case, args.out, args.seeds, sweeps, args.overrides,
+                             args.jobs, args.executor)  # fmt: skip
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    print(f"[{case.case.name}] {table}", flush=True)
+    return 0
 
 
 if __name__ == "__main__":
