@@ -49,6 +49,7 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE.parent))
 
 from pfemdem_fenicsx.analysis import study, waves  # noqa: E402
+from pfemdem_fenicsx.analysis.ensemble import interval  # noqa: E402
 from pfemdem_fenicsx.io import free_surface, pvd_frames, read_csv  # noqa: E402
 
 G = 9.81
@@ -257,8 +258,8 @@ def plot_histories(results: dict[int, dict], out: Path) -> None:
 
 
 def plot_froude(results: dict[int, dict], out: Path, scatter: dict | None = None) -> None:
-    """Fr_f case by case: the experiment, the paper's simulation and ours (with the range over
-    the seeds, if they were run)."""
+    """Fr_f case by case: the experiment, the paper's simulation and ours (the seeds' mean and
+    its 95% interval, if they were run)."""
     plt = _mpl()
     cases = sorted(results)
     x = np.arange(len(cases))
@@ -266,14 +267,14 @@ def plot_froude(results: dict[int, dict], out: Path, scatter: dict | None = None
     ax.bar(x - 0.27, [EXPERIMENT[c] for c in cases], 0.27, label="experiment (Sarlin et al.)")
     ax.bar(x, [PAPER[c] for c in cases], 0.27, label="paper's PFEM-DEM")
     ours = np.array([results[c]["Fr_f"] for c in cases])
-    err = None
-    if scatter:
+    err, label = None, "ours (seed 1)"
+    if scatter:  # the ensemble's mean and its 95% interval
         lo = np.array([scatter.get(c, (f, f))[0] for c, f in zip(cases, ours)])
         hi = np.array([scatter.get(c, (f, f))[1] for c, f in zip(cases, ours)])
-        # (the seeds' table holds Fr_f rounded to 4 digits: the bar's own value can fall a
-        # hair outside its range)
-        err = np.maximum(np.vstack([ours - lo, hi - ours]), 0.0)
-    ax.bar(x + 0.27, ours, 0.27, yerr=err, capsize=3, label="ours (bar: range over seeds)")
+        ours = 0.5 * (lo + hi)
+        err = np.vstack([ours - lo, hi - ours])
+        label = "ours: mean over the seeds, bar its 95% interval"
+    ax.bar(x + 0.27, ours, 0.27, yerr=err, capsize=3, label=label)
     for b in waves.REGIME_BOUNDS:
         ax.axhline(b, color="k", ls=":", lw=1)
     ax.set_xticks(x, [f"case {c}" for c in cases])
@@ -388,7 +389,8 @@ def main() -> None:
             runs += [Run(c, f"h{1e3 * f * h:g}mm", f * h, end=end) for f in (2.0, 0.5)]
         if args.sensitivity:
             runs += [Run(c, name, h, sets, end) for name, sets in SENSITIVITY.items()]
-        runs += [Run(c, f"seed{k}", h, [f"grains.seed={k}"], end)
+        # the seeds run as long as the main run: they are members of its ensemble
+        runs += [Run(c, f"seed{k}", h, [f"grains.seed={k}"], args.end or END[c])
                  for k in range(2, args.seeds + 1)]  # fmt: skip
     if not args.report:
         # the finest meshes first (the longest), then the main figures, the mesh study, the
@@ -433,6 +435,26 @@ def main() -> None:
     for row in main_rows:
         extra = results[row["case"]].get("volume_change_uncorrected")
         row["volume_change_uncorrected"] = f"{extra:.3e}" if extra is not None else ""
+    scatter = {}
+    if seed_rows:  # the ensemble over the seeds: its mean, its 95% interval, its regime
+        members = [{"seed": 1, **row} for row in main_rows] + seed_rows
+        _write_csv(out / "collapse_into_water_seeds.csv", members)
+        for row in main_rows:
+            mine = [m for m in members if m["case"] == row["case"]]
+            fr = interval([m["Fr_f"] for m in mine])
+            am = interval([m["A_max_over_h0"] for m in mine])
+            scatter[row["case"]] = (fr["lo"], fr["hi"])
+            off = fr["mean"] / EXPERIMENT[row["case"]] - 1
+            paper = PAPER[row["case"]] / EXPERIMENT[row["case"]] - 1
+            row.update(seeds=fr["n"], Fr_f_mean=round(fr["mean"], 4), Fr_f_lo=round(fr["lo"], 4),
+                       Fr_f_hi=round(fr["hi"], 4), regime=waves.regime(fr["mean"]),
+                       A_max_over_h0_mean=round(am["mean"], 4),
+                       mean_vs_experiment=f"{100 * off:+.0f}%",
+                       paper_vs_experiment=f"{100 * paper:+.0f}%")  # fmt: skip
+            print(f"case {row['case']}, {fr['n']} seeds: Fr_f {fr['mean']:.3f} (95% interval "
+                  f"{fr['lo']:.3f} to {fr['hi']:.3f}), regime of the mean {row['regime']}, "
+                  f"{100 * off:+.0f}% against the experiment (the paper: "
+                  f"{row['paper_vs_experiment']}); A_m/h0 {am['mean']:.3f}")  # fmt: skip
     _write_csv(out / "collapse_into_water.csv", main_rows)
     if mesh_rows:
         _write_csv(out / "collapse_into_water_mesh.csv", mesh_rows)
@@ -458,17 +480,6 @@ def main() -> None:
                 f"setting {name}: |Fr_f / experiment - 1| = "
                 + ", ".join(f"{100 * e:.0f}%" for e in err)
             )
-    scatter = {}
-    if seed_rows:
-        rows = [{"seed": 1, **row} for row in main_rows] + seed_rows
-        _write_csv(out / "collapse_into_water_seeds.csv", rows)
-        for c in args.cases:
-            fr = np.array([r["Fr_f"] for r in rows if r["case"] == c])
-            am = np.array([r["A_max_over_h0"] for r in rows if r["case"] == c])
-            scatter[c] = (fr.min(), fr.max())
-            print(f"case {c}, {len(fr)} seeds: Fr_f {fr.mean():.3f} (from {fr.min():.3f} to "
-                  f"{fr.max():.3f}, spread {100 * np.ptp(fr) / fr.mean():.0f}%), A_m/h0 "
-                  f"{am.mean():.3f} (spread {100 * np.ptp(am) / am.mean():.0f}%)")  # fmt: skip
     plot_histories(results, out)
     plot_froude(results, out, scatter)
     for c in results:
