@@ -185,6 +185,56 @@ ROWS = [
         "a finished run extended with --restart and a later time.end: metrics.csv, frames",
         "the same bytes (1 rank)",
     ),
+    (
+        "test_bingham.py::test_a_bingham_fluid_has_the_plug_flow_of_the_channel",
+        "a regularised Bingham fluid from the case's own module, by Newton: plug flow at H/20",
+        "profile 8e-3 of u_plug, plug edges 5e-3 m",
+    ),
+    (
+        "test_bingham.py::test_the_bingham_plug_flow_converges_under_refinement",
+        "the Bingham plug flow at H/20, H/40, H/80",
+        "profile rates 1.3, edges 1.2",
+    ),
+    (
+        "test_bingham.py::test_newton_converges_quadratically_on_the_bingham_form",
+        "Newton's residual norms on the Bingham form (SNES, the Jacobian UFL derives)",
+        "order 1.8",
+    ),
+    (
+        "test_bingham.py::test_newton_steps_a_pfem_run_as_the_linear_solve_does",
+        "a PFEM dam break stepped by Newton against the linear solve (30 steps)",
+        "kinetic energy and area 1e-7",
+    ),
+    (
+        "test_slope_scene.py::test_the_slab_sends_a_wave_to_the_dam",
+        "a user's scene: a slab down a 30-degree slope, its wave's crest speed and volume",
+        "15% of linear wave theory at the measured period, volume 1e-3",
+    ),
+    (
+        "test_instruments.py::test_each_wall_carries_its_share_of_the_weight",
+        "tank at rest: each wall's force and moment from the fluid (MUMPS)",
+        "1e-10 of the weight",
+    ),
+    (
+        "test_instruments.py::test_grains_at_rest_load_the_floor_with_their_submerged_weight",
+        "grains at rest under water: the walls' total load, the grains' on the floor",
+        "weight 1e-3, submerged weight 1e-2",
+    ),
+    (
+        "test_instruments.py::test_a_turning_flap_puts_in_the_energy_the_water_gains",
+        "a flap's work against the water's gain of kinetic and potential energy",
+        "work above the gain by less than 2%",
+    ),
+    (
+        "test_friction.py::test_uniform_flow_down_a_rough_incline_has_mannings_velocity",
+        "Manning's friction on a rough bed: uniform flow down an incline",
+        "bed velocity 1e-3 of Manning's, rate 1.5",
+    ),
+    (
+        "test_ensemble.py::test_the_interval_is_students_and_covers_the_mean_95_times_in_100",
+        "the ensembles' 95% interval of the mean: coverage over 4000 draws of 5",
+        "0.95 +- 0.014",
+    ),
 ]
 
 

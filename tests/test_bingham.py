@@ -74,7 +74,7 @@ def test_newton_on_a_linear_form_is_the_linear_solve(kind):
 
 
 @pytest.mark.mpi
-def test_newton_converges_quadratically_on_the_bingham_form():
+def test_newton_converges_quadratically_on_the_bingham_form(record_property):
     """The Jacobian UFL derives is the exact one: from rest, Newton's residual norms on the
     regularised Bingham fluid fall 1.0, 0.71, 0.19, 9.4e-3, 2.2e-5, 6.2e-10: an order
     ln(r_k+1 / r_k) / ln(r_k / r_k-1) of 2.0 (bound 1.8; a fixed-point iteration has 1),
@@ -88,6 +88,7 @@ def test_newton_converges_quadratically_on_the_bingham_form():
     s.solve(0.2)
     r = np.log([n for n in norms if n > 1e-12 * norms[0]])
     orders = (r[2:] - r[1:-1]) / (r[1:-1] - r[:-2])
+    record_property("measured", f"order {orders.max():.2f} ({len(norms) - 1} iterations)")
     assert s.newton_iterations >= 3
     assert orders.max() > 1.8, norms
     s.destroy()
@@ -157,7 +158,7 @@ def test_the_bingham_plug_flow_converges_under_refinement(tmp_path, record_prope
     assert edge_rate > 1.2, edge
 
 
-def test_newton_steps_a_pfem_run_as_the_linear_solve_does(tmp_path):
+def test_newton_steps_a_pfem_run_as_the_linear_solve_does(tmp_path, record_property):
     """A water dam break (cases/demo_water.toml, 30 steps, a new mesh each) stepped by Newton
     (``solver.newton = always``) follows the linear run: the kinetic energy and the fluid's
     area agree to 1e-7 (measured 1.0e-9 and 3.0e-9; the two stop at different residuals,
@@ -176,6 +177,8 @@ def test_newton_steps_a_pfem_run_as_the_linear_solve_does(tmp_path):
             rows[name] = list(csv.DictReader(f))
     lin, new = rows["linear"][-1], rows["newton"][-1]
     assert len(rows["newton"]) > 25 and "newton_iterations" not in lin
+    rel = max(abs(float(new[k]) / float(lin[k]) - 1) for k in ("kinetic_energy", "fluid_area"))
+    record_property("measured", f"{rel:.1e}")
     for key in ("kinetic_energy", "fluid_area"):
         assert float(new[key]) == pytest.approx(float(lin[key]), rel=1e-7), key
     assert max(int(r["newton_iterations"]) for r in rows["newton"]) <= 2

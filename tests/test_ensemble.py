@@ -21,7 +21,7 @@ def pfemdem(*args):
                           capture_output=True, text=True, timeout=600)  # fmt: skip
 
 
-def test_the_interval_is_students_and_covers_the_mean_95_times_in_100():
+def test_the_interval_is_students_and_covers_the_mean_95_times_in_100(record_property):
     """[1, 2, 3]: mean 2, s = 1, half-width t(0.975, 2) / sqrt(3) = 2.484. Over 4000 draws of
     5 normal values the interval holds the true mean in 95% of them, to 1.4% (4 standard
     deviations of the binomial count)."""
@@ -33,6 +33,7 @@ def test_the_interval_is_students_and_covers_the_mean_95_times_in_100():
     for _ in range(4000):
         q = interval(rng.normal(3.0, 2.0, 5))
         hits += q["lo"] <= 3.0 <= q["hi"]
+    record_property("measured", f"{hits / 4000:.3f}")
     assert abs(hits / 4000 - 0.95) < 0.014
     one = (np.array([0.0, 1.0]), np.array([0.0, 2.0]))
     two = (np.array([0.0, 0.5, 1.0]), np.array([0.0, 2.0, 4.0]))
