@@ -183,3 +183,28 @@ def test_grains_at_rest_load_the_floor_with_their_submerged_weight(tmp_path, rec
     assert abs(total + weight) < 1e-3 * weight
     assert abs(w["floor_grains_fy"][-1] + submerged) < 1e-2 * submerged
     assert abs(w["left_grains_fy"][-1]) + abs(w["right_grains_fy"][-1]) < 1e-2 * submerged
+
+
+def test_a_piston_puts_in_the_water_the_work_of_raising_it(tmp_path, record_property):
+    """The tank's right wall pushed in at 0.02 m/s for 0.5 s (its foot slides on the floor,
+    which reaches past it), with the volume correction: no particle is lost at the foot,
+    and the piston's work is the quasi-static rise of the water's centre of mass,
+    rho g A (H1 - H0) / 2 with H1 = H0 W / (W - V t): measured 0.5101 J/m against 0.5163
+    (1.2%; the waves it starts hold the rest). Bound 3%."""
+    text = (ROOT / "cases" / "tank_at_rest.toml").read_text()
+    wall = '[[walls]]\nname = "tank"\npoints = [[0.0, 0.2], [0.0, 0.0], [0.2, 0.0], [0.2, 0.2]]\n'
+    piston = ('[[walls]]\nname = "tank"\npoints = [[0.0, 0.2], [0.0, 0.0], [0.3, 0.0]]\n\n'
+              '[[walls]]\nname = "piston"\npoints = [[0.2, 0.0], [0.2, 0.2]]\n'
+              'velocity = [-0.02, 0.0]\n')  # fmt: skip
+    path = tmp_path / "piston.toml"
+    path.write_text(text.replace(wall, piston))
+    sets = ["time.end=0.5", "output.wall_loads=true", "output.vtk=false", "output.every=10",
+            "pfem.volume_correction=true"]  # fmt: skip
+    run_case(load_case(path, sets), tmp_path / "out", MPI.COMM_SELF)
+    w, m = read_csv(tmp_path / "out" / "wall_loads.csv"), read_csv(tmp_path / "out" / "metrics.csv")
+    assert m["n_free"].max() == 0
+    work = float(np.sum(w["piston_power"] * np.diff(np.r_[0.0, w["t"]])))
+    H1 = H * W / (W - 0.02 * 0.5)
+    rise = RHO * G * H * W * (H1 - H) / 2
+    record_property("measured", f"work {work:.4f} J/m against {rise:.4f} J/m")
+    assert work == pytest.approx(rise, rel=0.03)

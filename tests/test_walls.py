@@ -209,3 +209,20 @@ def test_nothing_is_solid_beyond_the_free_end_of_a_thin_wall():
         True,
         False,
     ]
+
+
+def test_the_wall_velocity_at_a_corner_satisfies_both_walls():
+    """w at a point: (v.n) n on one wall; at a piston's foot on the floor, the velocity that
+    meets both normal conditions (the piston's -0.02 m/s across it, nothing across the
+    floor): (-0.02, 0); at a lifted gate's foot (it slides along itself) and on fixed walls,
+    zero."""
+    from pfemdem_fenicsx.pfem.walls import wall_velocity
+
+    floor = Wall("floor", np.array([[0.0, 0.0], [0.3, 0.0]]))
+    piston = Wall("piston", np.array([[0.2, 0.0], [0.2, 0.2]]), velocity=np.array([-0.02, 0.0]))
+    gate = Wall("gate", np.array([[0.1, 0.2], [0.1, 0.0]]), velocity=np.array([0.0, 1.0]))
+    pts = np.array([[0.2, 0.0], [0.2, 0.1], [0.1, 0.0], [0.05, 0.0], [0.1, 0.05]])
+    w = wall_velocity(pts, WallSet([floor, piston, gate]), 1e-9)
+    assert w[0] == pytest.approx([-0.02, 0.0], abs=1e-15)  # the piston's foot
+    assert w[1] == pytest.approx([-0.02, 0.0], abs=1e-15)  # its face: (v.n) n
+    assert np.abs(w[2:]).max() < 1e-15  # the gate's foot, the floor, the gate's face

@@ -400,19 +400,43 @@ def crosses_walls(walls: WallSet, p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
 
 
 def wall_velocity(x: np.ndarray, walls: WallSet, tol: float) -> np.ndarray:
-    """Normal velocity (w.n) n of the wall each point within ``tol`` of one sits on (zero off
-    walls and on fixed ones), for the free-slip Nitsche term, which constrains only u.n = w.n.
+    """The velocity w whose normal part each wall within ``tol`` of a point imposes there
+    (zero off walls and on fixed ones), for the free-slip Nitsche term, which constrains
+    only u.n = w.n.
 
-    Only the normal part is given: w is a nodal (P1) field, and a node where a moving wall
-    meets a fixed one (the foot of a lifted gate on the floor) carries it into the fixed
-    wall's facets too. With the whole velocity there, a gate sliding up its own line
-    imposed u.n = w.n on the floor next to it and threw the water up at the gate's speed."""
+    On one wall, w = (v.n) n: only the normal part is given, since w is a nodal (P1) field
+    and a node where a moving wall meets a fixed one (the foot of a lifted gate on the
+    floor) carries it into the fixed wall's facets too; with the whole velocity there, a
+    gate sliding up its own line imposed u.n = w.n on the floor next to it and threw the
+    water up at the gate's speed. At a node on two walls of different normals (the foot of
+    a piston on the floor) w satisfies both, w.n_i = v_i.n_i (least squares over the walls
+    there): w.n of the one alone would impose the other's on its facets, and a piston's
+    foot, given the floor's w = 0, shot a jet along the floor and lost particles under it."""
     w = np.zeros_like(x)
-    if walls.moving.any():
-        _d, seg, c = walls.nearest(x, tol)
-        on = np.flatnonzero(seg >= 0)
-        on = on[walls.moving[seg[on]]]
-        n = left_normals(walls.a[seg[on]], walls.b[seg[on]])
-        vn = np.einsum("kd,kd->k", walls.velocity(seg[on], c[on]), n)
-        w[on] = vn[:, None] * n
+    if not walls.moving.any() or len(x) == 0:
+        return w
+    pi, si = walls.candidates(x, tol)
+    c, d = closest_on_segments(x[pi], walls.a[si], walls.b[si]) if len(pi) else (None, None)
+    if len(pi) == 0:
+        return w
+    near = d <= tol
+    pi, si, c = pi[near], si[near], c[near]
+    n = left_normals(walls.a[si], walls.b[si])
+    b = np.einsum("kd,kd->k", walls.velocity(si, c), n)  # v.n of each wall at the point
+    dim = x.shape[1]
+    A = np.zeros((len(x), dim, dim))
+    r = np.zeros((len(x), dim))
+    np.add.at(A, pi, n[:, :, None] * n[:, None, :])
+    np.add.at(r, pi, b[:, None] * n)
+    count = np.bincount(pi, minlength=len(x))
+    # one wall, or walls of one normal: w = (v.n) n, the mean of their normal velocities
+    det = np.linalg.det(A)
+    scale = np.maximum(np.einsum("kii->k", A), 1e-300) ** dim
+    two = (count > 1) & (np.abs(det) > 1e-6 * scale)
+    one = (count > 0) & ~two
+    if one.any():
+        tr = np.einsum("kii->k", A[one])
+        w[one] = r[one] / tr[:, None]
+    if two.any():
+        w[two] = np.linalg.solve(A[two], r[two][..., None])[..., 0]
     return w
