@@ -53,6 +53,15 @@ FIGURES = {
          ("wall_loads.png", "slope_into_reservoir_wall_loads.png"),
          ("pressure_sensors.png", "slope_into_reservoir_dam_sensor.png")],
     ),
+    "ensemble": (
+        [str(BIN / "pfemdem"), "ensemble", "cases/granular_collapse_dry.toml", "--out", "{out}",
+         "--seeds", "8", "--jobs", "2", "--set", "grains.count=200",
+         "--set", "grains.region=[[0.0,0.0],[0.05,0.0],[0.05,0.2],[0.0,0.2]]",
+         "--set", "walls.gate.points=[[0.05,1.0],[0.05,0.0]]", "--set", "time.end=0.4",
+         "--set", "metrics.column_width=0.05", "--set", "output.png=false",
+         "--set", "output.vtk=false", "--set", "output.every=100"],
+        [("ensemble.png", "ensemble_dry_collapse.png")],
+    ),
     "bingham": (
         [PY, "cases/bingham_channel_study.py", "--out", "{out}"],
         [("bingham_profile.png", "bingham_profile.png")],
