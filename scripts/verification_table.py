@@ -198,7 +198,7 @@ ROWS = [
     (
         "test_bingham.py::test_newton_converges_quadratically_on_the_bingham_form",
         "Newton's residual norms on the Bingham form (SNES, the Jacobian UFL derives)",
-        "order 1.8",
+        "order of the last two steps 1.5",
     ),
     (
         "test_bingham.py::test_newton_steps_a_pfem_run_as_the_linear_solve_does",

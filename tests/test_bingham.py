@@ -76,9 +76,9 @@ def test_newton_on_a_linear_form_is_the_linear_solve(kind):
 @pytest.mark.mpi
 def test_newton_converges_quadratically_on_the_bingham_form(record_property):
     """The Jacobian UFL derives is the exact one: from rest, Newton's residual norms on the
-    regularised Bingham fluid fall 1.0, 0.71, 0.19, 9.4e-3, 2.2e-5, 6.2e-10: an order
-    ln(r_k+1 / r_k) / ln(r_k / r_k-1) of 2.0 (bound 1.8; a fixed-point iteration has 1),
-    over the norms above round-off (1e-12 of the first)."""
+    regularised Bingham fluid fall 1.0, 0.71, 0.19, 9.4e-3, 2.2e-5, 6.2e-10. The order
+    ln(r_k+1 / r_k) / ln(r_k / r_k-1) of the last two steps above round-off (1e-12 of the
+    first norm) is 2.0 and 1.7 (a fixed-point iteration has 1). Bound: 1.5 for both."""
     comm = MPI.COMM_WORLD
     res = with_viscosity(lambda u, c: bingham_viscosity(u, ETA_P, TAU_Y, 0.1))
     s = channel_solver(comm, SolverSettings(kind="mumps", newton_rtol=1e-13, newton_atol=1e-14),
@@ -88,9 +88,10 @@ def test_newton_converges_quadratically_on_the_bingham_form(record_property):
     s.solve(0.2)
     r = np.log([n for n in norms if n > 1e-12 * norms[0]])
     orders = (r[2:] - r[1:-1]) / (r[1:-1] - r[:-2])
-    record_property("measured", f"order {orders.max():.2f} ({len(norms) - 1} iterations)")
+    record_property("measured", f"orders {orders[-2]:.2f}, {orders[-1]:.2f} "
+                    f"({len(norms) - 1} iterations)")  # fmt: skip
     assert s.newton_iterations >= 3
-    assert orders.max() > 1.8, norms
+    assert (orders[-2:] > 1.5).all(), norms
     s.destroy()
 
 

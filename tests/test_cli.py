@@ -139,8 +139,8 @@ def test_a_signal_during_settling_stops_cleanly(tmp_path, sig):
     cmd = [sys.executable, "-m", "pfemdem_fenicsx.cli", "run", str(demo), "--out",
            str(tmp_path / "out"), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    for line in proc.stdout:  # settling starts once the run has said its particles
-        if "PFEM:" in line:
+    for line in proc.stdout:  # settling starts once the run has described its grains
+        if " grains, r in " in line:
             break
     time.sleep(1.0)
     proc.send_signal(sig)
