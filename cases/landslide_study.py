@@ -19,6 +19,7 @@ Writes ``landslide_study.csv`` (one row per output: t, x_f, crest x, crest heigh
 
     python cases/landslide_study.py --out results/landslide           # ~2.5 min
     python cases/landslide_study.py --report --out results/landslide
+    python cases/landslide_study.py --seeds 8 --jobs 2 --out results/landslide_seeds
 """
 
 from __future__ import annotations
@@ -193,15 +194,73 @@ def snapshots(out: Path, times: list[float], xlim: tuple[float, float], ylim: tu
     print(f"wrote {out / 'landslide_snapshots.png'}")
 
 
+def ensemble(out: Path, seeds: int, jobs: int, sets: list[str], case) -> None:
+    """Runs grains.seed = 1 .. ``seeds`` (each in its own process, continued from its
+    checkpoint if stopped, skipped once finished) into ``out/seed<k>``, measures each, and
+    writes ``landslide_ensemble.csv``: per seed its Fr_f, wave amplitude and speed, then the
+    mean, the 95% interval of the mean and the regime of the mean Fr_f."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from pfemdem_fenicsx.analysis import study
+    from pfemdem_fenicsx.analysis.ensemble import interval
+
+    runs = [(k, out / f"seed{k}") for k in range(1, seeds + 1)]
+
+    def one(run):
+        k, d = run
+        study.run_or_continue(CASE, ["output.every=5", *sets, f"grains.seed={k}"], d,
+                              out / f"seed{k}.log", label=f"seed {k}")  # fmt: skip
+
+    with ThreadPoolExecutor(max(1, jobs)) as pool:
+        list(pool.map(one, runs))
+    h0 = max(v[1] for v in case.pfem.region)
+    x_end = max(p[0] for w in case.walls for p in w.points)
+    rows = []
+    for k, d in runs:
+        res = measure(d, h0, x_end)
+        rows.append({"seed": k, "Fr_f": round(res["Fr_f"], 4), "regime": res["regime"],
+                     "A_over_h0": round(res["amplitude"] / h0, 4),
+                     "crest_speed": round(res["wave_speed"], 4),
+                     "speed_over_solitary": round(res["wave_speed"] / res["solitary_speed"], 4),
+                     "wall_s": round(study.wall_time(d), 1)})  # fmt: skip
+    stats = {key: interval([r[key] for r in rows])
+             for key in ("Fr_f", "A_over_h0", "crest_speed", "speed_over_solitary")}  # fmt: skip
+    fr = stats["Fr_f"]["mean"]
+    regime = waves.regime(fr)
+    for name in ("mean", "lo", "hi"):
+        rows.append({"seed": name, **{key: round(st[name], 4) for key, st in stats.items()},
+                     "regime": regime if name == "mean" else "", "wall_s": ""})  # fmt: skip
+    with open(out / "landslide_ensemble.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]), lineterminator="\n")
+        w.writeheader()
+        w.writerows(rows)
+    f = stats["Fr_f"]
+    print(f"{seeds} seeds: Fr_f {f['mean']:.3f} (95% interval {f['lo']:.3f} to {f['hi']:.3f}, "
+          f"packings {min(r['Fr_f'] for r in rows[:seeds]):.3f} to "
+          f"{max(r['Fr_f'] for r in rows[:seeds]):.3f}) -> {regime} on the mean; A/h0 "
+          f"{stats['A_over_h0']['mean']:.3f}, crest speed / sqrt(g (h0 + A)) "
+          f"{stats['speed_over_solitary']['mean']:.3f}")  # fmt: skip
+    print(f"wrote {out / 'landslide_ensemble.csv'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="results/landslide")
     ap.add_argument("--report", action="store_true", help="only measure a finished run")
     ap.add_argument("--set", action="append", default=[], help="case overrides, section.key=value")
+    ap.add_argument("--seeds", type=int, default=0,
+                    help="an ensemble over grains.seed = 1 .. SEEDS, not one run")  # fmt: skip
+    ap.add_argument("--jobs", type=int, default=1, help="ensemble members run at once")
     args = ap.parse_args()
     comm = MPI.COMM_WORLD
     out = Path(args.out)
     case = load_case(CASE, ["output.every=5", *args.set])
+    if args.seeds:
+        if args.seeds < 2:
+            ap.error("--seeds: two at least")
+        out.mkdir(parents=True, exist_ok=True)
+        ensemble(out, args.seeds, args.jobs, args.set, case)
+        return
     if not args.report:
         t0 = time.perf_counter()
         run_case(case, out, comm)
