@@ -46,8 +46,6 @@ def _parser() -> argparse.ArgumentParser:
             sp.add_argument("--sweep", action="append", default=[], metavar="KEY=V1,V2,...",
                             help="members over these values of a case key")  # fmt: skip
             sp.add_argument("--jobs", type=int, default=1, help="members run at once")
-            sp.add_argument("--executor", choices=("local", "mpi"), default="local",
-                            help="mpi: mpi4py.futures' MPIPoolExecutor")  # fmt: skip
         if name == "run":
             sp.add_argument("--out", help="output directory")
             sp.add_argument(
@@ -177,7 +175,7 @@ def _ensemble(args, case) -> int:
     print(f"[{case.case.name}] ensemble of {len(todo)} members in {args.out}", flush=True)
     try:
         table = run_ensemble(case, args.case, args.out, args.seeds, sweeps, args.overrides,
-                             args.jobs, args.executor)  # fmt: skip
+                             args.jobs)  # fmt: skip
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

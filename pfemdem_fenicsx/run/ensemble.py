@@ -8,9 +8,7 @@ scalars at the end of its run), ``ensemble.csv`` (per group of swept values and 
 of metrics.csv: n, mean, standard deviation and the 95% interval of the mean) and
 ``ensemble.png`` (the mean and its 95% band over time of a few metrics).
 
-Members run in a pool of ``--jobs`` threads that each wait on a ``pfemdem run`` process, or,
-with ``--executor mpi`` on a cluster, on mpi4py.futures' MPIPoolExecutor:
-``mpiexec -n K python -m mpi4py.futures -m pfemdem_fenicsx.cli ensemble ... --executor mpi``.
+Members run in a pool of ``--jobs`` threads that each wait on a ``pfemdem run`` process.
 """
 
 from __future__ import annotations
@@ -51,8 +49,7 @@ def members(case: Case, seeds: int, sweeps: dict[str, list[str]]) -> list[tuple[
 
 
 def run_ensemble(case: Case, case_file: str | Path, out: str | Path, seeds: int,
-                 sweeps: dict[str, list[str]], sets: list[str], jobs: int = 1,
-                 executor: str = "local") -> Path:  # fmt: skip
+                 sweeps: dict[str, list[str]], sets: list[str], jobs: int = 1) -> Path:  # fmt: skip
     """Run (or continue) the members and write the ensemble's tables and chart; returns
     ``ensemble.csv``."""
     out = Path(out)
@@ -64,14 +61,8 @@ def run_ensemble(case: Case, case_file: str | Path, out: str | Path, seeds: int,
         return run_or_continue(case_file, [*sets, *extra], out / name, out / f"{name}.log",
                                label=name)  # fmt: skip
 
-    if executor == "mpi":
-        from mpi4py.futures import MPIPoolExecutor
-
-        with MPIPoolExecutor() as pool:
-            walls = list(pool.map(one, todo))
-    else:
-        with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-            walls = list(pool.map(one, todo))
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        walls = list(pool.map(one, todo))
     return summarise(out, todo, walls)
 
 
