@@ -45,22 +45,7 @@ def plot_gauges(
     path: str | Path, t: np.ndarray, heights: Mapping[str, np.ndarray], title: str = ""
 ) -> None:
     """PNG of the free surface's height at each wave gauge against time (label: heights)."""
-    import matplotlib as mpl
-
-    mpl.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    for label, h in heights.items():
-        ax.plot(t, h, "-", label=label)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("free surface height [m]")
-    ax.grid(alpha=0.3)
-    ax.legend(title="gauge", fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    plot_series(path, t, heights, "free surface height [m]", title, "gauge")
 
 
 def plot_series(
