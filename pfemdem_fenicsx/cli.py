@@ -9,6 +9,7 @@ stopped it after writing a checkpoint (``pfemdem run CASE --restart DIR`` contin
 from __future__ import annotations
 
 import argparse
+import shlex
 import signal
 import sys
 from collections.abc import Sequence
@@ -122,7 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         run_case(case, args.out, comm, restart=bool(args.restart))
     except RunInterrupted as e:
         if comm.rank == 0:
-            print(f"stopped: {e}", file=sys.stderr)
+            again = " ".join(f"--set {shlex.quote(s)}" for s in args.overrides)
+            command = " ".join(x for x in ("pfemdem run", shlex.quote(str(args.case)), again) if x)
+            print(f"stopped: {e}; continue with {command} --restart {e.out}", file=sys.stderr)
         return 128 + e.signum
     except (KeyboardInterrupt, _Stopped) as e:
         signum = e.signum if isinstance(e, _Stopped) else signal.SIGINT

@@ -5,6 +5,8 @@ MUMPS, and to 1e-12 on two ranks; SIGTERM stops a run cleanly with a checkpoint 
 from."""
 
 import os
+import re
+import shlex
 import signal
 import subprocess
 import sys
@@ -71,7 +73,9 @@ def test_restart_refuses_a_changed_case_or_a_missing_checkpoint(tmp_path):
     with pytest.raises(RunInterrupted):
         run_case(case, tmp_path / "a", comm, stop_at=3)
     other = load_case(ROOT / "cases" / "dam_break_water.toml", [*sets, "fluid.viscosity=2e-3"])
-    with pytest.raises(SimulationError, match="differs"):
+    with pytest.raises(
+        SimulationError, match=re.escape("fluid.viscosity = 0.001 in the checkpoint, 0.002")
+    ):
         run_case(other, tmp_path / "a", comm, restart=True)
     longer = load_case(ROOT / "cases" / "dam_break_water.toml", ["time.end=0.03", *QUIET])
     summary = run_case(longer, tmp_path / "a", comm, restart=True)
@@ -81,8 +85,8 @@ def test_restart_refuses_a_changed_case_or_a_missing_checkpoint(tmp_path):
 @pytest.mark.slow
 def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
     """``pfemdem run`` stopped by SIGTERM mid-run exits with 128 + 15 after writing a
-    checkpoint; ``--restart`` finishes the run, and its last metrics row is the
-    uninterrupted run's."""
+    checkpoint; the command it prints to continue (with the run's own ``--set`` values)
+    finishes the run, and its last metrics row is the uninterrupted run's."""
     exe = [
         sys.executable,
         "-m",
@@ -101,7 +105,10 @@ def test_sigterm_writes_a_checkpoint_and_the_restart_finishes(tmp_path):
     _, err = p.communicate(timeout=300)
     assert p.returncode == 128 + signal.SIGTERM, err
     assert "checkpoint" in err and (out / "checkpoint.pkl").exists()
-    done = subprocess.run([*exe, *args, "--restart", str(out)], capture_output=True, text=True)
+    command = shlex.split(err.split("continue with ")[-1])
+    assert command[:2] == ["pfemdem", "run"] and command[-2:] == ["--restart", str(out)]
+    assert command[2:-2] == [str(ROOT / "cases" / "dam_break_water.toml"), *args]
+    done = subprocess.run([*exe[:3], *command[1:]], capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     straight = tmp_path / "straight"
     subprocess.run([*exe, *args, "--out", str(straight)], check=True, capture_output=True)

@@ -89,5 +89,14 @@ def check_same_case(case: Case, data: dict) -> None:
         d["time"].pop("end", None)
     diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
     if diff:
-        raise SimulationError(f"--restart: the case differs from the checkpoint's in {diff} "
-                              "(only time.end and [output] may change)")  # fmt: skip
+        named = []
+        for section in diff:
+            a, b = old.get(section), new.get(section)
+            if isinstance(a, dict) and isinstance(b, dict):
+                named += [f"{section}.{k} = {a.get(k)!r} in the checkpoint, {b.get(k)!r} here"
+                          for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]  # fmt: skip
+            else:
+                named.append(f"[{section}]")
+        raise SimulationError("--restart: the case differs from the checkpoint's: "
+                              + "; ".join(named) + " (only time.end and [output] may change; "
+                              "give the run's own --set values again)")  # fmt: skip

@@ -12,6 +12,7 @@ from __future__ import annotations
 import signal
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from mpi4py import MPI
 
@@ -23,9 +24,9 @@ from pfemdem_fenicsx.case import Case
 class RunInterrupted(RuntimeError):
     """The run stopped at a signal after writing a checkpoint; ``--restart`` continues it."""
 
-    def __init__(self, message: str, signum: int):
+    def __init__(self, message: str, signum: int, out: Path):
         super().__init__(message)
-        self.signum = signum
+        self.signum, self.out = signum, out
 
 
 @dataclass

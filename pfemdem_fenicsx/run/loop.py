@@ -141,7 +141,8 @@ class PFEMRun:
             c = self.clock
             say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
                       f"rank(s), restarted from step {c.step}, t = {c.t:.6g} s")  # fmt: skip
-        self.progress = Progress(comm, case.output.progress_every, case.time.end)
+        self.progress = Progress(comm, case.output.progress_every, case.time.end,
+                                 self.clock.step, self.clock.t)  # fmt: skip
         self.stage, self.last_state, self.step_state = "start", None, None
         self.end_state = None  # the start of the first step the end cut short
         self.clock.checkpointed()
@@ -173,7 +174,7 @@ class PFEMRun:
         if signum:
             raise RunInterrupted(
                 f"{signal.Signals(signum).name} at step {c.step}, t = {c.t:.6g} s: checkpoint "
-                f"{path}; continue with pfemdem run CASE --restart {self.out}", signum
+                f"{path}", signum, self.out
             )  # fmt: skip
 
     def write_checkpoint(self) -> Path:

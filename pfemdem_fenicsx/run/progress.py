@@ -68,21 +68,25 @@ def finish(
 
 class Progress:
     """A progress line (rank 0) at most every ``every`` seconds of wall time: step, time,
-    time step, iterations, cost per step and the time left."""
+    time step, iterations, cost per step and the time left. The cost and the time left count
+    from ``step0`` and ``t0``, where a restarted run took over."""
 
-    def __init__(self, comm: MPI.Comm, every: float, t_end: float):
+    def __init__(
+        self, comm: MPI.Comm, every: float, t_end: float, step0: int = 0, t0: float = 0.0
+    ):
         self.comm, self.every, self.t_end = comm, every, t_end
+        self.step0, self.t0 = step0, t0
         self.start = self.last = time.perf_counter()
 
     def __call__(self, step: int, t: float, dt: float, its: int | str) -> None:
         now = time.perf_counter()
-        if not self.every or now - self.last < self.every or step == 0:
+        if not self.every or now - self.last < self.every or step <= self.step0:
             return
         self.last = now
         el = now - self.start
-        eta = el / t * (self.t_end - t) if t > 0 else float("nan")
+        eta = el / (t - self.t0) * (self.t_end - t) if t > self.t0 else float("nan")
         say(
             self.comm,
             f"  step {step}  t = {t:.4g} / {self.t_end:g} s  dt = {dt:.3g}  its = {its}"
-            f"  {1e3 * el / step:.0f} ms/step  ETA {eta:.0f} s",
+            f"  {1e3 * el / (step - self.step0):.0f} ms/step  ETA {eta:.0f} s",
         )
