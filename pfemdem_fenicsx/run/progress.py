@@ -71,9 +71,7 @@ class Progress:
     time step, iterations, cost per step and the time left. The cost and the time left count
     from ``step0`` and ``t0``, where a restarted run took over."""
 
-    def __init__(
-        self, comm: MPI.Comm, every: float, t_end: float, step0: int = 0, t0: float = 0.0
-    ):
+    def __init__(self, comm: MPI.Comm, every: float, t_end: float, step0: int = 0, t0: float = 0.0):
         self.comm, self.every, self.t_end = comm, every, t_end
         self.step0, self.t0 = step0, t0
         self.start = self.last = time.perf_counter()
