@@ -24,6 +24,13 @@ and ``lituya.gif``.
     python cases/lituya_study.py --out results/lituya
     python cases/lituya_study.py --out results/lituya --report        # measure only
     python cases/lituya_study.py --out results/lituya --set grains.count=400 ...
+    python cases/lituya_study.py --out results/ladder --ladder        # the mesh ladder
+
+``--ladder`` runs h_min = 8, 4 and 2 m (h_max = 4 h_min), each with the free-slip shore and
+with Manning's friction of a forested shore (n = 0.12, Chow 1959), and writes
+``DIR/lituya_ladder.csv`` (h_min, shore, ranks, t_end, max_runup, bulk_runup: the highest
+point of the shore under water at least 20 m thick, gauge_885_max, impact_speed, wall_s)
+and ``lituya_ladder.png``.
 """
 
 from __future__ import annotations
@@ -48,6 +55,18 @@ H0 = 122.0  # m: the bay's depth
 GAUGE = "x885"
 PAPER_RUNUP, OBSERVED_RUNUP, IMPACT_SPEED = 750.0, 524.0, 110.0  # m, m, m/s
 COMMON = ["output.png=false", "output.checkpoint_minutes=5"]
+#: the water counts as the wave's bulk where it is at least this thick over the opposite
+#: shore (normal to it): a sixth of the bay's depth, three elements of the finest ladder mesh
+BULK_DEPTH = 20.0
+#: Manning's n of the forested shores: a heavy stand of timber with the flood reaching the
+#: branches, 0.10-0.16, normal value 0.12 s m^(-1/3) (Chow 1959, Open-Channel Hydraulics,
+#: Table 5-6, flood plains, trees)
+MANNING_FOREST = 0.12
+#: the mesh ladder: h_min (m) with h_max = 4 h_min, each shore model
+LADDER_MESHES = (8.0, 4.0, 2.0)
+SHORES = {"free-slip": [], "manning": [f"walls.0.manning={MANNING_FOREST}"]}
+LADDER_COLUMNS = ["h_min", "shore", "ranks", "t_end", "max_runup", "bulk_runup",
+                  "gauge_885_max", "impact_speed", "wall_s"]  # fmt: skip
 COLUMNS = ["t_end", "impact_speed", "max_runup", "gauge_885_max", "volume_change",
            "volume_change_uncorrected", "wall_s"]  # fmt: skip
 
@@ -66,7 +85,7 @@ def measure(d: Path) -> dict:
     tang = (b - a) / np.linalg.norm(b - a)
     normal = np.array([-tang[1], tang[0]])
     tol = 0.5 * info["pfem"]["h_min"]
-    T, runup, H, V, G_at, tg = [], [], [], [], {}, []
+    T, runup, bulk, H, V, G_at, tg = [], [], [], [], [], {}, []
     for t, f in pvd_frames(d, "grains"):
         g = pv.read(f)
         tg.append(t)
@@ -79,6 +98,13 @@ def measure(d: Path) -> dict:
         on = (np.abs((x - a) @ normal) < tol) & ((x - a) @ tang > 0)
         T.append(t)
         runup.append(float(x[on, 1].max()) if on.any() else np.nan)
+        # the bulk: the highest point of the shore under a free surface at least BULK_DEPTH
+        # above it (and no higher than the wet tip)
+        surf_pts = x[np.unique(edges)] if len(edges) else x[:0]
+        s_, n_ = (surf_pts - a) @ tang, (surf_pts - a) @ normal
+        deep = (s_ > 0) & (n_ >= BULK_DEPTH)
+        top = float((a + s_[deep].max() * tang)[1]) if deep.any() else np.nan
+        bulk.append(min(top, runup[-1]) if np.isfinite(runup[-1]) else np.nan)
         # Breaking: the wave's front face, from its crest (the highest free-surface point over
         # the bay's floor) and the slide's leading grain on, up the opposite shore too, folds
         # over air above the still water.
@@ -99,7 +125,9 @@ def measure(d: Path) -> dict:
     m = read_csv(d / "metrics.csv")
     dv = m["fluid_volume_change"]
     return dict(
-        t=np.array(T), runup=np.array(runup), grain_t=tg, overturn_x=np.array(overturn),
+        t=np.array(T), runup=np.array(runup), bulk=np.array(bulk), grain_t=tg,
+        bulk_runup=float(np.nanmax(bulk)) if np.isfinite(bulk).any() else np.nan,
+        overturn_x=np.array(overturn),
         shore_foot=float(a[0]),
         grain_speed=np.array(V).mean(axis=1), impact_speeds=s,
         impact_speed=float(np.nanmean(s)) if np.isfinite(s).any() else np.nan,
@@ -230,6 +258,88 @@ def calibrate(out: Path, end: float) -> None:
               f"grains that reached the water by t = {res['t_end']:.0f} s")  # fmt: skip
 
 
+def ladder_sets(h_min: float, shore: str) -> list[str]:
+    return [*COMMON, f"pfem.h_min={h_min}", f"pfem.h_max={4 * h_min}", *SHORES[shore]]
+
+
+def ladder(out: Path, rows: list[str], extra: list[str], report_only: bool) -> None:
+    """The mesh ladder: h_min 8, 4 and 2 m (h_max = 4 h_min), each with the free-slip and
+    the Manning shore, run one after another (each continued from its checkpoints), then
+    ``lituya_ladder.csv`` over the runs that exist (``t_end`` says how far each got) and the
+    chart of runup against wall time."""
+    runs = [(h, shore) for h in LADDER_MESHES for shore in SHORES
+            if not rows or f"h{h:g}_{shore}" in rows]  # fmt: skip
+    if not report_only:
+        for h, shore in runs:
+            name = f"h{h:g}_{shore}"
+            study.run_or_continue(CASE, [*ladder_sets(h, shore), *extra], out / name,
+                                  out / f"{name}.log", f"Lituya Bay, {name}")  # fmt: skip
+    table = []
+    for h, shore in runs:
+        d = out / f"h{h:g}_{shore}"
+        if not (d / "metrics.csv").exists():
+            continue
+        res = measure(d)
+        book = d / study.BOOK
+        wall = study.wall_time(d) if book.exists() else np.nan
+        ranks = json.loads(book.read_text()).get("ranks", 1) if book.exists() else 1
+        table.append(dict(h_min=h, shore=shore, ranks=ranks, t_end=round(res["t_end"], 2),
+                          max_runup=round(res["max_runup"], 1),
+                          bulk_runup=round(res["bulk_runup"], 1),
+                          gauge_885_max=round(res["gauge_max"], 2),
+                          impact_speed=round(res["impact_speed"], 2),
+                          wall_s=round(wall, 1)))  # fmt: skip
+        print(f"  h_min {h:g} m, {shore}: to t = {res['t_end']:.1f} s, runup "
+              f"{res['max_runup']:.0f} m (bulk {res['bulk_runup']:.0f} m), gauge 885 m "
+              f"{res['gauge_max']:.1f} m, impact {res['impact_speed']:.1f} m/s, wall "
+              f"{wall:.0f} s")  # fmt: skip
+    with open(out / "lituya_ladder.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=LADDER_COLUMNS)
+        w.writeheader()
+        w.writerows(table)
+    print(f"wrote {out / 'lituya_ladder.csv'}")
+    if table:
+        ladder_chart(table, out / "lituya_ladder.png")
+
+
+def ladder_chart(table: list[dict], path: Path) -> None:
+    """Runup (tip and bulk), the 885 m gauge and the impact speed against wall time, one
+    marker per run, the finished runs filled."""
+    plt = _mpl()
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8))
+    style = {"free-slip": ("C0", "o"), "manning": ("C2", "s")}
+    for row in table:
+        c, mk = style[row["shore"]]
+        done = row["t_end"] >= 80.0 - 1e-6
+        kw = dict(color=c, marker=mk, ms=7, mfc=c if done else "none", ls="none")
+        axes[0].plot(row["wall_s"] / 60, row["max_runup"], **kw)
+        axes[0].plot(row["wall_s"] / 60, row["bulk_runup"], color=c, marker="v", ms=6,
+                     mfc=c if done else "none", ls="none")  # fmt: skip
+        axes[0].annotate(f"{row['h_min']:g} m", (row["wall_s"] / 60, row["max_runup"]),
+                         fontsize=7, xytext=(4, 3), textcoords="offset points")  # fmt: skip
+        axes[1].plot(row["wall_s"] / 60, row["gauge_885_max"], **kw)
+        axes[2].plot(row["wall_s"] / 60, row["impact_speed"], **kw)
+    axes[0].axhline(PAPER_RUNUP, color="k", ls="--", lw=1, label="paper, 750 m")
+    axes[0].axhline(OBSERVED_RUNUP, color="r", ls=":", lw=1, label="trimline 1958, 524 m")
+    axes[2].axhline(IMPACT_SPEED, color="k", ls="--", lw=1, label="Fritz et al. 2009")
+    for shore, (c, mk) in style.items():
+        axes[0].plot([], [], color=c, marker=mk, ls="none", label=f"{shore}: tip")
+    axes[0].plot([], [], color="grey", marker="v", ls="none", label=f"bulk (>= {BULK_DEPTH:g} m)")
+    for ax, name in zip(axes, ("largest runup (m)", "largest elevation at 885 m (m)",
+                               "mean impact speed (m/s)")):  # fmt: skip
+        ax.set_xlabel("wall time (min)")
+        ax.set_ylabel(name)
+        ax.set_xscale("log")
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    fig.suptitle("Lituya Bay: the mesh ladder (h_min labelled; open markers: runs not yet at "
+                 "80 s)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    print(f"wrote {path}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", required=True, type=Path)
@@ -244,7 +354,16 @@ def main() -> None:
     ap.add_argument("--calibrate", type=float, metavar="END",
                     help="only the test-size slab at the paper's position and at the case's, "
                     "to END s: their impact speeds")  # fmt: skip
+    ap.add_argument("--ladder", action="store_true",
+                    help="the mesh ladder (h_min 8, 4, 2 m; free-slip and Manning shores): "
+                    "DIR/lituya_ladder.csv and its chart")  # fmt: skip
+    ap.add_argument("--ladder-runs", nargs="+", default=[], metavar="hH_SHORE",
+                    help="only these ladder runs, e.g. h8_free-slip h4_manning")  # fmt: skip
     args = ap.parse_args()
+    if args.ladder:
+        args.out.mkdir(parents=True, exist_ok=True)
+        ladder(args.out, args.ladder_runs, args.set, args.report)
+        return
     if args.uncorrected_end < 0:
         ap.error("--uncorrected-end must be non-negative")
     out: Path = args.out

@@ -110,3 +110,54 @@ def test_gmsh_and_triangle_delaunay_match_qhull_within_any_alpha_shape():
     collinear = np.c_[np.arange(5.0), np.zeros(5)]
     for method in methods:
         assert alpha_shape.delaunay(collinear, method).shape[1] == 3
+
+
+def test_inverted_cells_counts_the_simplices_a_motion_turns_inside_out():
+    """A vertex pushed through the opposite edge inverts its triangle and only it; a rigid
+    motion or a stretch inverts none; the same holds for a tetrahedron in 3D."""
+    from pfemdem_fenicsx.pfem.alpha_shape import inverted_cells
+
+    x = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 1.0]])
+    cells = np.array([[0, 1, 2], [1, 3, 2]])
+    rot = np.array([[0.6, -0.8], [0.8, 0.6]])
+    assert inverted_cells(x, x @ rot.T + 3.0, cells) == 0
+    assert inverted_cells(x, x * [2.0, 0.5], cells) == 0
+    pushed = x.copy()
+    pushed[0] = [0.8, 0.8]  # past the edge 1-2 of the first triangle only
+    assert inverted_cells(x, pushed, cells) == 1
+    flat = x.copy()
+    flat[0] = [0.5, 0.5]  # onto that edge: zero area counts
+    assert inverted_cells(x, flat, cells) == 1
+    tet = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]])
+    through = tet.copy()
+    through[3, 2] = -0.5
+    assert inverted_cells(tet, tet + 1.0, np.array([[0, 1, 2, 3]])) == 0
+    assert inverted_cells(tet, through, np.array([[0, 1, 2, 3]])) == 1
+
+
+def test_n_holes_counts_the_air_pockets_of_a_triangulated_region():
+    """A square of 4 x 4 cells has none; without its centre cell it has one; two squares
+    touching at a corner are one piece with no hole; without two cells apart, two holes."""
+    from pfemdem_fenicsx.pfem.alpha_shape import n_holes
+
+    def grid(k, skip=()):
+        cells = []
+        for i in range(k):
+            for j in range(k):
+                if (i, j) in skip:
+                    continue
+                a, b, c, d = (
+                    i * (k + 1) + j,
+                    (i + 1) * (k + 1) + j,
+                    (i + 1) * (k + 1) + j + 1,
+                    i * (k + 1) + j + 1,
+                )
+                cells += [[a, b, c], [a, c, d]]
+        return np.array(cells), (k + 1) ** 2
+
+    cells, n = grid(4)
+    assert n_holes(cells, n) == 0
+    assert n_holes(*grid(4, {(1, 1)})) == 1
+    assert n_holes(*grid(5, {(1, 1), (3, 3)})) == 2
+    corner = np.array([[0, 1, 2], [2, 3, 4]])  # two triangles sharing node 2
+    assert n_holes(corner, 5) == 0

@@ -264,6 +264,35 @@ def test_substeps_limit_motion_to_a_fraction_of_the_smallest_diameter():
     assert g.y[1, 0] == pytest.approx(1.0 + 3.0 * dt, rel=1e-12)
 
 
+def test_relative_substeps_follow_the_grains_relative_motion():
+    """The relative rule on a row of touching discs on a floor (r = 1 mm, skin 4 r): sliding
+    together at 3 m/s along the floor, nothing moves relative to anything along a contact
+    normal, and the skin bounds the sub-step (a quarter of it, 1 mm, per sub-step: 3 of
+    dt = 1 ms) where the absolute rule takes 15. Approaching each other at 3 m/s relative, the
+    pair's relative motion bounds it again at 15; pressed into the floor at 3 m/s, so do its
+    motion along the floor's normal and past its neighbours, and the step leaves no overlap
+    beyond the contact tolerance."""
+    r, dt = 1e-3, 1e-3
+    floor = WallSet([Wall("floor", np.array([[1.0, 0.0], [-1.0, 0.0]]))])
+    law = ContactLaw(skin=4.0, substep_rule="relative")
+    g = Grains.discs([[k * 2 * r, r] for k in range(5)], r, 2500.0)
+    step(g, 1e-6, [0.0, 0.0], floor, law)  # the contacts of a last step
+    skin = law.skin * r
+    g.v[:] = [3.0, 0.0]
+    assert substeps(dt, g, 0.1, rule="absolute") == 15
+    assert substeps(dt, g, 0.1, rule="relative", skin=skin, walls=floor) == 3
+    g.v[:] = 0.0
+    g.v[0] = [3.0, 0.0]
+    assert substeps(dt, g, 0.1, rule="relative", skin=skin, walls=floor) == 15
+    g.v[:] = 0.0
+    g.v[2] = [0.0, -3.0]  # pressed into the floor (and sliding past its neighbours)
+    assert substeps(dt, g, 0.1, rule="relative", skin=skin, walls=floor) == 15
+    info = advance(g, 0.0, dt, [0.0, 0.0], floor, law, fraction=0.1)
+    assert info.substeps == 15 and max_overlap(g, floor) < 1e-3 * r
+    with pytest.raises(ValueError, match="substep_rule"):
+        ContactLaw(substep_rule="loose")
+
+
 @pytest.fixture(scope="module")
 def packed_column():
     """About 80 polydisperse discs settled in a box, then held until the settling's overlaps

@@ -181,3 +181,30 @@ def test_the_front_is_gone_from_the_last_output_without_it():
     assert study._front_gone(t, np.array([0.1, 0.2, nan, 0.2, nan, nan])) == pytest.approx(0.4)
     assert np.isnan(study._front_gone(t, np.array([0.1, nan, nan, nan, nan, 0.1])))
     assert study._front_gone(t, np.full(6, nan)) == 0.0
+
+
+def test_sloshing_period_is_lambs(tmp_path, record_property):
+    """cases/sloshing_tank.toml, the first mode of a tank 0.2 m wide and 0.1 m deep with an
+    amplitude of 5 mm: the surface beside the left wall crosses the still level with the
+    period of linear theory, 2 pi / sqrt(g k tanh(k d)) = 0.5285 s (Lamb 1932, section
+    227), within 2% (the nonlinear shift at A k = 0.08 is below 1%; measured -0.5%); the
+    area stays within 1e-4 of the start's and no element inverts at the case's CFL."""
+    case = load_case(ROOT / "cases" / "sloshing_tank.toml",
+                     ["time.end=0.8", "output.png=false", "output.vtk=false",
+                      "output.progress_every=0"])  # fmt: skip
+    out = MPI.COMM_WORLD.bcast(tmp_path / "slosh", root=0)
+    run_case(case, out, MPI.COMM_WORLD)
+    if MPI.COMM_WORLD.rank != 0:
+        return
+    g, m = read_csv(out / "gauges.csv"), read_csv(out / "metrics.csv")
+    t, eta = g["t"], g["left"] - 0.1
+    k = np.flatnonzero(np.sign(eta[:-1]) * np.sign(eta[1:]) < 0)
+    crossings = t[k] - eta[k] * (t[k + 1] - t[k]) / (eta[k + 1] - eta[k])
+    period = 2 * (crossings[-1] - crossings[0]) / (len(crossings) - 1)
+    kx = np.pi / 0.2
+    exact = 2 * np.pi / np.sqrt(9.81 * kx * np.tanh(kx * 0.1))
+    record_property("measured", f"period {period:.4f} s against {exact:.4f} s")
+    assert len(crossings) >= 3
+    assert abs(period / exact - 1) < 0.02
+    assert np.abs(m["area_change"]).max() < 1e-4
+    assert m["inverted"][-1] == 0 and m["n_holes"].max() == 0

@@ -107,6 +107,13 @@ class ContactsSection:
     substep_fraction: float = spec(
         0.1, in_range(1e-3, 1.0), "sub-steps: a grain moves at most this fraction of d_min"
     )
+    substep_rule: str = spec(
+        "absolute",
+        one_of("absolute", "relative"),
+        "what substep_fraction bounds: each grain's displacement (absolute, the paper's) or "
+        "the displacement between grains in contact range and against a wall's normal, with "
+        "no grain moving more than a quarter of the Verlet skin (relative)",
+    )
 
 
 @dataclass(frozen=True)

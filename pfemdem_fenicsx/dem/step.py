@@ -18,8 +18,18 @@ from pfemdem_fenicsx.dem.neighbours import Contacts, NeighbourList
 from pfemdem_fenicsx.dem.solver import CRITERIA, METHODS, SolveInfo, solve_contacts
 from pfemdem_fenicsx.pfem.walls import WallSet
 
-
 # -- time stepping -----------------------------------------------------------------------------
+#: ``absolute``: no grain moves more than the fraction of d_min per sub-step (section 4.7);
+#: ``relative``: no two grains in contact range move more than it relative to each other, nor
+#: a grain relative to a wall along the wall's normal, and no grain moves more than
+#: ``SKIN_SHARE`` of the Verlet skin (so that no pair beyond the skin can meet within a
+#: sub-step). A quarter: a sub-step's detection margin (twice the largest displacement) is
+#: then half the skin, and the list lasts a sub-step or two; larger shares rebuild it every
+#: sub-step and detect more pairs, smaller ones take more sub-steps
+SUBSTEP_RULES = ("absolute", "relative")
+SKIN_SHARE = 0.25
+
+
 @dataclass(frozen=True)
 class ContactLaw:
     """Coulomb friction between grains (mu) and with walls (mu_wall); the contact problem's
@@ -37,6 +47,7 @@ class ContactLaw:
     skin: float = 0.5  # Verlet skin of the neighbour list, in units of the smallest radius
     criterion: str = "change"  # the largest change of a sweep; "normal"; "overlap"
     queue: bool = True  # compiled Gauss-Seidel with "change": solve from a queue of contacts
+    substep_rule: str = "absolute"  # what ``substeps`` bounds: see SUBSTEP_RULES
 
     def __post_init__(self):
         if self.mu < 0 or self.mu_wall < 0:
@@ -49,6 +60,9 @@ class ContactLaw:
             raise ValueError("tol must be positive and max_iter at least 1")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
+        if self.substep_rule not in SUBSTEP_RULES:
+            raise ValueError(f"substep_rule must be one of {SUBSTEP_RULES}, "
+                             f"not {self.substep_rule!r}")  # fmt: skip
 
 
 def step(
@@ -92,20 +106,64 @@ def step(
     return info
 
 
-def substeps(dt: float, g: Grains, fraction: float = 0.1, force=None, gravity=None) -> int:
-    """Number of solid sub-steps in a step dt: enough that no grain moves more than
-    ``fraction`` of the smallest diameter per sub-step (section 4.7), judged on the present
-    speeds plus what gravity and ``force`` add over dt."""
+def relative_speed(
+    g: Grains, c: Contacts, dt: float = 0.0, f_acc: np.ndarray | None = None, g_acc: float = 0.0
+) -> float:
+    """The largest speed of the relative rule over the pairs of ``c``: between two grains,
+    the norm of their relative velocity (plus what the force's difference, ``f_acc`` per
+    grain in m/s^2, adds over dt; gravity is the same on both); between a grain and a wall,
+    the relative velocity along the wall's normal (plus what gravity and the force add)."""
+    if not c.count:
+        return 0.0
+    f_acc = np.zeros(g.count) if f_acc is None else f_acc
+    disc = c.j >= 0
+    i, j = c.i[disc], c.j[disc]
+    dv = g.v[i] - g.v[j]
+    pair = np.sqrt(np.einsum("kd,kd->k", dv, dv)) + (f_acc[i] + f_acc[j]) * dt
+    iw = c.i[~disc]
+    normal = np.abs(np.einsum("kd,kd->k", g.v[iw] - c.wall_velocity[~disc], c.n[~disc]))
+    wall = normal + (g_acc + f_acc[iw]) * dt
+    return float(max(pair.max(initial=0.0), wall.max(initial=0.0)))
+
+
+def substeps(
+    dt: float,
+    g: Grains,
+    fraction: float = 0.1,
+    force=None,
+    gravity=None,
+    rule: str = "absolute",
+    skin: float | None = None,
+    walls: WallSet | None = None,
+) -> int:
+    """Number of solid sub-steps in a step dt, judged on the present speeds plus what gravity
+    and ``force`` add over dt.
+
+    - ``absolute``: enough that no grain moves more than ``fraction`` of the smallest diameter
+      per sub-step (section 4.7).
+    - ``relative``: what detection and the contact solve need. Each pair of the last
+      sub-step's contacts (``g.last_contacts``, the pairs within its detection margin) moves
+      by at most ``fraction`` of d_min relative to each other per sub-step; a grain against a
+      wall, along the wall's normal (sliding along a straight wall keeps the linearised gap
+      exact). And no grain moves more than ``SKIN_SHARE`` of the Verlet ``skin`` (m), wall
+      motion included, so no pair outside the list can close its gap within a sub-step.
+      Without contacts of a last step it is the absolute rule.
+    """
     if not g.count:
         return 1
     v = np.sqrt(np.einsum("nd,nd->n", g.v, g.v))
-    acc = np.zeros(g.count)
-    if gravity is not None:
-        acc += float(np.linalg.norm(gravity))
-    if force is not None:
-        acc += np.linalg.norm(force, axis=1) / g.m
-    vmax = float((v + acc * dt).max())
-    return max(1, math.ceil(vmax * dt / (fraction * 2 * float(g.r.min()))))
+    g_acc = float(np.linalg.norm(gravity)) if gravity is not None else 0.0
+    f_acc = np.linalg.norm(force, axis=1) / g.m if force is not None else np.zeros(g.count)
+    d_min = 2 * float(g.r.min())
+    vmax = float((v + (g_acc + f_acc) * dt).max())
+    c = g.last_contacts
+    if rule == "absolute" or c is None or skin is None:
+        return max(1, math.ceil(vmax * dt / (fraction * d_min)))
+    wall_speed = walls.max_speed() if walls is not None else 0.0
+    n_skin = math.ceil((vmax + wall_speed) * dt / (SKIN_SHARE * skin))
+    rel = relative_speed(g, c, dt, f_acc, g_acc)
+    n_rel = math.ceil(rel * dt / (fraction * d_min))
+    return max(1, n_skin, n_rel)
 
 
 @dataclass
@@ -156,7 +214,9 @@ def advance(
     """Advance the grains from t to t + dt in as many sub-steps as ``substeps`` asks for,
     with a constant external ``force`` over the step; the walls are placed at the start of
     each sub-step (and left there: the caller's clock places them next)."""
-    n = substeps(dt, g, fraction, force, gravity)
+    law = law or ContactLaw()
+    skin = law.skin * float(g.r.min())
+    n = substeps(dt, g, fraction, force, gravity, law.substep_rule, skin, walls)
     its, res, ok, info = 0, 0.0, True, None
     h, tk = dt / n, t
     impulse = np.zeros((len(walls.walls), 4)) if walls is not None else None

@@ -142,6 +142,23 @@ def circumradii(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     return np.where(area > 0, R, np.inf)
 
 
+def signed_measures(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
+    """Signed measure of simplices: the triangles' signed areas in 2D, the determinant of the
+    edge vectors (d! times the signed volume) in any other dimension."""
+    if x.shape[1] == 2:
+        return signed_areas(x, cells)
+    return np.linalg.det(x[cells[:, 1:]] - x[cells[:, :1]])
+
+
+def inverted_cells(x_old: np.ndarray, x_new: np.ndarray, cells: np.ndarray) -> int:
+    """How many simplices of ``cells`` a motion of their nodes from ``x_old`` to ``x_new``
+    turned inside out: the sign of their measure flipped, or it fell to zero."""
+    if len(cells) == 0:
+        return 0
+    before, after = signed_measures(x_old, cells), signed_measures(x_new, cells)
+    return int(np.count_nonzero(np.sign(after) != np.sign(before)))
+
+
 def quality(x: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Radius ratio 2 r / R in [0, 1] (1 for an equilateral triangle, 0 when degenerate)."""
     ell = edge_lengths(x, cells)
@@ -183,6 +200,18 @@ def boundary_edges(cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     single[:-1] &= ~same
     idx = np.sort(order[single])  # in the order of e, as before
     return e[idx], idx % len(cells)
+
+
+def n_holes(cells: np.ndarray, n: int) -> int:
+    """Number of holes in a triangulated 2D region: loops of its boundary inside the fluid
+    (air pockets). From the Euler characteristic, V - E + F = pieces - holes, with pieces
+    connected through shared nodes (``n_regions``)."""
+    if len(cells) == 0:
+        return 0
+    edges = np.sort(cells[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    n_edges = len(np.unique(edges[:, 0] * n + edges[:, 1]))
+    n_nodes = len(np.unique(cells))
+    return n_regions(cells, n) - (n_nodes - n_edges + len(cells))
 
 
 def n_regions(cells: np.ndarray, n: int) -> int:

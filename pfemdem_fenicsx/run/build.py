@@ -155,6 +155,7 @@ def contact_law_for(case: Case, settling: bool = False) -> ContactLaw:
         skin=cs.verlet_skin,
         criterion=cs.convergence,
         queue=cs.queue,
+        substep_rule=cs.substep_rule,
     )
 
 

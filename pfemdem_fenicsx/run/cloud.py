@@ -85,6 +85,7 @@ class CloudPhase:
                           if fill else None)  # fmt: skip
         self.tri = None  # this step's triangulation, in particle numbering (rank 0)
         self.inserted = self.removed = 0  # by the adaptation of this step's cloud
+        self.inverted = 0  # cells the advection turned inside out, summed over the run
         self.budget = AreaBudget()
         self.volume_target = VolumeTarget()
         self.memory = None if self.settings.fill_air else FluidMemory(self.settings.air_memory)
@@ -165,7 +166,10 @@ class CloudPhase:
                                     self.correction_cap)  # fmt: skip
 
         with self.timer("advection"):
+            before = self.parts
             self.parts = on_root(self.comm, on_rank0)
+            if self.comm.rank == 0:
+                self.inverted += alpha_shape.inverted_cells(before.x, self.parts.x, self.tri.cells)
 
     def surface_heights(self, at: list[float]) -> np.ndarray:
         """The free surface's height above each abscissa of ``at`` (wave gauges)."""
@@ -190,10 +194,12 @@ class CloudPhase:
                 front_x=float(xs[:, 0].max()),
                 top_height=float((xs @ up).max()),  # the fluid's highest point against gravity
                 n_regions=alpha_shape.n_regions(tri.cells, parts.n),
+                n_holes=alpha_shape.n_holes(tri.cells, parts.n),
                 min_quality=float(alpha_shape.quality(parts.x, tri.cells).min()),
                 n_free=len(tri.free),
                 inserted=self.inserted,
                 removed=self.removed,
+                inverted=self.inverted,
             )
 
         local = comm.bcast(on_root(comm, of_cloud), root=0)
@@ -216,7 +222,7 @@ class CloudPhase:
 
     def state(self) -> dict:
         return {"parts": self.parts, "tri": self.tri, "inserted": self.inserted,
-                "removed": self.removed, "budget": self.budget,
+                "removed": self.removed, "inverted": self.inverted, "budget": self.budget,
                 "volume_target": self.volume_target, "memory": self.memory,
                 "area0": self.area0}  # fmt: skip
 
@@ -226,5 +232,6 @@ class CloudPhase:
         if self.comm.rank == 0:
             self.parts, self.tri = state["parts"], state["tri"]
             self.inserted, self.removed = state["inserted"], state["removed"]
+            self.inverted = state.get("inverted", 0)  # checkpoints written before it was kept
             self.budget, self.volume_target = state["budget"], state["volume_target"]
             self.memory = state["memory"]

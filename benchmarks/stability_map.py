@@ -1,0 +1,477 @@
+"""Where the methods fail: the largest stable step of the coupling, the PFEM step and the grains'
+sub-steps, each over a grid, written to benchmarks/results/stability_<what>.csv with a chart
+beside it (docs/stability.md reads them).
+
+    .venv/bin/python benchmarks/stability_map.py --what coupling|pfem|grains|all [--quick]
+
+coupling
+    Five glass-like grains (d = 2.7 mm) settling in water on fixed structured meshes
+    (``verification.march_fixed_mesh``), over h/d, the density ratio, the drag's scheme and the
+    closure. A step dt is stable when 30 steps run with no speed above ten times the settling
+    scale sqrt((s - 1) g d) (s = rho_s / rho_f). The largest stable dt is bisected on a log
+    scale between 1e-12 s and 50 ms (fifty times the dam break's largest step) to a factor 1.3.
+    Beside it: the fluid's own step at CFL 0.5 on that scale, and the explicit drag's
+    relaxation time m / beta of the slowest-relaxing grain at rest.
+pfem
+    The water dam break (to T = 2, before the front meets the far wall) and the sloshing tank
+    (cases/sloshing_tank.toml, one period), each on a uniform mesh and the case's graded
+    one, for alpha in {1.1, 1.2, 1.4, 1.8}: the largest stable CFL number of the
+    particles' advection, bisected between 0.1 and 8 to a factor 1.15. A run is stable when,
+    to its end, no element inverts (the solver stops), the area stays within 2% of the
+    start's, and the free surface neither tears a hole (a boundary loop inside the fluid)
+    nor fills air (a sloshing tank's surface points more than 3 h above the analytic
+    surface). ``first_failure`` names the test that failed first above the limit.
+grains
+    A dense flow (the dry collapse of a 300-grain column, a = 2) and a fast one (a block of
+    grains sliding down a 45-degree slope into the floor at 5.4 m/s, the Lituya slide's
+    140 m/s at the Froude scale of the 1:675 model). The grains' sub-step length is swept
+    by the rule's fraction; for each the largest overlap over the run (against the contact
+    tolerance, 1e-3 r), pass-through (a centre beyond a wall or two centres closer than
+    their larger radius) and the flow's result (runout; the rebound height) are measured.
+    ``ratio_max_stable`` is the largest v dt / d_min (for the relative rule, the relative
+    displacement) that passes; ``ratio_rule`` the code's default (0.1).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import csv
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+
+from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.dem.step import ContactLaw, advance
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+G = 9.81
+
+
+def log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+def write_csv(path: Path, rows: list[dict]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    keys = list(rows[0])
+    with open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def bisect_log(stable, lo: float, hi: float, factor: float) -> tuple[float, bool]:
+    """The largest value in [lo, hi] that ``stable`` passes, on a log scale to ``factor``;
+    (hi, True) when hi passes, (0, False) when lo fails."""
+    if stable(hi):
+        return hi, True
+    if not stable(lo):
+        return 0.0, False
+    a, b = math.log(lo), math.log(hi)
+    while b - a > math.log(factor):
+        m = 0.5 * (a + b)
+        a, b = (m, b) if stable(math.exp(m)) else (a, m)
+    return math.exp(a), False
+
+
+# -- coupling ----------------------------------------------------------------------------------
+D = 2.7e-3
+CENTRES = [[-0.004, 0.012], [0.0, 0.012], [0.004, 0.012], [-0.002, 0.0085], [0.002, 0.0085]]
+DT_LO, DT_HI = 1e-12, 5e-2
+H_OVER_D = [0.125, 0.25, 0.5, 1.0, 2.0, 4.0]
+DENSITY_RATIOS = [1.01, 1.2, 2.65, 8.0]
+
+
+def _closures():
+    from pfemdem_fenicsx import coupling
+
+    return {"paper": coupling.PAPER, "default": coupling.Closure()}
+
+
+def settling_scale(ratio: float) -> float:
+    """sqrt((s - 1) g d): the settling speed's scale at high grain Reynolds number."""
+    return math.sqrt((ratio - 1.0) * G * D)
+
+
+class CouplingCase:
+    """Five grains in a water tank 20 mm wide on a structured mesh of h = h_over_d d; the
+    tank's walls hold the grains (at the largest steps they reach the floor within the 30
+    steps)."""
+
+    def __init__(self, h_over_d: float, ratio: float, scheme: str, closure: str):
+        self.h, self.ratio, self.scheme = h_over_d * D, ratio, scheme
+        self.closure = replace(_closures()[closure], scheme=scheme)
+        self.bound = 10.0 * settling_scale(ratio)
+
+    def solver(self):
+        from pfemdem_fenicsx.fluid.settings import FluidProperties, SolverSettings
+        from pfemdem_fenicsx.fluid.solver import FluidSolver
+        from pfemdem_fenicsx.pfem.polygons import rectangle_mesh
+        from pfemdem_fenicsx.tags import Boundary as B
+
+        W = 0.02
+        msh, ft = rectangle_mesh(MPI.COMM_SELF, [-W / 2, 0], [W / 2, W], [round(W / self.h)] * 2,
+                                 [B.WALL, B.WALL, B.FREE_SURFACE, B.WALL])  # fmt: skip
+        s = FluidSolver(
+            MPI.COMM_SELF,
+            FluidProperties(1000.0, 1e-3, (0.0, -G)),
+            SolverSettings(
+                kind="mumps", grain_exchange=True, explicit_drag=self.scheme == "explicit"
+            ),
+        )
+        s.set_mesh(msh, ft)
+        return s
+
+    def grains(self) -> Grains:
+        return Grains.discs(CENTRES, D / 2, 1000.0 * self.ratio)
+
+    def stable(self, dt: float) -> bool:
+        from pfemdem_fenicsx.run.verification import march_fixed_mesh
+
+        s = self.solver()
+        tank = _walls([[[-0.01, 0.03], [-0.01, 0.0], [0.01, 0.0], [0.01, 0.03]]])
+        rows = march_fixed_mesh(s, self.grains(), dt, 30, np.array([0.0, -G]), walls=tank,
+                                blow_up=self.bound, closure=self.closure)  # fmt: skip
+        s.destroy()
+        return len(rows) == 30 and not rows[-1]["blown_up"]
+
+    def relaxation_times(self) -> tuple[float, float]:
+        """At rest on this mesh: the smallest m / beta over the grains (the explicit drag's
+        relaxation time for a grain alone) and the smallest rho_f eps / K over the nodes (the
+        same for the fluid the drag acts on, which on a mesh finer than the grains holds
+        little mass: eps is small where a grain covers the node)."""
+        from pfemdem_fenicsx import coupling
+
+        s = self.solver()
+        x = s.Q.tabulate_dof_coordinates()[:, : s.gdim]
+        g = self.grains()
+        ex = coupling.grain_exchange(g.y, g.r, g.m, g.v, np.zeros_like(g.v), x, s.Q.dofmap.list,
+                                     np.zeros_like(x), 1000.0, 1e-3, 1e-4, np.array([0.0, -G]),
+                                     closure=self.closure)  # fmt: skip
+        s.destroy()
+        eps, K = np.asarray(ex.fields["eps"]).ravel(), np.asarray(ex.fields["K"]).ravel()
+        fluid = float((1000.0 * eps[K > 0] / K[K > 0]).min()) if (K > 0).any() else np.inf
+        return float((g.m / ex.beta).min()), fluid
+
+
+def coupling_map(quick: bool) -> list[dict]:
+    hs = [0.25, 1.0, 4.0] if quick else H_OVER_D
+    ratios = [1.2, 2.65] if quick else DENSITY_RATIOS
+    rows = []
+    for closure in ("paper", "default"):
+        for ratio in ratios:
+            for f in hs:
+                for scheme in ("semi-implicit", "explicit"):
+                    t0 = time.perf_counter()
+                    case = CouplingCase(f, ratio, scheme, closure)
+                    dt, capped = bisect_log(case.stable, DT_LO, DT_HI, 1.3)
+                    grain, fluid = case.relaxation_times()
+                    row = {"h_over_d": f, "density_ratio": ratio, "scheme": scheme,
+                           "closure": closure, "dt_max_stable": dt,
+                           "dt_fluid": 0.5 * f * D / settling_scale(ratio),
+                           "dt_relaxation": grain, "dt_relaxation_fluid": fluid,
+                           "reached_dt_tried": int(capped), "dt_tried": DT_HI}  # fmt: skip
+                    rows.append(row)
+                    shown = f">= {dt:.3g}" if capped else f"{dt:.3g}"
+                    log(f"  coupling {closure:7s} s = {ratio:4g} h/d = {f:5g} {scheme:13s}: "
+                        f"dt_max {shown} s (fluid's step {row['dt_fluid']:.2g}, m/beta "
+                        f"{grain:.2g}, rho eps / K {fluid:.2g}; "
+                        f"{time.perf_counter() - t0:.1f} s)")  # fmt: skip
+    return rows
+
+
+# -- PFEM step --------------------------------------------------------------------------------
+ALPHAS = [1.1, 1.2, 1.4, 1.8]
+AREA_BOUND = 0.02  # largest |area change| over the run
+#: case file and end (s): the dam break to T = 2 (before the front reaches the far wall, so
+#: that no air pocket is physical), the sloshing tank over one period
+PFEM_CASES = {
+    "dam_break": ("dam_break_water.toml", 2.0 / math.sqrt(2 * G / 0.05715)),
+    "sloshing": ("sloshing_tank.toml", 0.5285),
+}
+CFL_LO, CFL_HI = 0.25, 8.0
+
+
+class PFEMRun:
+    def __init__(self, name: str, alpha: float, mesh: str, scratch: Path):
+        from pfemdem_fenicsx.case import load_case
+
+        self.name, self.alpha, self.mesh, self.scratch = name, alpha, mesh, scratch
+        file, self.end = PFEM_CASES[name]
+        base = load_case(ROOT / "cases" / file)
+        self.h_min = base.pfem.h_min
+        # the step's cap scales with the CFL number, so that the whole run's steps do (the
+        # first steps from rest are the cap's)
+        self.dt_max_per_cfl = base.pfem.dt_max / base.pfem.cfl
+        self.file, self.h_max = file, base.pfem.h_max if mesh == "graded" else base.pfem.h_min
+        self.failures: dict[float, str] = {}
+
+    def __call__(self, cfl: float) -> bool:
+        """Stable at this CFL: no element inverted, the area within AREA_BOUND, no hole,
+        and the run reached its end; otherwise ``failures[cfl]`` names what failed first."""
+        from pfemdem_fenicsx.case import load_case
+        from pfemdem_fenicsx.errors import SimulationError
+        from pfemdem_fenicsx.io import read_csv
+        from pfemdem_fenicsx.run.loop import run_case
+
+        dt_max = cfl * self.dt_max_per_cfl
+        sets = [f"pfem.alpha={self.alpha}", f"pfem.cfl={cfl}", f"pfem.dt_max={dt_max}",
+                f"pfem.h_max={self.h_max}", f"time.end={self.end}", "output.every=1",
+                "output.vtk=false", "output.png=false", "output.progress_every=0"]  # fmt: skip
+        out = self.scratch / f"{self.name}_{self.mesh}_{self.alpha}_{cfl:.4f}"
+        try:
+            run_case(load_case(ROOT / "cases" / self.file, sets), out, MPI.COMM_SELF)
+            crashed = None
+        except SimulationError as e:
+            crashed = str(e).splitlines()[0][:80]
+        m = read_csv(out / "metrics.csv") if (out / "metrics.csv").exists() else None
+        when = {}
+        if m is not None and len(m["t"]):
+            for test, bad in (("inverted", m["inverted"] > 0),
+                              ("area", np.abs(m["area_change"]) > AREA_BOUND),
+                              ("hole", m["n_holes"] > 0)):  # fmt: skip
+                if bad.any():
+                    when[test] = float(m["t"][np.argmax(bad)])
+        if crashed:
+            when["solver"] = float(m["t"][-1]) if m is not None and len(m["t"]) else 0.0
+        if when:
+            self.failures[cfl] = min(when, key=when.get)
+        return not when
+
+
+def pfem_map(quick: bool) -> list[dict]:
+    import tempfile
+
+    alphas = [1.2, 1.8] if quick else ALPHAS
+    meshes = ["graded"] if quick else ["uniform", "graded"]
+    rows = []
+    with tempfile.TemporaryDirectory() as scratch:
+        for name in PFEM_CASES:
+            for mesh in meshes:
+                for alpha in alphas:
+                    t0 = time.perf_counter()
+                    run = PFEMRun(name, alpha, mesh, Path(scratch))
+                    cfl, capped = bisect_log(run, CFL_LO, CFL_HI, 1.25)
+                    above = sorted(c for c in run.failures if c > cfl)
+                    first = run.failures[above[0]] if above else "none"
+                    rows.append({"case": name, "alpha": alpha, "mesh": mesh,
+                                 "cfl_max_stable": cfl, "first_failure": first,
+                                 "reached_cfl_tried": int(capped), "cfl_tried": CFL_HI,
+                                 "h_min": run.h_min, "h_max": run.h_max})  # fmt: skip
+                    shown = f">= {cfl:.3g}" if capped else f"{cfl:.3g}"
+                    log(f"  pfem {name:9s} {mesh:7s} alpha {alpha:3g}: CFL_max {shown} "
+                        f"(above it: {first}; {time.perf_counter() - t0:.0f} s)")  # fmt: skip
+    return rows
+
+
+# -- grains ------------------------------------------------------------------------------------
+OVERLAP_BOUND = 1e-2  # in r_min: ten times contacts.tolerance (see the module's docstring)
+SKIN = 4.0  # the Verlet skin of both scenes, in r_min (Lituya's)
+
+
+@dataclass
+class GrainScene:
+    name: str
+    grains: Grains
+    walls: object
+    law: ContactLaw
+    t_end: float
+    dt: float  # the outer step the sub-steps divide
+    result_name: str
+    exact: float | None = None  # the result's analytic value, where there is one
+
+    def result(self, g: Grains) -> float:
+        if self.name == "dense":  # the centre of mass's travel over L0 = 0.06 m
+            return float((g.m @ g.y[:, 0] / g.m.sum() - 0.03) / 0.06)
+        return float(np.linalg.norm(g.v[0]))  # the rolling grain's speed, m/s
+
+
+def _walls(polylines):
+    from pfemdem_fenicsx.pfem.walls import Wall, WallSet
+
+    return WallSet([Wall(f"w{k}", np.asarray(p, dtype=float)) for k, p in enumerate(polylines)])
+
+
+def dense_scene(rule: str, seed: int = 1) -> GrainScene:
+    """300 grains (d = 5 mm, polydispersity 1.2, friction 0.9) settled in a column 0.06 m
+    wide (a = 2, as cases/granular_collapse_dry.toml), released at rest; 0.6 s."""
+    from pfemdem_fenicsx.dem.grains import fill_polygon
+    from pfemdem_fenicsx.dem.settle import settle
+
+    region = [[0.0, 0.0], [0.06, 0.0], [0.06, 0.3], [0.0, 0.3]]
+    floor, back = [[1.0, 0.0], [-0.01, 0.0]], [[0.0, 0.0], [0.0, 0.5]]
+    g = fill_polygon(region, 2.5e-3, 2500.0, 1.2, count=300, seed=seed)
+    law = ContactLaw(mu=0.9, mu_wall=0.9, tol=1e-3 * 2.5e-3, skin=SKIN, substep_rule=rule)
+    settle(g, _walls([floor, back, [[0.06, 0.5], [0.06, 0.0]]]), np.array([0.0, -G]), law,
+           5e-4, 0.02, 5.0)  # fmt: skip
+    g.v[:], g.w[:], g.last_contacts = 0.0, 0.0, None
+    return GrainScene("dense", g, _walls([floor, back]), law, 0.6, 0.01, "travel")
+
+
+def fast_scene(rule: str, seed: int = 1) -> GrainScene:
+    """One grain (d = 5 mm) shot at the floor at 45 degrees and 5.4 m/s (the Lituya slide's
+    140 m/s at the Froude scale of its 1:675 model) from 20 mm up, friction 0.5. The impact
+    is inelastic and the friction impulse it allows (0.5 m |v_n|) exceeds what rolling needs
+    (m v_t / 3): the grain leaves it rolling at 2/3 of its tangential speed, and keeps it."""
+    r = 2.5e-3
+    g = Grains.discs([[0.0, 0.02 + r]], r, 2640.0)
+    s = math.sqrt(0.5)
+    g.v[:] = [5.4 * s, -5.4 * s]
+    law = ContactLaw(mu=0.5, mu_wall=0.5, tol=1e-3 * r, skin=SKIN, substep_rule=rule)
+    walls = _walls([[[0.3, 0.2], [0.3, 0.0], [-0.1, 0.0]]])
+    return GrainScene("fast", g, walls, law, 0.05, 0.01, "rolling speed", exact=2 / 3 * 5.4 * s)
+
+
+def _passed_through(g: Grains, walls) -> bool:
+    """A centre on the far side of a wall segment (the walls are drawn with the grains on
+    their right), or two centres closer than the larger radius."""
+    from scipy.spatial import cKDTree
+
+    if g.count > 1 and len(cKDTree(g.y).query_pairs(float(g.r.max()))):
+        return True
+    e = walls.b - walls.a
+    L2 = np.einsum("sd,sd->s", e, e)
+    rel = g.y[:, None, :] - walls.a[None]
+    t = np.einsum("nsd,sd->ns", rel, e) / L2
+    side = (rel[..., 0] * e[:, 1] - rel[..., 1] * e[:, 0]) / np.sqrt(L2)  # > 0: the right
+    return bool(((t > 0) & (t < 1) & (side < 0) & (side > -4 * g.r[:, None])).any())
+
+
+def run_grain_scene(scene: GrainScene, fraction: float) -> dict:
+    from pfemdem_fenicsx.dem.step import relative_speed
+
+    g = copy.deepcopy(scene.grains)
+    gravity = np.array([0.0, -G])
+    t, worst, ratio, through, substeps = 0.0, 0.0, 0.0, False, 0
+    d_min = 2 * float(g.r.min())
+    t0 = time.perf_counter()
+    while t < scene.t_end - 1e-12:
+        c = g.last_contacts
+        if scene.law.substep_rule == "relative" and c is not None:
+            speed = relative_speed(g, c)
+        else:
+            speed = float(np.linalg.norm(g.v, axis=1).max())
+        info = advance(g, t, scene.dt, gravity, scene.walls, scene.law, fraction=fraction)
+        h = scene.dt / info.substeps
+        substeps += info.substeps
+        ratio = max(ratio, speed * h / d_min)
+        worst = max(worst, max_overlap(g, scene.walls) / float(g.r.min()))
+        through = through or _passed_through(g, scene.walls)
+        t += scene.dt
+    return {
+        "ratio": ratio,
+        "overlap": worst,
+        "through": through,
+        "result": scene.result(g),
+        "substeps": substeps,
+        "wall_s": time.perf_counter() - t0,
+    }
+
+
+FRACTIONS = [0.025, 0.05, 0.1, 0.2, 0.4, 0.8, 1.6, 3.2, 6.4]
+
+
+SEEDS = {"dense": (1, 2, 3), "fast": (1,)}  # the dense flow's overlap peak varies by packing
+
+
+def grains_map(quick: bool) -> list[dict]:
+    fractions = FRACTIONS[::2] if quick else FRACTIONS
+    rows, detail = [], []
+    for flow, build in (("dense", dense_scene), ("fast", fast_scene)):
+        for rule in ("absolute", "relative"):
+            scenes = [build(rule, seed) for seed in SEEDS[flow][: 1 if quick else None]]
+            ref, best, first = scenes[0].exact, 0.0, ""
+            for f in fractions:
+                runs = [run_grain_scene(sc, f) for sc in scenes]
+                m = {k: float(np.mean([r[k] for r in runs])) for k in ("ratio", "overlap",
+                     "result", "substeps", "wall_s")}  # fmt: skip
+                m["through"] = any(r["through"] for r in runs)
+                ref = m["result"] if ref is None else ref
+                ok = m["overlap"] <= OVERLAP_BOUND and not m["through"]
+                if not ok and not first:
+                    first = "pass-through" if m["through"] else "overlap"
+                change = (m["result"] - ref) / abs(ref)
+                log(f"  grains {flow:5s} {rule:8s} fraction {f:6.3f}: ratio {m['ratio']:.3g}, "
+                    f"overlap {m['overlap']:.2e} r, through {m['through']}, "
+                    f"{scenes[0].result_name} {m['result']:.4g} ({100 * change:+.1f}%), "
+                    f"{m['substeps']:.0f} sub-steps, {m['wall_s']:.1f} s")  # fmt: skip
+                detail.append({"flow": flow, "rule": rule, "fraction": f, "packings": len(runs),
+                               **m, "result_change": change, "stable": ok})  # fmt: skip
+                if ok and not first:
+                    best = max(best, m["ratio"])
+            tried = max(d["ratio"] for d in detail if d["flow"] == flow and d["rule"] == rule)
+            rows.append({"flow": flow, "rule": rule, "ratio_max_stable": best, "ratio_rule": 0.1,
+                         "first_failure": first or "none", "ratio_max_tried": tried})  # fmt: skip
+    write_csv(RESULTS / f"stability_grains_runs{'_quick' if quick else ''}.csv", detail)
+    return rows
+
+
+def lituya_frame(path: str, steps: int = 5) -> list[dict]:
+    """The Lituya slab from a grains frame of a run (a VTP of grains.pvd, e.g. at 15 s, the
+    slide at full speed), stepped ``steps`` fluid steps of 20 ms dry with each rule at the
+    case's fraction: sub-steps per step, wall time per step, the largest overlap."""
+    import dataclasses
+
+    import pyvista as pv
+
+    from pfemdem_fenicsx.case import load_case
+    from pfemdem_fenicsx.run.build import contact_law_for, walls_for
+
+    case = load_case(ROOT / "cases" / "lituya_bay.toml")
+    walls, gravity = walls_for(case), np.asarray(case.physics.gravity, dtype=float)
+    f = pv.read(path)
+    g0 = Grains.discs(np.asarray(f.points[:, :2]), np.asarray(f.point_data["radius"]),
+                      case.grains.density)  # fmt: skip
+    g0.v[:] = np.asarray(f.point_data["velocity"])[:, :2]
+    rows = []
+    for rule in ("absolute", "relative"):
+        law = dataclasses.replace(contact_law_for(case), substep_rule=rule)
+        g = dataclasses.replace(g0, y=g0.y.copy(), v=g0.v.copy(), w=g0.w.copy(),
+                                neighbours=None, last_contacts=None)  # fmt: skip
+        advance(g, 0.0, 0.02, gravity, walls, law, fraction=case.contacts.substep_fraction)
+        n, worst, t0 = 0, 0.0, time.perf_counter()
+        for _ in range(steps):
+            n += advance(g, 0.0, 0.02, gravity, walls, law,
+                         fraction=case.contacts.substep_fraction).substeps  # fmt: skip
+            worst = max(worst, max_overlap(g, walls) / float(g.r.min()))
+        row = {"rule": rule, "substeps_per_step": n / steps,
+               "s_per_step": (time.perf_counter() - t0) / steps, "overlap": worst,
+               "fastest": float(np.linalg.norm(g0.v, axis=1).max())}  # fmt: skip
+        log(f"  Lituya frame {Path(path).name}, {rule}: {row['substeps_per_step']:.1f} sub-steps "
+            f"per 20 ms step, {row['s_per_step']:.3f} s per step, largest overlap "
+            f"{worst:.2e} r_min")  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--what", choices=("coupling", "pfem", "grains", "all"), default="all")
+    ap.add_argument("--quick", action="store_true", help="a coarse subset of each grid")
+    ap.add_argument("--lituya-frame", metavar="VTP",
+                    help="grains: also step the Lituya slab from this frame of a run with each "
+                    "rule (stability_grains_lituya.csv)")  # fmt: skip
+    args = ap.parse_args(argv)
+    if args.lituya_frame:
+        write_csv(RESULTS / "stability_grains_lituya.csv", lituya_frame(args.lituya_frame))
+    for what in ("coupling", "pfem", "grains") if args.what == "all" else (args.what,):
+        t0 = time.perf_counter()
+        log(f"[stability map: {what}]")
+        rows = {"coupling": coupling_map, "pfem": pfem_map, "grains": grains_map}[what](args.quick)
+        tag = "_quick" if args.quick else ""
+        write_csv(RESULTS / f"stability_{what}{tag}.csv", rows)
+        log(f"[{what}: {time.perf_counter() - t0:.0f} s; {RESULTS / f'stability_{what}{tag}.csv'}]")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
