@@ -216,36 +216,52 @@ class PFEMRun:
         self.failures: dict[float, str] = {}
 
     def __call__(self, cfl: float) -> bool:
-        """Stable at this CFL: no element inverted, the area within AREA_BOUND, no hole,
-        and the run reached its end; otherwise ``failures[cfl]`` names what failed first."""
+        """Stable at this CFL: to the end, no element inverted, the area within AREA_BOUND,
+        no hole, no solver failure; otherwise ``failures[cfl]`` names what failed first. The
+        tests are made after every step, and the run stops at the first failure (as a
+        signal would stop it: the run's own stop request)."""
+        import signal
+
         from pfemdem_fenicsx.case import load_case
         from pfemdem_fenicsx.errors import SimulationError
-        from pfemdem_fenicsx.io import read_csv
-        from pfemdem_fenicsx.run.loop import run_case
+        from pfemdem_fenicsx.pfem import alpha_shape
+        from pfemdem_fenicsx.run import loop
+        from pfemdem_fenicsx.run.clock import RunInterrupted
 
         dt_max = cfl * self.dt_max_per_cfl
         sets = [f"pfem.alpha={self.alpha}", f"pfem.cfl={cfl}", f"pfem.dt_max={dt_max}",
-                f"pfem.h_max={self.h_max}", f"time.end={self.end}", "output.every=1",
-                "output.vtk=false", "output.png=false", "output.progress_every=0"]  # fmt: skip
+                f"pfem.h_max={self.h_max}", f"time.end={self.end}", "output.every=1000000",
+                "output.vtk=false", "output.png=false", "output.progress_every=0",
+                "output.checkpoint_minutes=0"]  # fmt: skip
         out = self.scratch / f"{self.name}_{self.mesh}_{self.alpha}_{cfl:.4f}"
+        failed: list[str] = []
+        original = loop.PFEMRun.end_of_step
+
+        def end_of_step(run) -> None:
+            cloud = run.cloud  # its first output, before the first step, set area0
+            change = cloud.budget.last_area / cloud.area0 - 1 if cloud.area0 else 0.0
+            for test, bad in (
+                ("inverted", cloud.inverted > 0),
+                ("area", abs(change) > AREA_BOUND),
+                ("hole", alpha_shape.n_holes(cloud.tri.cells, cloud.parts.n) > 0),
+            ):
+                if bad and not failed:
+                    failed.append(test)
+                    run.clock.stop.signum = signal.SIGTERM
+            original(run)
+
+        loop.PFEMRun.end_of_step = end_of_step
         try:
-            run_case(load_case(ROOT / "cases" / self.file, sets), out, MPI.COMM_SELF)
-            crashed = None
-        except SimulationError as e:
-            crashed = str(e).splitlines()[0][:80]
-        m = read_csv(out / "metrics.csv") if (out / "metrics.csv").exists() else None
-        when = {}
-        if m is not None and len(m["t"]):
-            for test, bad in (("inverted", m["inverted"] > 0),
-                              ("area", np.abs(m["area_change"]) > AREA_BOUND),
-                              ("hole", m["n_holes"] > 0)):  # fmt: skip
-                if bad.any():
-                    when[test] = float(m["t"][np.argmax(bad)])
-        if crashed:
-            when["solver"] = float(m["t"][-1]) if m is not None and len(m["t"]) else 0.0
-        if when:
-            self.failures[cfl] = min(when, key=when.get)
-        return not when
+            loop.run_case(load_case(ROOT / "cases" / self.file, sets), out, MPI.COMM_SELF)
+        except RunInterrupted:
+            pass
+        except SimulationError:
+            failed.append("solver")
+        finally:
+            loop.PFEMRun.end_of_step = original
+        if failed:
+            self.failures[cfl] = failed[0]
+        return not failed
 
 
 def pfem_map(quick: bool) -> list[dict]:
@@ -453,22 +469,205 @@ def lituya_frame(path: str, steps: int = 5) -> list[dict]:
     return rows
 
 
+# -- charts ------------------------------------------------------------------------------------
+def _plt():
+    import matplotlib as mpl
+
+    mpl.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def read_rows(path: Path) -> list[dict]:
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    for r in rows:
+        for k, v in r.items():
+            try:
+                r[k] = float(v)
+            except ValueError:
+                pass
+    return rows
+
+
+def chart_coupling(rows: list[dict], path: Path) -> None:
+    """Per closure (rows) and density ratio (columns): the largest stable dt of each scheme
+    against h/d, open markers where the largest step tried passed; the fluid's step and the
+    two relaxation times beside them."""
+    plt = _plt()
+    ratios = sorted({r["density_ratio"] for r in rows})
+    closures = [c for c in ("paper", "default") if any(r["closure"] == c for r in rows)]
+    size = (3.2 * len(ratios), 2.9 * len(closures))
+    fig, axes = plt.subplots(len(closures), len(ratios), figsize=size, sharex=True, sharey=True,
+                             squeeze=False)  # fmt: skip
+    for i, closure in enumerate(closures):
+        for j, ratio in enumerate(ratios):
+            ax = axes[i, j]
+            here = [r for r in rows if r["closure"] == closure and r["density_ratio"] == ratio]
+            for scheme, c, ls in (("semi-implicit", "C0", "-"), ("explicit", "C3", "--")):
+                sel = sorted(
+                    (r for r in here if r["scheme"] == scheme), key=lambda r: r["h_over_d"]
+                )
+                x = np.array([r["h_over_d"] for r in sel])
+                y = np.array([max(r["dt_max_stable"], DT_LO) for r in sel])
+                capped = np.array([r["reached_dt_tried"] > 0 for r in sel], dtype=bool)
+                ax.plot(x, y, ls, color=c, label=scheme)
+                ax.plot(x[~capped], y[~capped], "o", color=c, ms=4)
+                ax.plot(x[capped], y[capped], "^", color=c, mfc="none", ms=6)
+            sel = sorted(
+                (r for r in here if r["scheme"] == "explicit"), key=lambda r: r["h_over_d"]
+            )
+            x = [r["h_over_d"] for r in sel]
+            ax.plot(
+                x, [r["dt_fluid"] for r in sel], color="grey", lw=1, label="fluid's step (CFL 0.5)"
+            )
+            ax.plot(x, [r["dt_relaxation"] for r in sel], ":", color="k", lw=1, label="m / beta")
+            ax.plot(x, [r["dt_relaxation_fluid"] for r in sel], "-.", color="C1", lw=1,
+                    label="rho_f eps / K")  # fmt: skip
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_xticks(H_OVER_D, ["1/8", "1/4", "1/2", "1", "2", "4"])
+            ax.minorticks_off()
+            ax.set_ylim(DT_LO / 2, DT_HI * 20)
+            ax.set_title(f"{closure} closure, rho_s / rho_f = {ratio:g}", fontsize=8)
+            if i == len(closures) - 1:
+                ax.set_xlabel("h / d")
+            if j == 0:
+                ax.set_ylabel("largest stable dt (s)")
+    axes[0, 0].legend(fontsize=6, loc="lower right")
+    fig.suptitle("Coupling: largest stable step (open triangles: the largest step tried, "
+                 f"{DT_HI:g} s, passed)", fontsize=9)  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def chart_pfem(rows: list[dict], path: Path) -> None:
+    plt = _plt()
+    cases = list(dict.fromkeys(r["case"] for r in rows))
+    fig, axes = plt.subplots(1, len(cases), figsize=(4.5 * len(cases), 3.6), sharey=True,
+                             squeeze=False)  # fmt: skip
+    marks = {"inverted": "x", "area": "s", "hole": "D", "solver": "*", "none": "^"}
+    for ax, case in zip(axes[0], cases):
+        for mesh, c, lw in (("uniform", "C0", 4), ("graded", "C2", 1.5)):
+            sel = sorted((r for r in rows if r["case"] == case and r["mesh"] == mesh),
+                         key=lambda r: r["alpha"])  # fmt: skip
+            if not sel:
+                continue
+            ax.plot([r["alpha"] for r in sel], [r["cfl_max_stable"] for r in sel], "-", color=c,
+                    lw=lw, alpha=0.7, label=f"{mesh} mesh")  # fmt: skip
+            for r in sel:
+                ax.plot(r["alpha"], r["cfl_max_stable"], marks[r["first_failure"]], color=c, ms=7,
+                        mfc="none")  # fmt: skip
+        ax.axhline(0.5, color="k", ls=":", lw=1, label="the cases' CFL, 0.5")
+        ax.set_title(case.replace("_", " "), fontsize=9)
+        ax.set_xlabel("alpha")
+    for name, mk in marks.items():
+        axes[0, 0].plot([], [], mk, color="grey", mfc="none", label=f"above it: {name}")
+    axes[0, 0].set_ylabel("largest stable CFL")
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def chart_grains(runs: list[dict], path: Path) -> None:
+    plt = _plt()
+    flows = list(dict.fromkeys(r["flow"] for r in runs))
+    fig, axes = plt.subplots(1, len(flows), figsize=(4.5 * len(flows), 3.6), squeeze=False)
+    for ax, flow in zip(axes[0], flows):
+        for rule, c in (("absolute", "C0"), ("relative", "C2")):
+            sel = [r for r in runs if r["flow"] == flow and r["rule"] == rule]
+            ax.plot([r["ratio"] for r in sel], [max(r["overlap"], 1e-16) for r in sel], "o-",
+                    color=c, label=f"{rule} rule")  # fmt: skip
+        ax.axhline(OVERLAP_BOUND, color="r", ls=":", lw=1, label="overlap bound, 1e-2 r_min")
+        ax.axvline(0.1, color="k", ls="--", lw=1, label="the code's rule, 0.1")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("v dt / d_min per sub-step (relative rule: relative v)")
+        ax.set_title(f"{flow} flow", fontsize=9)
+    axes[0, 0].set_ylabel("largest overlap / r_min")
+    axes[0, 0].legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def chart(what: str, tag: str = "") -> Path:
+    path = RESULTS / f"stability_{what}{tag}.png"
+    if what == "grains":
+        chart_grains(read_rows(RESULTS / f"stability_grains_runs{tag}.csv"), path)
+    else:
+        {"coupling": chart_coupling, "pfem": chart_pfem}[what](
+            read_rows(RESULTS / f"stability_{what}{tag}.csv"), path
+        )
+    return path
+
+
+def margins() -> list[dict]:
+    """For every case in cases/: the largest stable value of each map over the value the case
+    uses (the coupling: the smallest largest-stable dt of its scheme and closure over the
+    grid, over its pfem.dt_max; the PFEM step: the smallest largest-stable CFL over the grid,
+    over its pfem.cfl; the grains: the largest passing sub-step fraction of the dense flow,
+    over its contacts.substep_fraction). Empty where the case has no such phase."""
+    from pfemdem_fenicsx.case import load_case
+    from pfemdem_fenicsx.run import limits
+
+    coupling = read_rows(RESULTS / "stability_coupling.csv")
+    rows = []
+    for f in sorted((ROOT / "cases").glob("*.toml")):
+        case = load_case(f)
+        row = {"case": f.stem, "coupling": "", "pfem": "", "grains": ""}
+        if case.pfem is not None:
+            row["pfem"] = round(limits.PFEM_CFL_LIMIT / case.pfem.cfl, 2)
+        if case.grains is not None:
+            row["grains"] = round(limits.GRAIN_FRACTION_LIMIT / case.contacts.substep_fraction, 2)
+            if case.pfem is not None:
+                closure = "paper" if case.coupling.closure == "paper" else "default"
+                stable = min(r["dt_max_stable"] for r in coupling if r["closure"] == closure
+                             and r["scheme"] == case.coupling.scheme)  # fmt: skip
+                shown = f"{stable / case.pfem.dt_max:.3g}"
+                row["coupling"] = f">= {shown}" if stable >= DT_HI else shown
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--what", choices=("coupling", "pfem", "grains", "all"), default="all")
     ap.add_argument("--quick", action="store_true", help="a coarse subset of each grid")
+    ap.add_argument("--chart-only", action="store_true", help="redraw the charts from the CSVs")
     ap.add_argument("--lituya-frame", metavar="VTP",
                     help="grains: also step the Lituya slab from this frame of a run with each "
                     "rule (stability_grains_lituya.csv)")  # fmt: skip
+    ap.add_argument(
+        "--margins",
+        action="store_true",
+        help="each case's margin in each map (docs/data/stability_margins.csv)",
+    )
     args = ap.parse_args(argv)
+    if args.margins:
+        rows = margins()
+        write_csv(ROOT / "docs" / "data" / "stability_margins.csv", rows)
+        log("| case | coupling (dt) | PFEM step (CFL) | grains (sub-step) |")
+        log("|---|---|---|---|")
+        for r in rows:
+            cells = [str(r[k]) if r[k] != "" else "-" for k in ("coupling", "pfem", "grains")]
+            log(f"| {r['case']} | " + " | ".join(cells) + " |")
+        return 0
     if args.lituya_frame:
         write_csv(RESULTS / "stability_grains_lituya.csv", lituya_frame(args.lituya_frame))
+    tag = "_quick" if args.quick else ""
     for what in ("coupling", "pfem", "grains") if args.what == "all" else (args.what,):
+        if args.chart_only:
+            log(f"wrote {chart(what, tag)}")
+            continue
         t0 = time.perf_counter()
         log(f"[stability map: {what}]")
         rows = {"coupling": coupling_map, "pfem": pfem_map, "grains": grains_map}[what](args.quick)
-        tag = "_quick" if args.quick else ""
         write_csv(RESULTS / f"stability_{what}{tag}.csv", rows)
+        log(f"wrote {chart(what, tag)}")
         log(f"[{what}: {time.perf_counter() - t0:.0f} s; {RESULTS / f'stability_{what}{tag}.csv'}]")
     return 0
 

@@ -84,9 +84,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "ensemble":
         return _ensemble(args, case)
     if args.command == "validate":
+        from pfemdem_fenicsx.run.limits import case_warnings
+
         print(f"{args.case}: valid case '{case.case.name}'")
         for note in notes:
             print(f"  note: {note}")
+        for warning in case_warnings(case):
+            print(f"  warning: {warning}")
         return 0
 
     from mpi4py import MPI

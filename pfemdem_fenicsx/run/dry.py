@@ -21,6 +21,7 @@ from pfemdem_fenicsx.dem.grains import Grains, main_body
 from pfemdem_fenicsx.dem.step import advance
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
+from pfemdem_fenicsx.run import limits
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains, walls_for
 from pfemdem_fenicsx.run.progress import Progress, RunSummary, finish, prepare_output, say
 from pfemdem_fenicsx.timing import StageTimer
@@ -99,6 +100,8 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     with timer("dem"):
         g = grains_for(case)
     say(comm, f"[{case.case.name}] {g.count} grains, r in [{g.r.min():.4g}, {g.r.max():.4g}] m")
+    for warning in limits.case_warnings(case):
+        say(comm, f"warning: {warning}")
     if case.packing.settle:
         ts, ns = settle_grains(case, g, walls, timer, comm)
         wall = f"{timer.totals['settle']:.1f} s wall"

@@ -15,6 +15,7 @@ from pfemdem_fenicsx.coupling.overlaps import Overlaps, mesh_overlaps
 from pfemdem_fenicsx.dem.contacts import max_overlap
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.pfem.walls import WallSet
+from pfemdem_fenicsx.run import limits
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
 from pfemdem_fenicsx.run.progress import say
@@ -53,6 +54,7 @@ class GrainPhase:
         self.f_fluid = np.zeros((n, 2))
         self.age = np.zeros(n)  # time each grain has been in the fluid (self-induced correction)
         self.ex = None  # this step's exchange (rank 0)
+        self.warned_drag = False  # the explicit drag's step warning, given once
         self.summary = dict(NO_EXCHANGE)  # the last exchange's columns of metrics.csv
         self.info = None  # the last NSCD step's AdvanceInfo
         self.dt = 0.0  # and its length
@@ -122,6 +124,12 @@ class GrainPhase:
             pieces=pieces,
         )  # fmt: skip
         self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
+        if c.scheme == "explicit" and not self.warned_drag:
+            bound = limits.explicit_drag_time(self.ex.fields["eps"], self.ex.fields["K"],
+                                              self.density)  # fmt: skip
+            if warning := limits.explicit_drag_warning(dt, fe.t, bound):
+                say(self.comm, f"warning: {warning}")
+                self.warned_drag = True
         self.summary = {"eps_overshoot": self.ex.overshoot,
                         "beta_m_max": float(self.ex.beta_m.max(initial=0.0))}  # fmt: skip
         return self.ex.fields

@@ -28,7 +28,7 @@ from pfemdem_fenicsx import kernels
 from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.fluid.linear import SolverError
-from pfemdem_fenicsx.run import checkpoint
+from pfemdem_fenicsx.run import checkpoint, limits
 from pfemdem_fenicsx.run.build import walls_for
 from pfemdem_fenicsx.run.clock import RunInterrupted, TimeControl
 from pfemdem_fenicsx.run.cloud import CloudPhase
@@ -128,6 +128,8 @@ class PFEMRun:
         if data is None:
             say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
                       "rank(s)")  # fmt: skip
+            for warning in limits.case_warnings(case):
+                say(comm, f"warning: {warning}")
         self.grains = (GrainPhase(case, comm, self.timer, self.cloud, self.walls, not restart)
                        if case.grains else NoGrains())  # fmt: skip
         if not restart:
