@@ -1,6 +1,6 @@
 """Where the methods fail: the largest stable step of the coupling, the PFEM step and the grains'
 sub-steps, each over a grid, written to benchmarks/results/stability_<what>.csv with a chart
-beside it (docs/stability.md reads them).
+beside it; the full map's are copied into docs/data and docs/img (docs/stability.md).
 
     .venv/bin/python benchmarks/stability_map.py --what coupling|pfem|grains|all [--quick]
 
@@ -595,6 +595,10 @@ def chart_grains(runs: list[dict], path: Path) -> None:
 
 
 def chart(what: str, tag: str = "") -> Path:
+    """The chart of a map from its CSV; the full map's (no tag) is copied with its tables
+    into docs/img and docs/data, which docs/stability.md shows."""
+    import shutil
+
     path = RESULTS / f"stability_{what}{tag}.png"
     if what == "grains":
         chart_grains(read_rows(RESULTS / f"stability_grains_runs{tag}.csv"), path)
@@ -602,6 +606,11 @@ def chart(what: str, tag: str = "") -> Path:
         {"coupling": chart_coupling, "pfem": chart_pfem}[what](
             read_rows(RESULTS / f"stability_{what}{tag}.csv"), path
         )
+    if not tag:
+        shutil.copy(path, ROOT / "docs" / "img" / path.name)
+        for table in RESULTS.glob(f"stability_{what}*.csv"):
+            if "_quick" not in table.name:
+                shutil.copy(table, ROOT / "docs" / "data" / table.name)
     return path
 
 
