@@ -65,6 +65,9 @@ MANNING_FOREST = 0.12
 #: the mesh ladder: h_min (m) with h_max = 4 h_min, each shore model
 LADDER_MESHES = (8.0, 4.0, 2.0)
 SHORES = {"free-slip": [], "manning": [f"walls.0.manning={MANNING_FOREST}"]}
+#: a fluid speed no part of the wave reaches (ten times the slide's impact speed): a run past
+#: it has blown up
+BLOWN_UP = 1100.0
 LADDER_COLUMNS = ["h_min", "shore", "ranks", "t_end", "max_runup", "bulk_runup",
                   "gauge_885_max", "impact_speed", "wall_s"]  # fmt: skip
 COLUMNS = ["t_end", "impact_speed", "max_runup", "gauge_885_max", "volume_change",
@@ -280,6 +283,19 @@ def ladder(out: Path, rows: list[str], extra: list[str], report_only: bool) -> N
         if not (d / "metrics.csv").exists():
             continue
         res = measure(d)
+        # a run that blew up is measured up to the output before its first speed above
+        # BLOWN_UP (t_end says where it stopped counting)
+        m = read_csv(d / "metrics.csv")
+        fast = np.flatnonzero(m["max_speed"] > BLOWN_UP)
+        if len(fast):
+            cut = float(m["t"][fast[0]])
+            keep, g = res["t"] < cut, res["gauges"]
+            res["t_end"] = cut
+            res["max_runup"] = float(np.nanmax(res["runup"][keep]))
+            res["bulk_runup"] = float(np.nanmax(res["bulk"][keep]))
+            res["gauge_max"] = float(np.nanmax(g[GAUGE][g["t"] < cut]))
+            print(f"  {d.name}: a speed above {BLOWN_UP:g} m/s at t = {cut:.2f} s (the run blew "
+                  "up there); measured before it")  # fmt: skip
         book = d / study.BOOK
         wall = study.wall_time(d) if book.exists() else np.nan
         ranks = json.loads(book.read_text()).get("ranks", 1) if book.exists() else 1
