@@ -479,6 +479,12 @@ def _plt():
     return plt
 
 
+def _save(fig, path: Path) -> None:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _plt().close(fig)
+
+
 def read_rows(path: Path) -> list[dict]:
     with open(path) as f:
         rows = list(csv.DictReader(f))
@@ -538,9 +544,7 @@ def chart_coupling(rows: list[dict], path: Path) -> None:
     axes[0, 0].legend(fontsize=6, loc="lower right")
     fig.suptitle("Coupling: largest stable step (open triangles: the largest step tried, "
                  f"{DT_HI:g} s, passed)", fontsize=9)  # fmt: skip
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def chart_pfem(rows: list[dict], path: Path) -> None:
@@ -567,9 +571,7 @@ def chart_pfem(rows: list[dict], path: Path) -> None:
         axes[0, 0].plot([], [], mk, color="grey", mfc="none", label=f"above it: {name}")
     axes[0, 0].set_ylabel("largest stable CFL")
     axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def chart_grains(runs: list[dict], path: Path) -> None:
@@ -589,9 +591,7 @@ def chart_grains(runs: list[dict], path: Path) -> None:
         ax.set_title(f"{flow} flow", fontsize=9)
     axes[0, 0].set_ylabel("largest overlap / r_min")
     axes[0, 0].legend(fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path)
 
 
 def chart(what: str, tag: str = "") -> Path:
