@@ -130,6 +130,10 @@ def test_keys_lists_every_case_key_and_the_docs_hold_the_same(capsys):
     assert docs.read_text() == text
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_a_signal_during_settling_stops_cleanly(tmp_path, sig):
     """SIGINT or SIGTERM while the grains settle (before the time loop): exit 128 + the
@@ -138,7 +142,10 @@ def test_a_signal_during_settling_stops_cleanly(tmp_path, sig):
     sets = ["packing.settle_speed=1e-9", "packing.settle_max_time=60", "output.progress_every=0"]
     cmd = [sys.executable, "-m", "pfemdem_fenicsx.cli", "run", str(demo), "--out",
            str(tmp_path / "out"), *[a for s in sets for a in ("--set", s)]]  # fmt: skip
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # a shell's background job (``make test &``) ignores SIGINT, and a child inherits that:
+    # the run is given the default disposition a terminal's foreground job has
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)  # fmt: skip
     for line in proc.stdout:  # settling starts once the run has described its grains
         if " grains, r in " in line:
             break
