@@ -1,0 +1,173 @@
+"""The remesher on every rank: each rank triangulates its own particles and a halo of its
+neighbours', keeps the elements it owns and builds its part of the dolfinx mesh.
+
+The rule that makes the ranks' pieces one mesh (Leysens et al. 2025, Figure 4 points 2-5,
+spread over the ranks):
+
+- An element survives the alpha shape only if its circumradius is below alpha h <= alpha
+  h_max (eq 19), so every point inside its circumcircle lies within 2 alpha h_max of each of
+  its vertices. A rank that holds its own particles and every particle within that distance
+  of its box (the halo) therefore finds exactly the alpha-shape elements of the whole cloud
+  that have a vertex of its own: their circumcircles are empty in its points if and only if
+  they are empty in all of them.
+- Each element is kept by the owner of its vertex with the smallest particle id, and each
+  boundary edge by the owner of its end with the smaller id (all of that edge's elements
+  have that vertex, so that rank sees them all and can tell that the edge has one).
+- Points in a lattice are cocircular, and a Delaunay triangulation of them is not unique: two
+  ranks could cut the same square along different diagonals. The triangulation is computed
+  on the positions moved by a pseudo-random offset of 1e-9 h_min drawn from each particle's
+  id (the same on every rank), which makes it unique; the geometry is the true positions'.
+
+``triangulate_part`` is the pure kernel (one rank's points in, its elements out);
+``triangulate_distributed`` adds the halo exchange; ``part_mesh`` builds the distributed
+dolfinx mesh from the parts, each rank's cells staying on it (no graph partitioner).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mpi4py import MPI
+
+import basix.ufl
+import dolfinx
+import numpy as np
+import ufl
+
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.decomposition import Decomposition
+from pfemdem_fenicsx.pfem.migration import send_rows
+from pfemdem_fenicsx.pfem.remesh import RemeshSettings, colour_edges, through_walls
+from pfemdem_fenicsx.pfem.walls import WallSet
+
+#: offsets of the positions the Delaunay triangulation sees, as a fraction of h_min
+JITTER = 1e-9
+
+
+def halo_width(s: RemeshSettings) -> float:
+    """The largest circumdiameter of an element the alpha shape keeps (eq 19): 2 alpha h_max
+    (``alpha_surface`` only ever removes more)."""
+    return 2.0 * s.alpha * s.h_max
+
+
+def jitter(ids: np.ndarray, d: int) -> np.ndarray:
+    """(N, d) offsets in [-0.5, 0.5) drawn from the ids alone (splitmix64 of id and axis)."""
+    out = np.empty((len(ids), d))
+    with np.errstate(over="ignore"):
+        for k in range(d):  # a loop over the axes
+            z = ids.astype(np.uint64) * np.uint64(d) + np.uint64(k) + np.uint64(0x9E3779B97F4A7C15)
+            z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+            z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+            z = z ^ (z >> np.uint64(31))
+            out[:, k] = (z >> np.uint64(11)).astype(np.float64) / 2.0**53 - 0.5
+    return out
+
+
+@dataclass
+class PartTriangulation:
+    """One rank's part of the alpha shape. The local points are this rank's particles (the
+    first ``n_owned``) and then its halo; indices below are into them."""
+
+    ids: np.ndarray  # (n,) particle ids of the local points
+    n_owned: int
+    cells: np.ndarray  # (M, 3) CCW, the elements this rank owns
+    edges: np.ndarray  # (B, 2) the boundary edges this rank owns, fluid on their left
+    colours: np.ndarray  # (B,) Boundary tag of each
+
+
+def triangulate_part(
+    x: np.ndarray,
+    h: np.ndarray,
+    ids: np.ndarray,
+    n_owned: int,
+    walls: WallSet,
+    s: RemeshSettings,
+) -> PartTriangulation:
+    """The alpha-shape elements and boundary edges of the whole cloud that this rank owns,
+    from its own points (the first ``n_owned`` of x) and its halo (every other point within
+    ``halo_width(s)`` of its own): as ``remesh.triangulate`` finds them with ``fill_air``
+    (the memory of last steps' fluid is not spread over ranks)."""
+    if not s.fill_air:
+        raise NotImplementedError("a remesh spread over ranks needs pfem.fill_air = true")
+    ids = np.asarray(ids, dtype=np.int64)
+    d = x.shape[1]
+    xj = x + JITTER * s.h_min * jitter(ids, d)
+    cells = alpha_shape.orient(x, alpha_shape.delaunay(xj, s.triangulator))
+    owned = np.zeros(len(x), dtype=bool)
+    owned[:n_owned] = True
+    # only the elements with a vertex of this rank's are certain (module docstring)
+    keep = owned[cells].any(axis=1) & alpha_shape.alpha_filter(x, cells, h, s.alpha)
+    if s.alpha_surface < s.alpha:
+        surface = h <= s.h_min * (1 + 1e-9)
+        all_surface = surface[cells].all(axis=1)
+        R = alpha_shape.circumradii(x, cells[all_surface])
+        keep[all_surface] &= R < s.alpha_surface * s.h_min
+    cells = cells[keep]
+    cells = cells[~through_walls(x, cells, h, walls)]
+    first = cells[np.arange(len(cells)), np.argmin(ids[cells], axis=1)] if len(cells) else cells
+    edges, _ = alpha_shape.boundary_edges(cells)
+    if len(edges):
+        lower = np.where(ids[edges[:, 0]] < ids[edges[:, 1]], edges[:, 0], edges[:, 1])
+        edges = edges[owned[lower]]
+    tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
+    colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
+    return PartTriangulation(ids, int(n_owned), cells[owned[first]] if len(cells) else cells,
+                             edges, colours)  # fmt: skip
+
+
+@dataclass
+class Halo:
+    """This rank's copies of its neighbours' particles: their rows in the neighbours' arrays
+    (``rank``, ``row``), in the order of their ids."""
+
+    ids: np.ndarray
+    rank: np.ndarray
+    row: np.ndarray
+    x: np.ndarray
+    h: np.ndarray
+    number: np.ndarray  # their global mesh-node numbers (``node_numbers``)
+
+
+def node_numbers(comm: MPI.Comm, n_owned: int) -> np.ndarray:
+    """Global numbers of this rank's particles: its own, after all lower ranks' (collective)."""
+    start = comm.exscan(n_owned) if comm.size > 1 else 0
+    return (start or 0) + np.arange(n_owned, dtype=np.int64)
+
+
+def gather_halo(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray,
+                ids: np.ndarray, width: float) -> Halo:  # fmt: skip
+    """Every other rank's particles within ``width`` of this rank's box (collective)."""
+    rows, ranks = dec.halo(x, width)
+    got = send_rows(comm, ranks, {"ids": ids[rows], "x": x[rows], "h": h[rows],
+                                  "rank": np.full(len(rows), comm.rank), "row": rows,
+                                  "number": node_numbers(comm, len(x))[rows]})  # fmt: skip
+    order = np.argsort(got["ids"], kind="stable")
+    return Halo(**{k: v[order] for k, v in got.items()})
+
+
+def triangulate_distributed(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray,
+                            ids: np.ndarray, walls: WallSet, s: RemeshSettings,
+                            ) -> tuple[PartTriangulation, Halo]:  # fmt: skip
+    """This rank's part of the alpha shape of the cloud whose particles x, h, ids are spread
+    over the ranks by ``dec`` (each rank passes its own), and the halo it used (collective)."""
+    halo = gather_halo(comm, dec, x, h, ids, halo_width(s))
+    part = triangulate_part(np.concatenate([x, halo.x]), np.concatenate([h, halo.h]),
+                            np.concatenate([ids, halo.ids]), len(x), walls, s)  # fmt: skip
+    return part, halo
+
+
+def part_mesh(comm: MPI.Comm, part: PartTriangulation, x: np.ndarray, halo: Halo,
+              ) -> dolfinx.mesh.Mesh:  # fmt: skip
+    """The distributed P1 mesh of the ranks' parts (collective): each rank's elements stay on
+    it, its own particles x are the geometry rows it contributes, and a node's input index
+    (``geometry.input_global_indices``) is its particle's ``node_numbers`` value."""
+    from dolfinx import cpp
+
+    number = np.concatenate([node_numbers(comm, len(x)), halo.number])
+    gdim = x.shape[1]
+    simplex = {2: "triangle", 3: "tetrahedron"}[gdim]
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", simplex, 1, shape=(gdim,)))
+    cmap = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
+    cells = np.ascontiguousarray(number[part.cells], dtype=np.int64).reshape(-1, gdim + 1)
+    msh = cpp.mesh.create_mesh(comm, cells, cmap._cpp_object, np.ascontiguousarray(x), None, 2)
+    return dolfinx.mesh.Mesh(msh, domain)
