@@ -16,16 +16,19 @@ from pfemdem_fenicsx.pfem import alpha_shape
 from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect, halo, owners, whole
 from pfemdem_fenicsx.pfem.distributed import (
     JITTER,
+    PartMap,
     halo_width,
     jitter,
     part_mesh,
     triangulate_distributed,
     triangulate_part,
+    update_halo,
 )
-from pfemdem_fenicsx.pfem.mesh import create_mesh
+from pfemdem_fenicsx.pfem.mesh import create_mesh_with_facet_tags
 from pfemdem_fenicsx.pfem.migration import send_rows
 from pfemdem_fenicsx.pfem.remesh import RemeshSettings, size_field, triangulate
 from pfemdem_fenicsx.pfem.walls import Wall, WallSet
+from pfemdem_fenicsx.tags import Boundary as B
 
 TANK = WallSet([Wall("tank", [[0.0, 1.0], [0.0, 0.0], [2.0, 0.0], [2.0, 1.0]])])
 S = RemeshSettings(h_min=0.01, h_max=0.04)
@@ -214,15 +217,48 @@ def test_the_ranks_make_the_serial_mesh(kind):
         assert {(int(a), int(b), int(k)) for (a, b), k in zip(e, c)} == edge_set(
             serial.edges, serial.colours, ids0
         )
-    msh = part_mesh(comm, part, x, halo_)
-    ref = create_mesh(MPI.COMM_SELF, x0, triangulate(x0, h0, TANK, S).cells)
-    X = ufl.SpatialCoordinate(msh)
-    Xr = ufl.SpatialCoordinate(ref)
+    msh, ft = part_mesh(comm, part, x, halo_)
+    plain = triangulate(x0, h0, TANK, S)
+    ref, ref_ft = create_mesh_with_facet_tags(MPI.COMM_SELF, x0, plain.cells, plain.edges,
+                                              plain.colours)  # fmt: skip
 
-    def integrals(m, X, c):
-        forms = [1.0 * ufl.dx(domain=m), 1.0 * ufl.ds(domain=m), (X[0] ** 2 + X[1]) * ufl.dx]
+    def integrals(m, tags, c):
+        X = ufl.SpatialCoordinate(m)
+        ds = ufl.Measure("ds", domain=m, subdomain_data=tags)
+        forms = [1.0 * ufl.dx(domain=m), 1.0 * ds, (X[0] ** 2 + X[1]) * ufl.dx,
+                 X[1] * ds(int(B.WALL)), X[0] * ds(int(B.FREE_SURFACE))]  # fmt: skip
         return [c.allreduce(dolfinx.fem.assemble_scalar(dolfinx.fem.form(f))) for f in forms]
 
-    assert integrals(msh, X, comm) == pytest.approx(integrals(ref, Xr, MPI.COMM_SELF), rel=1e-12)
+    assert integrals(msh, ft, comm) == pytest.approx(
+        integrals(ref, ref_ft, MPI.COMM_SELF), rel=1e-12
+    )
     n_cells = comm.allgather(msh.topology.index_map(2).size_local)
     assert max(n_cells) <= 1.25 * min(n_cells)
+
+
+@pytest.mark.mpi
+def test_particle_values_go_to_the_mesh_and_back():
+    """A linear field given on each rank's own particles: on the mesh's dofs (the halo's
+    values sent by their owners) it is the field at the dofs' coordinates; taken back from
+    the Function, every particle in an element gets its value again, whichever rank's mesh
+    holds its node."""
+    comm = MPI.COMM_WORLD
+    x0, h0, ids0 = cloud("random")
+    x, h, ids, dec = spread(comm, x0, h0, ids0)
+    part, halo_ = triangulate_distributed(comm, dec, x, h, ids, TANK, S)
+    msh, _ = part_mesh(comm, part, x, halo_)
+    V = dolfinx.fem.functionspace(msh, ("Lagrange", 1, (2,)))
+    field = lambda p: np.column_stack([1 + 2 * p[:, 0] - p[:, 1], 3 * p[:, 1]])  # noqa: E731
+    own = field(x)
+    local = np.concatenate([own, update_halo(comm, halo_, ids, own)])
+    assert np.array_equal(local[len(x) :], field(halo_.x))
+    m = PartMap(V, len(x), halo_)
+    f = dolfinx.fem.Function(V)
+    m.to_function(local, f)
+    dof_x = V.tabulate_dof_coordinates()[:, :2]
+    assert np.allclose(f.x.array.reshape(-1, 2), field(dof_x), rtol=0, atol=1e-12)
+    back = np.full_like(own, np.nan)
+    m.from_function(f, back)
+    in_mesh = comm.allreduce(np.unique(np.concatenate([ids, halo_.ids])[part.cells]).tolist())
+    used = np.isin(ids, np.unique(in_mesh))
+    assert np.array_equal(back[used], own[used]) and np.isnan(back[~used]).all()

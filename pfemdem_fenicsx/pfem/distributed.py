@@ -73,6 +73,9 @@ class PartTriangulation:
     cells: np.ndarray  # (M, 3) CCW, the elements this rank owns
     edges: np.ndarray  # (B, 2) the boundary edges this rank owns, fluid on their left
     colours: np.ndarray  # (B,) Boundary tag of each
+    # (B,) for each edge, the vertex (local index) whose owner owns the edge's element;
+    # ``triangulate_distributed`` sends each edge there, after which it is -1
+    edge_home: np.ndarray | None = None
 
 
 def triangulate_part(
@@ -104,15 +107,17 @@ def triangulate_part(
         keep[all_surface] &= R < s.alpha_surface * s.h_min
     cells = cells[keep]
     cells = cells[~through_walls(x, cells, h, walls)]
-    first = cells[np.arange(len(cells)), np.argmin(ids[cells], axis=1)] if len(cells) else cells
-    edges, _ = alpha_shape.boundary_edges(cells)
+    first = (cells[np.arange(len(cells)), np.argmin(ids[cells], axis=1)] if len(cells)
+             else np.empty(0, dtype=np.int64))  # fmt: skip
+    edges, which = alpha_shape.boundary_edges(cells)
     if len(edges):
         lower = np.where(ids[edges[:, 0]] < ids[edges[:, 1]], edges[:, 0], edges[:, 1])
-        edges = edges[owned[lower]]
+        mine = owned[lower]
+        edges, which = edges[mine], which[mine]
     tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
     colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
-    return PartTriangulation(ids, int(n_owned), cells[owned[first]] if len(cells) else cells,
-                             edges, colours)  # fmt: skip
+    return PartTriangulation(ids, int(n_owned), cells[owned[first]], edges, colours,
+                             first[which])  # fmt: skip
 
 
 @dataclass
@@ -126,6 +131,13 @@ class Halo:
     x: np.ndarray
     h: np.ndarray
     number: np.ndarray  # their global mesh-node numbers (``node_numbers``)
+    # what this rank sent: its rows ``sent_rows`` went to ranks ``sent_ranks``
+    sent_rows: np.ndarray
+    sent_ranks: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
 
 
 def node_numbers(comm: MPI.Comm, n_owned: int) -> np.ndarray:
@@ -142,7 +154,24 @@ def gather_halo(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray
                                   "rank": np.full(len(rows), comm.rank), "row": rows,
                                   "number": node_numbers(comm, len(x))[rows]})  # fmt: skip
     order = np.argsort(got["ids"], kind="stable")
-    return Halo(**{k: v[order] for k, v in got.items()})
+    return Halo(**{k: v[order] for k, v in got.items()}, sent_rows=rows, sent_ranks=ranks)
+
+
+def update_halo(comm: MPI.Comm, halo: Halo, ids: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """The neighbours' ``values`` (one row per particle of theirs) at this rank's halo
+    particles, in the halo's order (collective)."""
+    got = send_rows(comm, halo.sent_ranks, {"ids": ids[halo.sent_rows],
+                                            "v": values[halo.sent_rows]})  # fmt: skip
+    return got["v"][np.argsort(got["ids"], kind="stable")]
+
+
+def return_to_owners(comm: MPI.Comm, halo: Halo, at: np.ndarray, values: np.ndarray,
+                     out: np.ndarray) -> None:  # fmt: skip
+    """Write ``values`` of the halo particles ``at`` (indices into the halo) into their
+    owners' ``out`` (collective; a particle that comes back from several ranks gets one of
+    its values)."""
+    got = send_rows(comm, halo.rank[at], {"row": halo.row[at], "v": values})
+    out[got["row"]] = got["v"]
 
 
 def triangulate_distributed(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray,
@@ -151,17 +180,33 @@ def triangulate_distributed(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h
     """This rank's part of the alpha shape of the cloud whose particles x, h, ids are spread
     over the ranks by ``dec`` (each rank passes its own), and the halo it used (collective)."""
     halo = gather_halo(comm, dec, x, h, ids, halo_width(s))
+    local = np.concatenate([ids, halo.ids])
     part = triangulate_part(np.concatenate([x, halo.x]), np.concatenate([h, halo.h]),
-                            np.concatenate([ids, halo.ids]), len(x), walls, s)  # fmt: skip
+                            local, len(x), walls, s)  # fmt: skip
+    # each boundary edge to the rank that owns its element, which tags it in its mesh
+    home = part.edge_home
+    dest = np.full(len(home), comm.rank, dtype=np.int64)
+    away = home >= len(x)
+    dest[away] = halo.rank[home[away] - len(x)]
+    got = send_rows(comm, dest, {"a": local[part.edges[:, 0]], "b": local[part.edges[:, 1]],
+                                 "colour": part.colours})  # fmt: skip
+    order = np.argsort(local, kind="stable")
+    where = lambda i: order[np.searchsorted(local, i, sorter=order)]  # noqa: E731
+    part.edges = np.column_stack([where(got["a"]), where(got["b"])]).astype(np.int64)
+    part.colours = got["colour"]
+    part.edge_home = None
     return part, halo
 
 
 def part_mesh(comm: MPI.Comm, part: PartTriangulation, x: np.ndarray, halo: Halo,
-              ) -> dolfinx.mesh.Mesh:  # fmt: skip
-    """The distributed P1 mesh of the ranks' parts (collective): each rank's elements stay on
-    it, its own particles x are the geometry rows it contributes, and a node's input index
+              ) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:  # fmt: skip
+    """The distributed P1 mesh of the ranks' parts and its facet tags (the boundary edges'
+    colours), collective: each rank's elements stay on it, its own particles x are the
+    geometry rows it contributes, and a node's input index
     (``geometry.input_global_indices``) is its particle's ``node_numbers`` value."""
     from dolfinx import cpp
+
+    from pfemdem_fenicsx.pfem.mesh import _facet_tags_local
 
     number = np.concatenate([node_numbers(comm, len(x)), halo.number])
     gdim = x.shape[1]
@@ -170,4 +215,48 @@ def part_mesh(comm: MPI.Comm, part: PartTriangulation, x: np.ndarray, halo: Halo
     cmap = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
     cells = np.ascontiguousarray(number[part.cells], dtype=np.int64).reshape(-1, gdim + 1)
     msh = cpp.mesh.create_mesh(comm, cells, cmap._cpp_object, np.ascontiguousarray(x), None, 2)
-    return dolfinx.mesh.Mesh(msh, domain)
+    msh = dolfinx.mesh.Mesh(msh, domain)
+    msh.topology.create_connectivity(gdim - 1, gdim)
+    inp = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
+    order = np.argsort(inp)
+    nodes = order[np.searchsorted(inp, number[part.edges], sorter=order)]
+    return msh, _facet_tags_local(msh, nodes, part.colours)
+
+
+class PartMap:
+    """Moves nodal values between this rank's particles (its own, then its halo) and the P1
+    Functions of a space on ``part_mesh``'s mesh: every node of a rank's mesh is one of its
+    local particles."""
+
+    def __init__(self, V: dolfinx.fem.FunctionSpace, n_owned: int, halo: Halo):
+        from pfemdem_fenicsx.fluid.metrics import node_to_dof
+
+        msh = V.mesh
+        self.comm, self.halo, self.n_owned = msh.comm, halo, n_owned
+        self.bs = V.dofmap.index_map_bs
+        number = np.concatenate([node_numbers(self.comm, n_owned), halo.number])
+        inp = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
+        n_dofs = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
+        dof_number = np.empty(n_dofs, dtype=np.int64)
+        dof_number[node_to_dof(V)] = inp
+        order = np.argsort(number)
+        self.point = order[np.searchsorted(number, dof_number, sorter=order)]  # dof -> point
+        self.mine = self.point < n_owned
+        # the halo particles in this rank's mesh, each once, and one dof of each
+        hp, first = np.unique(self.point[~self.mine], return_index=True)
+        self.halo_points = hp - n_owned
+        self.halo_dofs = np.flatnonzero(~self.mine)[first]
+
+    def to_function(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
+        """Set f from per-particle values (n_owned + halo rows, each (bs,) or scalar)."""
+        v = np.asarray(values).reshape(len(values), -1)
+        f.x.array[:] = v[self.point].ravel()
+
+    def from_function(self, f: dolfinx.fem.Function, out: np.ndarray) -> None:
+        """Write f's nodal values into ``out`` (this rank's own particles, (n_owned, bs) or
+        (n_owned,)), collective: a particle whose node only another rank's mesh holds gets
+        it from there. f's ghost values must be current."""
+        vals = f.x.array.reshape(-1, self.bs)
+        o = out.reshape(len(out), -1)
+        o[self.point[self.mine]] = vals[self.mine]
+        return_to_owners(self.comm, self.halo, self.halo_points, vals[self.halo_dofs], o)
