@@ -189,6 +189,11 @@ def test_send_rows_delivers_every_row_once():
     assert np.all((got["ids"] * 7919) % comm.size == comm.rank)
     assert np.array_equal(got["vec"], np.column_stack([got["ids"] * 0.5, -got["ids"] * 1.0]))
     assert comm.allreduce(len(got["ids"])) == comm.allreduce(n)
+    # every row to rank 0: the others receive none
+    total = comm.allreduce(n)
+    got = send_rows(comm, np.zeros(n, dtype=int), {"ids": ids, "vec": vec})
+    assert len(got["ids"]) == (total if comm.rank == 0 else 0)
+    assert got["vec"].shape == (len(got["ids"]), 2)
 
 
 @pytest.mark.mpi
@@ -252,7 +257,7 @@ def test_particle_values_go_to_the_mesh_and_back():
     own = field(x)
     local = np.concatenate([own, update_halo(comm, halo_, ids, own)])
     assert np.array_equal(local[len(x) :], field(halo_.x))
-    m = PartMap(V, len(x), halo_)
+    m = PartMap(V, ids, halo_)
     f = dolfinx.fem.Function(V)
     m.to_function(local, f)
     dof_x = V.tabulate_dof_coordinates()[:, :2]

@@ -130,7 +130,6 @@ class Halo:
     row: np.ndarray
     x: np.ndarray
     h: np.ndarray
-    number: np.ndarray  # their global mesh-node numbers (``node_numbers``)
     # what this rank sent: its rows ``sent_rows`` went to ranks ``sent_ranks``
     sent_rows: np.ndarray
     sent_ranks: np.ndarray
@@ -140,19 +139,12 @@ class Halo:
         return len(self.ids)
 
 
-def node_numbers(comm: MPI.Comm, n_owned: int) -> np.ndarray:
-    """Global numbers of this rank's particles: its own, after all lower ranks' (collective)."""
-    start = comm.exscan(n_owned) if comm.size > 1 else 0
-    return (start or 0) + np.arange(n_owned, dtype=np.int64)
-
-
 def gather_halo(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray,
                 ids: np.ndarray, width: float) -> Halo:  # fmt: skip
     """Every other rank's particles within ``width`` of this rank's box (collective)."""
     rows, ranks = dec.halo(x, width)
     got = send_rows(comm, ranks, {"ids": ids[rows], "x": x[rows], "h": h[rows],
-                                  "rank": np.full(len(rows), comm.rank), "row": rows,
-                                  "number": node_numbers(comm, len(x))[rows]})  # fmt: skip
+                                  "rank": np.full(len(rows), comm.rank), "row": rows})  # fmt: skip
     order = np.argsort(got["ids"], kind="stable")
     return Halo(**{k: v[order] for k, v in got.items()}, sent_rows=rows, sent_ranks=ranks)
 
@@ -198,29 +190,89 @@ def triangulate_distributed(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h
     return part, halo
 
 
+def _vertex_owners(comm: MPI.Comm, used: np.ndarray, n_owned: int, halo: Halo, ids: np.ndarray):
+    """Who owns each mesh vertex of this rank's cells (``used``: local point indices, sorted):
+    a particle's owner if its cells include one of the particle's, else the lowest rank whose
+    cells do. Returns the owner rank of each used point (collective: the particles' owners
+    hear who uses theirs and answer)."""
+    away = used[used >= n_owned] - n_owned  # halo points in this rank's cells
+    heard = send_rows(comm, halo.rank[away], {"row": halo.row[away],
+                                              "user": np.full(len(away), comm.rank)})  # fmt: skip
+    mine_used = np.zeros(n_owned, dtype=bool)
+    mine_used[used[used < n_owned]] = True
+    owner = np.where(mine_used, comm.rank, np.iinfo(np.int64).max)
+    outside = ~mine_used[heard["row"]]
+    np.minimum.at(owner, heard["row"][outside], heard["user"][outside])
+    told = send_rows(comm, heard["user"], {"ids": ids[heard["row"]],
+                                           "owner": owner[heard["row"]]})  # fmt: skip
+    out = np.full(len(used), comm.rank, dtype=np.int64)
+    order = np.argsort(halo.ids)
+    at = order[np.searchsorted(halo.ids, told["ids"], sorter=order)]  # halo index
+    halo_owner = np.empty(halo.n, dtype=np.int64)
+    halo_owner[at] = told["owner"]
+    out[used >= n_owned] = halo_owner[away]
+    return out, heard
+
+
 def part_mesh(comm: MPI.Comm, part: PartTriangulation, x: np.ndarray, halo: Halo,
               ) -> tuple[dolfinx.mesh.Mesh, dolfinx.mesh.MeshTags]:  # fmt: skip
     """The distributed P1 mesh of the ranks' parts and its facet tags (the boundary edges'
-    colours), collective: each rank's elements stay on it, its own particles x are the
-    geometry rows it contributes, and a node's input index
-    (``geometry.input_global_indices``) is its particle's ``node_numbers`` value."""
+    colours), collective. Each rank's elements stay on it; a vertex is owned by its
+    particle's owner when that rank's elements use it, else by the lowest rank whose
+    elements do; the vertices are numbered rank by rank; a node's input index
+    (``geometry.input_global_indices``) is its particle's id. The topology and geometry are
+    built directly, as ``mesh._distributed_mesh`` builds them (no graph partitioner)."""
     from dolfinx import cpp
 
-    from pfemdem_fenicsx.pfem.mesh import _facet_tags_local
+    from pfemdem_fenicsx.pfem.mesh import _INDEXMAP_TAG, _facet_tags_local, spatial_order
 
-    number = np.concatenate([node_numbers(comm, len(x)), halo.number])
-    gdim = x.shape[1]
-    simplex = {2: "triangle", 3: "tetrahedron"}[gdim]
-    domain = ufl.Mesh(basix.ufl.element("Lagrange", simplex, 1, shape=(gdim,)))
-    cmap = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
-    cells = np.ascontiguousarray(number[part.cells], dtype=np.int64).reshape(-1, gdim + 1)
-    msh = cpp.mesh.create_mesh(comm, cells, cmap._cpp_object, np.ascontiguousarray(x), None, 2)
-    msh = dolfinx.mesh.Mesh(msh, domain)
-    msh.topology.create_connectivity(gdim - 1, gdim)
-    inp = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
-    order = np.argsort(inp)
-    nodes = order[np.searchsorted(inp, number[part.edges], sorter=order)]
-    return msh, _facet_tags_local(msh, nodes, part.colours)
+    n_owned, d = len(x), x.shape[1]
+    ids = part.ids
+    used = np.unique(part.cells)
+    owner, heard = _vertex_owners(comm, used, n_owned, halo, ids[:n_owned])
+    # this rank's vertices: its own, in a Morton order (locality), then the ghosts
+    xl = np.concatenate([x, halo.x])
+    own = used[owner == comm.rank]
+    own = own[spatial_order(xl[own])] if len(own) else own
+    ghost = used[owner != comm.rank]
+    start = comm.exscan(len(own)) or 0
+    # global numbers: each vertex's owner numbers it and tells the particle's owner, who
+    # tells every rank that uses it
+    number = np.full(len(xl), -1, dtype=np.int64)
+    number[own] = start + np.arange(len(own))
+    back = own[own >= n_owned] - n_owned  # vertices this rank owns for a neighbour
+    up = send_rows(comm, halo.rank[back], {"row": halo.row[back], "n": number[own[own >= n_owned]]})
+    number[up["row"]] = up["n"]
+    down = send_rows(comm, heard["user"], {"ids": ids[heard["row"]], "n": number[heard["row"]]})
+    order = np.argsort(ids)
+    number[order[np.searchsorted(ids, down["ids"], sorter=order)]] = down["n"]
+    vertex_owner = np.full(len(xl), -1, dtype=np.int64)
+    vertex_owner[used] = owner
+    local = np.full(len(xl), -1, dtype=np.int64)
+    local[own] = np.arange(len(own))
+    local[ghost] = len(own) + np.arange(len(ghost))
+    cells = local[part.cells]
+    corder = np.argsort(cells.min(axis=1), kind="stable") if len(cells) else np.empty(0, int)
+    cells = np.ascontiguousarray(cells[corder], dtype=np.int32)
+    simplex = {2: "triangle", 3: "tetrahedron"}[d]
+    domain = ufl.Mesh(basix.ufl.element("Lagrange", simplex, 1, shape=(d,)))
+    vmap = cpp.common.IndexMap(comm, len(own), number[ghost], vertex_owner[ghost].astype(np.int32),
+                               _INDEXMAP_TAG)  # fmt: skip
+    cstart = comm.exscan(len(cells)) or 0
+    topology = cpp.mesh.Topology(
+        cell_type=dolfinx.mesh.to_type(simplex),
+        vertex_map=vmap,
+        cell_map=cpp.common.IndexMap(comm, len(cells)),
+        cells=cpp.graph.AdjacencyList_int32(cells),
+        original_index=(cstart + corder).astype(np.int64),
+    )
+    element = dolfinx.fem.coordinate_element(domain.ufl_coordinate_element().basix_element)
+    verts = np.concatenate([own, ghost])
+    geometry = cpp.mesh.Geometry_float64(vmap, cells, element._cpp_object,
+                                         np.ascontiguousarray(xl[verts]), ids[verts])  # fmt: skip
+    msh = dolfinx.mesh.Mesh(cpp.mesh.Mesh_float64(comm, topology, geometry), domain)
+    msh.topology.create_connectivity(d - 1, d)
+    return msh, _facet_tags_local(msh, local[part.edges], part.colours)
 
 
 class PartMap:
@@ -228,19 +280,21 @@ class PartMap:
     Functions of a space on ``part_mesh``'s mesh: every node of a rank's mesh is one of its
     local particles."""
 
-    def __init__(self, V: dolfinx.fem.FunctionSpace, n_owned: int, halo: Halo):
+    def __init__(self, V: dolfinx.fem.FunctionSpace, ids: np.ndarray, halo: Halo):
+        """``ids``: this rank's own particles' ids."""
         from pfemdem_fenicsx.fluid.metrics import node_to_dof
 
         msh = V.mesh
+        n_owned = len(ids)
         self.comm, self.halo, self.n_owned = msh.comm, halo, n_owned
         self.bs = V.dofmap.index_map_bs
-        number = np.concatenate([node_numbers(self.comm, n_owned), halo.number])
+        local = np.concatenate([ids, halo.ids])
         inp = np.asarray(msh.geometry.input_global_indices, dtype=np.int64)
         n_dofs = V.dofmap.index_map.size_local + V.dofmap.index_map.num_ghosts
-        dof_number = np.empty(n_dofs, dtype=np.int64)
-        dof_number[node_to_dof(V)] = inp
-        order = np.argsort(number)
-        self.point = order[np.searchsorted(number, dof_number, sorter=order)]  # dof -> point
+        dof_id = np.empty(n_dofs, dtype=np.int64)
+        dof_id[node_to_dof(V)] = inp
+        order = np.argsort(local)
+        self.point = order[np.searchsorted(local, dof_id, sorter=order)]  # dof -> point
         self.mine = self.point < n_owned
         # the halo particles in this rank's mesh, each once, and one dof of each
         hp, first = np.unique(self.point[~self.mine], return_index=True)

@@ -60,7 +60,7 @@ def send_rows(
         m = swarm.getLocalSize()
         rows = swarm.getField("rows")
         try:
-            got = np.array(rows.reshape(m, -1)[:, :width], copy=True)
+            got = np.array(rows.reshape(m, max(width, 1))[:, :width], copy=True)
         finally:
             swarm.restoreField("rows")
     finally:
