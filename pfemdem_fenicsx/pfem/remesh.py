@@ -258,6 +258,70 @@ def restore_area(
     return d * m
 
 
+def insertion_pairs(x: np.ndarray, cells: np.ndarray, h: np.ndarray, s: RemeshSettings,
+                    walls: WallSet | None = None) -> np.ndarray:  # fmt: skip
+    """The edges (sorted vertex pairs, each once) whose midpoints ``adapt`` inserts: the
+    longest edge of every element whose circumradius exceeds insert_ratio * h, a margin
+    below the alpha-shape limit alpha * h (eq 19), none whose midpoint lies in a solid."""
+    h_cell = h[cells].max(axis=1)
+    big = alpha_shape.circumradii(x, cells) > s.insert_ratio * h_cell
+    ell = alpha_shape.edge_lengths(x, cells)
+    longest = np.argmax(ell[big], axis=1)  # edge opposite to vertex k joins the other two
+    pairs = np.stack([cells[big][np.arange(big.sum()), (longest + 1) % 3],
+                      cells[big][np.arange(big.sum()), (longest + 2) % 3]], axis=1)  # fmt: skip
+    pairs = np.unique(np.sort(pairs, axis=1), axis=0)
+    if walls is not None and len(pairs):
+        # an element advected around a wedge tip may span it: no node inside a solid
+        mid = x[pairs].mean(axis=1)
+        reach = float(np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1).max())
+        pairs = pairs[~in_solid(walls, mid, reach)]
+    return pairs
+
+
+def protection(cells: np.ndarray, edges: np.ndarray, surface_nodes: np.ndarray,
+               n: int) -> np.ndarray:  # fmt: skip
+    """The nodes ``adapt`` removes only when nearly degenerate: boundary nodes (they carry the
+    outline) and nodes of elements with a free-surface node (they keep the fine elements
+    there)."""
+    surface = np.zeros(n, dtype=bool)
+    surface[surface_nodes] = True
+    protected = np.zeros(n, dtype=bool)
+    protected[edges.ravel()] = True
+    protected[cells[surface[cells].any(axis=1)].ravel()] = True
+    return protected
+
+
+def removal_mask(x: np.ndarray, cells: np.ndarray, h: np.ndarray, s: RemeshSettings,
+                 protected: np.ndarray, key: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
+    """The nodes ``adapt`` removes: one end of every edge shorter than remove_ratio * h
+    (surface_remove_ratio for an edge between two protected nodes, which go only when nearly
+    degenerate); a node that is the kept end of another short edge stays, so that no short
+    edge loses both ends. Of two unprotected (or two protected) ends the one with the higher
+    ``key`` goes (default: the index)."""
+    n = len(x)
+    ell = alpha_shape.edge_lengths(x, cells)
+    e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
+    e_len = np.concatenate([ell[:, 0], ell[:, 1], ell[:, 2]])
+    e_h = 0.5 * (h[e[:, 0]] + h[e[:, 1]])
+    if key is None:
+        lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
+    else:
+        first = key[e[:, 0]] < key[e[:, 1]]
+        lo, hi = np.where(first, e[:, 0], e[:, 1]), np.where(first, e[:, 1], e[:, 0])
+    tiny = e_len < s.surface_remove_ratio * e_h
+    short = (e_len < s.remove_ratio * e_h) & ~(protected[lo] & protected[hi]) | tiny
+    lo, hi, tiny = lo[short], hi[short], tiny[short]
+    # remove the unprotected end if there is one (else the higher one, tiny edges only)
+    swap = protected[hi] & ~protected[lo]
+    cand = np.where(swap, lo, hi)
+    keeper = np.where(swap, hi, lo)
+    ok = ~protected[cand] | tiny
+    remove = np.zeros(n, dtype=bool)
+    remove[cand[ok]] = True
+    remove[keeper] = False  # no short edge loses both ends in one pass
+    return remove
+
+
 def adapt(
     x: np.ndarray,
     fields: dict[str, np.ndarray],
@@ -273,59 +337,24 @@ def adapt(
     particle's source (-1 for inserted ones) and the numbers inserted and removed.
     Free-surface nodes are removed only when two of them nearly coincide, so the alpha shape
     keeps its outline.
+
+    Insertion (``insertion_pairs``): where the size field shrinks (a free surface coming
+    near) the mesh is refined before the alpha shape would cut elements out and lose area.
+    Splitting an edge rather than inserting a centroid keeps boundary nodes on the outline
+    (a centroid next to a long boundary edge makes thin triangles that the alpha shape then
+    removes), and a shared edge gets one node however many of its elements ask for it.
+    Removal (``removal_mask``): boundary nodes and nodes next to the free surface are
+    protected (``protection``; removing one enlarges triangles that the alpha shape would
+    then cut) and go only when an edge is nearly degenerate (shorter than
+    surface_remove_ratio * h, such as two particles put on a wall at almost the same point),
+    the case where keeping them makes slivers.
     """
     cells = tri.cells
-    n = len(x)
-    h_cell = h[cells].max(axis=1)
-    # insertion: a node at the midpoint of the longest edge of every element whose
-    # circumradius exceeds insert_ratio * h, a margin below the alpha-shape limit alpha * h
-    # (eq 19): where the size field shrinks (a free surface coming near) the mesh is refined
-    # before the alpha shape would cut elements out and lose area. Splitting an edge rather
-    # than inserting a centroid keeps boundary nodes on the outline (a centroid next to a long
-    # boundary edge makes thin triangles that the alpha shape then removes), and a shared edge
-    # gets one node however many of its elements ask for it.
-    big = alpha_shape.circumradii(x, cells) > s.insert_ratio * h_cell
-    ell = alpha_shape.edge_lengths(x, cells)
-    longest = np.argmax(ell[big], axis=1)  # edge opposite to vertex k joins the other two
-    pairs = np.stack([cells[big][np.arange(big.sum()), (longest + 1) % 3],
-                      cells[big][np.arange(big.sum()), (longest + 2) % 3]], axis=1)  # fmt: skip
-    pairs = np.unique(np.sort(pairs, axis=1), axis=0)
-    if walls is not None and len(pairs):
-        # an element advected around a wedge tip may span it: no node inside a solid
-        mid = x[pairs].mean(axis=1)
-        reach = float(np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1).max())
-        pairs = pairs[~in_solid(walls, mid, reach)]
+    pairs = insertion_pairs(x, cells, h, s, walls)
     new_x = x[pairs].mean(axis=1)
     new_fields = {k: v[pairs].mean(axis=1) for k, v in fields.items()}
-    # removal: one end of every edge shorter than remove_ratio * h (surface_remove_ratio for an
-    # edge between two free-surface nodes, which carry the outline); a node that is the kept
-    # end of another short edge stays, so no short edge loses both ends.
-    e = np.concatenate([cells[:, [1, 2]], cells[:, [2, 0]], cells[:, [0, 1]]])
-    e_len = np.concatenate([ell[:, 0], ell[:, 1], ell[:, 2]])
-    e_h = 0.5 * (h[e[:, 0]] + h[e[:, 1]])
-    # Boundary nodes carry the outline and nodes next to the free surface keep the fine
-    # elements there (removing one enlarges triangles that the alpha shape would then cut):
-    # both are "protected" and go only when an edge is nearly degenerate (shorter than
-    # surface_remove_ratio * h, such as two particles put on a wall at almost the same point),
-    # the case where keeping them makes slivers.
-    surface = np.zeros(n, dtype=bool)
-    surface[tri.free_surface_nodes] = True
-    boundary = np.zeros(n, dtype=bool)
-    boundary[tri.edges.ravel()] = True
-    protected = boundary.copy()
-    protected[cells[surface[cells].any(axis=1)].ravel()] = True
-    lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
-    tiny = e_len < s.surface_remove_ratio * e_h
-    short = (e_len < s.remove_ratio * e_h) & ~(protected[lo] & protected[hi]) | tiny
-    lo, hi, tiny = lo[short], hi[short], tiny[short]
-    # remove the unprotected end if there is one (else the higher-numbered one, tiny edges only)
-    swap = protected[hi] & ~protected[lo]
-    cand = np.where(swap, lo, hi)
-    keeper = np.where(swap, hi, lo)
-    ok = ~protected[cand] | tiny
-    remove = np.zeros(n, dtype=bool)
-    remove[cand[ok]] = True
-    remove[keeper] = False  # no short edge loses both ends in one pass
+    protected = protection(cells, tri.edges, tri.free_surface_nodes, len(x))
+    remove = removal_mask(x, cells, h, s, protected)
     kept = np.flatnonzero(~remove)
     out_x = np.concatenate([x[kept], new_x])
     out_fields = {k: np.concatenate([v[kept], new_fields[k]]) for k, v in fields.items()}
