@@ -17,6 +17,7 @@ from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect, halo, owne
 from pfemdem_fenicsx.pfem.distributed import (
     JITTER,
     PartMap,
+    adapt_part,
     halo_width,
     jitter,
     part_mesh,
@@ -26,7 +27,14 @@ from pfemdem_fenicsx.pfem.distributed import (
 )
 from pfemdem_fenicsx.pfem.mesh import create_mesh_with_facet_tags
 from pfemdem_fenicsx.pfem.migration import send_rows
-from pfemdem_fenicsx.pfem.remesh import RemeshSettings, size_field, triangulate
+from pfemdem_fenicsx.pfem.remesh import (
+    RemeshSettings,
+    insertion_pairs,
+    protection,
+    removal_mask,
+    size_field,
+    triangulate,
+)
 from pfemdem_fenicsx.pfem.walls import Wall, WallSet
 from pfemdem_fenicsx.tags import Boundary as B
 
@@ -97,6 +105,36 @@ def test_the_parts_make_the_serial_alpha_shape(cuts):
     assert len(edges) == len(serial.edges)
     assert edge_set(edges, colours, ids) == edge_set(serial.edges, serial.colours, ids)
     assert alpha_shape.n_regions(cells, len(x)) == 2  # the column and the drop
+
+
+def test_the_parts_adapt_as_the_whole_cloud():
+    """Each part inserts and removes what the serial adaptation does on the whole cloud (ties
+    broken by id): the union of the parts' kept particles and of their new midpoints (as the
+    pairs of ids they split) are the serial ones, each once."""
+    x, h, ids = cloud("random")
+    tri = triangulate(x, h, TANK, S)
+    shrunk = 0.4 * h  # a finer size field than the mesh's: insertions, and removals too
+    shrunk[x[:, 1] < 0.2] = 2.5 * h[x[:, 1] < 0.2]
+    protected = protection(tri.cells, tri.edges, tri.free_surface_nodes, len(x))
+    keep_ref = set(ids[~removal_mask(x, tri.cells, shrunk, S, protected, key=ids)].tolist())
+    pairs_ref = {tuple(p) for p in np.sort(ids[insertion_pairs(x, tri.cells, shrunk, S, TANK)], 1)}
+    assert len(pairs_ref) > 50 and len(keep_ref) < len(x) - 50
+    dec = strips([0.3, 1.1])
+    own = owners(dec, x)
+    rows, ranks = halo(dec, x, halo_width(S))
+    kept_all, pairs_all = [], []
+    for r in range(dec.size):
+        mine = np.flatnonzero(own == r)
+        loc = np.concatenate([mine, rows[ranks == r]])
+        part = triangulate_part(x[loc], h[loc], ids[loc], len(mine), TANK, S)
+        fields = {"u": x[loc] * 2.0}
+        kept, new_x, new_f, pairs = adapt_part(x[loc], fields, shrunk[loc], ids[loc], len(mine),
+                                               part.near, protected[loc], S, TANK)  # fmt: skip
+        assert np.allclose(new_f["u"], 2.0 * new_x)  # fields interpolated on the split edge
+        kept_all += ids[loc[kept]].tolist()
+        pairs_all += [tuple(p) for p in np.sort(ids[loc[pairs]], axis=1)]
+    assert len(kept_all) == len(keep_ref) and set(kept_all) == keep_ref
+    assert len(pairs_all) == len(pairs_ref) and set(pairs_all) == pairs_ref
 
 
 def test_a_lattice_is_cut_alike_on_every_part():

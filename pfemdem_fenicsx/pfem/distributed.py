@@ -37,7 +37,13 @@ import ufl
 from pfemdem_fenicsx.pfem import alpha_shape
 from pfemdem_fenicsx.pfem.decomposition import Decomposition
 from pfemdem_fenicsx.pfem.migration import send_rows
-from pfemdem_fenicsx.pfem.remesh import RemeshSettings, colour_edges, through_walls
+from pfemdem_fenicsx.pfem.remesh import (
+    RemeshSettings,
+    colour_edges,
+    insertion_pairs,
+    removal_mask,
+    through_walls,
+)
 from pfemdem_fenicsx.pfem.walls import WallSet
 
 #: offsets of the positions the Delaunay triangulation sees, as a fraction of h_min
@@ -74,8 +80,13 @@ class PartTriangulation:
     edges: np.ndarray  # (B, 2) the boundary edges this rank owns, fluid on their left
     colours: np.ndarray  # (B,) Boundary tag of each
     # (B,) for each edge, the vertex (local index) whose owner owns the edge's element;
-    # ``triangulate_distributed`` sends each edge there, after which it is -1
+    # ``triangulate_distributed`` sends each edge there, after which it is None
     edge_home: np.ndarray | None = None
+    # every element with a vertex of this rank's (all of its own particles' elements), and
+    # the boundary edges among them with an end of this rank's, with their colours
+    near: np.ndarray | None = None
+    near_edges: np.ndarray | None = None
+    near_colours: np.ndarray | None = None
 
 
 def triangulate_part(
@@ -109,15 +120,19 @@ def triangulate_part(
     cells = cells[~through_walls(x, cells, h, walls)]
     first = (cells[np.arange(len(cells)), np.argmin(ids[cells], axis=1)] if len(cells)
              else np.empty(0, dtype=np.int64))  # fmt: skip
-    edges, which = alpha_shape.boundary_edges(cells)
-    if len(edges):
-        lower = np.where(ids[edges[:, 0]] < ids[edges[:, 1]], edges[:, 0], edges[:, 1])
-        mine = owned[lower]
-        edges, which = edges[mine], which[mine]
-    tol = s.wall_tol * np.minimum(h[edges[:, 0]], h[edges[:, 1]])
-    colours = colour_edges(x[edges[:, 0]], x[edges[:, 1]], walls, tol)
-    return PartTriangulation(ids, int(n_owned), cells[owned[first]], edges, colours,
-                             first[which])  # fmt: skip
+    near_edges, which = alpha_shape.boundary_edges(cells)
+    near_edges, which = (
+        near_edges[owned[near_edges].any(axis=1)],
+        which[owned[near_edges].any(axis=1)],
+    )
+    tol = s.wall_tol * np.minimum(h[near_edges[:, 0]], h[near_edges[:, 1]])
+    near_colours = colour_edges(x[near_edges[:, 0]], x[near_edges[:, 1]], walls, tol)
+    lower = np.where(ids[near_edges[:, 0]] < ids[near_edges[:, 1]], near_edges[:, 0],
+                     near_edges[:, 1])  # fmt: skip
+    mine = owned[lower]
+    return PartTriangulation(ids, int(n_owned), cells[owned[first]], near_edges[mine],
+                             near_colours[mine], first[which[mine]], cells, near_edges,
+                             near_colours)  # fmt: skip
 
 
 @dataclass
@@ -314,3 +329,32 @@ class PartMap:
         o = out.reshape(len(out), -1)
         o[self.point[self.mine]] = vals[self.mine]
         return_to_owners(self.comm, self.halo, self.halo_points, vals[self.halo_dofs], o)
+
+
+def adapt_part(x: np.ndarray, fields: dict[str, np.ndarray], h: np.ndarray, ids: np.ndarray,
+               n_owned: int, near: np.ndarray, protected: np.ndarray, s: RemeshSettings,
+               walls: WallSet | None = None) -> tuple:  # fmt: skip
+    """``remesh.adapt`` of this rank's own particles (the first ``n_owned`` of the local
+    points x, fields, h, ids, ``protected``; the rest its halo), on ``near``, every element
+    with a vertex of its own (``PartTriangulation.near``) at the particles' current places.
+    A rank inserts the midpoints of the edges whose end of lower id is its own and decides
+    the removal of its own particles: it sees every element at those particles, so its
+    decisions are the serial ones, with ties broken by id. Returns the kept own particles'
+    rows (indices into the local points), their positions and fields with the inserted ones
+    after them, and the inserted particles' source pairs (local indices)."""
+    pairs = insertion_pairs(x, near, h, s, walls)
+    if len(pairs):
+        lower = np.where(ids[pairs[:, 0]] < ids[pairs[:, 1]], pairs[:, 0], pairs[:, 1])
+        pairs = pairs[lower < n_owned]
+    remove = removal_mask(x, near, h, s, protected, key=ids)
+    kept = np.flatnonzero(~remove[:n_owned])
+    out_x = np.concatenate([x[kept], x[pairs].mean(axis=1)])
+    out = {k: np.concatenate([v[kept], v[pairs].mean(axis=1)]) for k, v in fields.items()}
+    return kept, out_x, out, pairs
+
+
+def new_ids(comm: MPI.Comm, ids: np.ndarray, count: int) -> np.ndarray:
+    """``count`` ids for this rank's new particles, unused by any rank (collective)."""
+    top = comm.allreduce(int(ids.max()) if len(ids) else -1, op=MPI.MAX)
+    start = comm.exscan(count) or 0
+    return top + 1 + start + np.arange(count, dtype=np.int64)
