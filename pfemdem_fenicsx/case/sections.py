@@ -176,6 +176,17 @@ class PFEMSection:
     adapt_now: bool = spec(
         False, doc="adapt before the solve and triangulate twice (exact area split)"
     )
+    spread: bool = spec(
+        False,
+        doc="on several ranks, each rank owns, adapts, remeshes and advects the particles of "
+        "its region (docs/parallel.md; water runs without grains or instruments)",
+    )
+    rebalance: float = spec(
+        0.1,
+        positive,
+        "with spread: a new decomposition when a rank holds more than (1 + this) times the "
+        "mean particle count",
+    )
 
     def problems(self) -> list[str]:
         out = polygon_problems("pfem.region", self.region)

@@ -29,10 +29,13 @@ VERSION = 2
 
 def capture(case: Case, phases: dict, comm: MPI.Comm) -> dict | None:
     """Rank 0: the run's state between two steps, each phase's under its name; None on the
-    other ranks."""
+    other ranks (collective: a phase with ``collective_state`` gathers its ranks' parts)."""
+    gathered = {k: p.state() for k, p in phases.items() if getattr(p, "collective_state", False)}
     if comm.rank != 0:
         return None
-    return {"version": VERSION, "case": case} | {k: p.state() for k, p in phases.items()}
+    return {"version": VERSION, "case": case} | {
+        k: gathered[k] if k in gathered else p.state() for k, p in phases.items()
+    }
 
 
 def write(path: Path, data: dict | bytes | None, comm: MPI.Comm) -> Path:

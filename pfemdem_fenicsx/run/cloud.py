@@ -63,6 +63,9 @@ class CloudPhase:
     walls' velocity on its nodes), ``advect`` (eq 22, the wall projection and the volume
     correction). Collective unless said otherwise."""
 
+    local = False  # the particle arrays live on rank 0 only
+    collective_state = False  # ``state`` is rank 0's
+
     def __init__(self, case: Case, comm: MPI.Comm, walls: WallSet, timer: StageTimer,
                  fill: bool = True):  # fmt: skip
         """``fill=False``: no particles yet (a restart puts them back)."""

@@ -13,7 +13,7 @@ from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.pfem.walls import WallSet
 from pfemdem_fenicsx.run.build import fluid_solver_for, newton_note
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
-from pfemdem_fenicsx.run.progress import on_root, say
+from pfemdem_fenicsx.run.progress import say
 from pfemdem_fenicsx.timing import StageTimer
 
 
@@ -43,7 +43,8 @@ class FluidPhase:
         """Assemble and solve the VANS step; returns u^{n+1}, p^{n+1} on the particles (rank
         0; None elsewhere). With ``solver.warm_start`` GMRES starts from u^n + dt du/dt,
         p^n + dt dp/dt. A non-finite solution stops the run on every rank."""
-        solver, parts, root = self.solver, self.cloud.parts, self.comm.rank == 0
+        solver, parts = self.solver, self.cloud.parts
+        root = self.cloud.local or self.comm.rank == 0  # this rank holds particles
         with self.timer("assembly"):
             solver.assemble(dt)
         with self.timer("solve"):
@@ -56,7 +57,8 @@ class FluidPhase:
             p_new = np.zeros_like(parts.p) if root else None
             fe.vmap.from_function(solver.u, u_new)
             fe.qmap.from_function(solver.p, p_new)
-        problem = self.comm.bcast(on_root(self.comm, _not_finite, u_new, p_new), root=0)
+        problem = next((m for m in self.comm.allgather(_not_finite(u_new, p_new) if root
+                                                       else None) if m), None)  # fmt: skip
         if problem:
             raise SimulationError(problem)
         return u_new, p_new

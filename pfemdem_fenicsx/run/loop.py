@@ -123,7 +123,17 @@ class PFEMRun:
         self.wall0 = time.perf_counter()
         self.walls = walls_for(case)
         self.clock = TimeControl(case, comm, stop_at)
-        self.cloud = CloudPhase(case, comm, self.walls, self.timer, fill=not restart)
+        if case.pfem.spread and comm.size > 1:
+            from pfemdem_fenicsx.run import spread_cloud
+
+            why = spread_cloud.problems(case)
+            if why:
+                raise SimulationError("pfem.spread: not yet with " + "; ".join(why)
+                                      + " (set pfem.spread = false)")  # fmt: skip
+            self.cloud = spread_cloud.SpreadCloudPhase(case, comm, self.walls, self.timer,
+                                                       fill=not restart)  # fmt: skip
+        else:
+            self.cloud = CloudPhase(case, comm, self.walls, self.timer, fill=not restart)
         self.fluid = FluidPhase(case, comm, self.timer, self.cloud, residual)
         if data is None:
             say(comm, f"[{case.case.name}] PFEM: {self.cloud.count} particles, {comm.size} "
@@ -157,8 +167,11 @@ class PFEMRun:
         """Rank 0: keep the state at the start of this step in memory (pickled), the last
         good state a failure writes (``output.keep_last_state``), and the one before it: the
         start of the last step taken, which the final checkpoint holds."""
-        if self.case.output.keep_last_state and self.comm.rank == 0:
+        if not self.case.output.keep_last_state:
+            return
+        if self.cloud.collective_state or self.comm.rank == 0:
             state = checkpoint.capture(self.case, self.phases, self.comm)
+        if self.comm.rank == 0:
             self.step_state = self.last_state
             self.last_state = pickle.dumps(state, pickle.HIGHEST_PROTOCOL)
 

@@ -1,0 +1,349 @@
+"""The particle-cloud phase spread over the ranks (``pfem.spread = true``): each rank owns
+the particles in its box of a recursive coordinate bisection, adapts them, triangulates them
+with a halo of its neighbours', builds its part of the mesh, and advects them
+(``pfem/distributed.py``; docs/parallel.md). The same interface as ``cloud.CloudPhase``;
+one rank's run is that phase's, so ``run.loop`` takes this one on several ranks only.
+
+What it does not spread yet, and refuses (``problems``): grains, ``fill_air = false``,
+the volume correction, rough walls, probes, pressure sensors, wall loads and
+``adapt_now``.
+"""
+
+from __future__ import annotations
+
+from mpi4py import MPI
+
+import dolfinx
+import numpy as np
+
+from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.fluid import metrics
+from pfemdem_fenicsx.fluid.solver import FluidSolver
+from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS, AreaBudget
+from pfemdem_fenicsx.pfem.cloud import initial_particles
+from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect
+from pfemdem_fenicsx.pfem.distributed import (
+    Halo,
+    PartMap,
+    PartTriangulation,
+    adapt_part,
+    new_ids,
+    part_mesh,
+    triangulate_distributed,
+    update_halo,
+)
+from pfemdem_fenicsx.pfem.migration import send_rows
+from pfemdem_fenicsx.pfem.particles import FluidParticles, advect
+from pfemdem_fenicsx.pfem.remesh import protection, size_field
+from pfemdem_fenicsx.pfem.surface import surface_elevation
+from pfemdem_fenicsx.pfem.walls import WallSet, left_normals, project_crossings, wall_velocity
+from pfemdem_fenicsx.run.build import remesh_settings_for
+from pfemdem_fenicsx.run.cloud import FEMesh
+from pfemdem_fenicsx.tags import Boundary
+from pfemdem_fenicsx.timing import StageTimer
+
+
+def problems(case: Case) -> list[str]:
+    """Why ``case`` cannot run with ``pfem.spread`` (empty: it can)."""
+    pf, out = case.pfem, []
+    if case.grains:
+        out.append("grains (the grains and their exchange still live on rank 0)")
+    if not pf.fill_air:
+        out.append("pfem.fill_air = false")
+    if pf.volume_correction:
+        out.append("pfem.volume_correction = true")
+    if pf.adapt_now:
+        out.append("pfem.adapt_now = true")
+    if any(getattr(w, "manning", 0.0) for w in case.walls):
+        out.append("rough walls (manning)")
+    if case.probes or case.pressure_sensors or case.output.wall_loads:
+        out.append("probes, pressure sensors or wall loads")
+    return out
+
+
+def _pack(p: FluidParticles) -> dict[str, np.ndarray]:
+    return {"x": p.x, "u": p.u, "p": p.p, "h": p.h, "ids": p.ids, "dudt": p.dudt,
+            "dpdt": p.dpdt}  # fmt: skip
+
+
+def _send(comm: MPI.Comm, dest: np.ndarray, p: FluidParticles) -> FluidParticles:
+    """The particles sent to ranks ``dest``; this rank's own, in the order of their ids."""
+    got = send_rows(comm, dest, _pack(p))
+    order = np.argsort(got["ids"], kind="stable")
+    return FluidParticles(**{k: v[order] for k, v in got.items()})
+
+
+def _sum(comm: MPI.Comm, v: float) -> float:
+    return comm.allreduce(float(v), op=MPI.SUM)
+
+
+class SpreadMap:
+    """``PartMap`` with the interface of ``mesh.ParticleMap`` for this rank's own particles:
+    the halo's values come from their owners."""
+
+    def __init__(self, V: dolfinx.fem.FunctionSpace, ids: np.ndarray, halo: Halo):
+        self.map, self.ids, self.halo = PartMap(V, ids, halo), ids, halo
+
+    def to_function(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
+        v = np.asarray(values)
+        comm = self.map.comm
+        self.map.to_function(np.concatenate([v, update_halo(comm, self.halo, self.ids, v)]), f)
+
+    def to_function_local(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
+        """From values at the own particles and the halo (no exchange)."""
+        self.map.to_function(values, f)
+
+    def from_function(self, f: dolfinx.fem.Function, out: np.ndarray) -> None:
+        f.x.scatter_forward()
+        self.map.from_function(f, out)
+
+
+class SpreadCloudPhase:
+    """The fluid particles and the remesher, spread over the ranks (collective calls)."""
+
+    local = True  # every rank holds particle arrays: its own
+    collective_state = True  # ``state`` gathers the ranks' parts on rank 0
+
+    def __init__(self, case: Case, comm: MPI.Comm, walls: WallSet, timer: StageTimer,
+                 fill: bool = True):  # fmt: skip
+        pf = case.pfem
+        self.comm, self.walls, self.timer = comm, walls, timer
+        self.settings = remesh_settings_for(case)
+        self.cfl, self.scheme = pf.cfl, pf.advection
+        self.rebalance = pf.rebalance
+        self.gravity = np.asarray(case.physics.gravity, dtype=float)
+        self.density = case.fluid.density
+        self.metrics = case.metrics
+        self.tol = self.settings.wall_tol * self.settings.h_max
+        with timer("fill"):
+            regions = [pf.region, *pf.more_regions]
+            whole = (initial_particles(regions, walls, self.settings, pf.initial_velocity,
+                                       pf.initial_velocity_gradient)
+                     if fill and comm.rank == 0 else None)  # fmt: skip
+            if whole is None:
+                whole = FluidParticles(x=np.empty((0, 2)), u=np.empty((0, 2)), p=np.empty(0),
+                                       h=np.empty(0), ids=np.empty(0, dtype=np.int64))  # fmt: skip
+            self.dec = bisect(comm, whole.x)
+            self.parts = _send(comm, self.dec.owners(whole.x), whole)
+        self.part: PartTriangulation | None = None  # this step's, in local numbering
+        self.halo: Halo | None = None
+        self.halo_x: np.ndarray | None = None  # the halo's positions after the advection
+        self.protected: np.ndarray | None = None  # the own particles' (``remesh.protection``)
+        self.inserted = self.removed = 0
+        self.inverted = 0
+        self.rebalanced = 0
+        self.budget = AreaBudget()
+        self.area0: float | None = None
+        self.meshes = 0
+
+    @property
+    def count(self) -> int:
+        """The number of particles over all ranks (collective)."""
+        return self.comm.allreduce(self.parts.n)
+
+    # -- the step ------------------------------------------------------------------------
+    def remesh(self, t: float) -> None:
+        """Adapt each rank's particles on the last elements, send them to their boxes'
+        ranks (a new bisection when the particle counts are more than ``pfem.rebalance``
+        apart), triangulate, alpha-shape and colour with halos, and set the size field
+        from the free surface."""
+        self.walls.move_to(t)
+        comm, s = self.comm, self.settings
+        with self.timer("remesh"):
+            if self.part is not None:
+                self._adapt()
+            self._migrate()
+            parts = self.parts
+            part, halo = triangulate_distributed(comm, self.dec, parts.x, parts.h, parts.ids,
+                                                 self.walls, s)  # fmt: skip
+            xl = np.concatenate([parts.x, halo.x])
+            area = _sum(comm, alpha_shape.signed_areas(xl, part.cells).sum())
+            if self.budget.last_area is not None:
+                self.budget.add(alpha=area - self.budget.last_area)
+            self.budget.mesh_area = area
+            fs = part.edges[part.colours == Boundary.FREE_SURFACE]
+            surface = np.concatenate(comm.allgather(xl[np.unique(fs)]))
+            parts.h = size_field(parts.x, surface, s)
+            # the flags the next adaptation needs at its own particles (all of whose elements
+            # and edges this rank has) and, through the halo, at its neighbours'
+            n = parts.n
+            near_fs = part.near_edges[part.near_colours == Boundary.FREE_SURFACE]
+            on_surface = np.zeros(len(xl), dtype=bool)
+            on_surface[near_fs.ravel()] = True
+            on_surface[n:] = update_halo(comm, halo, parts.ids, on_surface[:n])
+            protected = protection(part.near, part.near_edges, np.flatnonzero(on_surface),
+                                   len(xl))  # fmt: skip
+            self.protected = protected[:n]
+            self.part, self.halo = part, halo
+
+    def _adapt(self) -> None:
+        comm, parts, halo, n = self.comm, self.parts, self.halo, self.parts.n
+        own = np.column_stack([parts.h, parts.u, parts.p, parts.dudt, parts.dpdt,
+                               self.protected])  # fmt: skip
+        hv = update_halo(comm, halo, parts.ids, own)
+        cat = lambda a, b: np.concatenate([a, b])  # noqa: E731
+        fields = {"u": cat(parts.u, hv[:, 1:3]), "p": cat(parts.p, hv[:, 3]),
+                  "h": cat(parts.h, hv[:, 0]), "dudt": cat(parts.dudt, hv[:, 4:6]),
+                  "dpdt": cat(parts.dpdt, hv[:, 6])}  # fmt: skip
+        xl = cat(parts.x, self.halo_x)
+        ids = cat(parts.ids, halo.ids)
+        protected = cat(self.protected, hv[:, 7] > 0.5)
+        kept, x, f, pairs = adapt_part(xl, fields, fields["h"], ids, n, self.part.near,
+                                       protected, self.settings, self.walls)  # fmt: skip
+        self.inserted = comm.allreduce(len(pairs))
+        self.removed = comm.allreduce(n - len(kept))
+        new = FluidParticles.from_fields(x, f)
+        new.ids = cat(parts.ids[kept], new_ids(comm, parts.ids, len(pairs)))
+        self.parts = new
+
+    def _migrate(self) -> None:
+        comm = self.comm
+        dest = self.dec.owners(self.parts.x)
+        if comm.allreduce(int((dest != comm.rank).sum())):
+            self.parts = _send(comm, dest, self.parts)
+        counts = comm.allgather(self.parts.n)
+        mean = sum(counts) / len(counts)
+        if mean > 0 and max(counts) / mean - 1.0 > self.rebalance:
+            self.dec = bisect(comm, self.parts.x)
+            self.parts = _send(comm, self.dec.owners(self.parts.x), self.parts)
+            self.rebalanced += 1
+
+    def mesh(self, solver: FluidSolver, t: float) -> FEMesh:
+        """This rank's part of the mesh (built on each rank from its own elements), the
+        solver's spaces and forms on it, and u^n, p^n and the walls' velocity on its nodes."""
+        parts, halo = self.parts, self.halo
+        with self.timer("mesh"):
+            msh, ft = part_mesh(self.comm, self.part, parts.x, halo)
+        with self.timer("setup"):
+            solver.set_mesh(msh, ft)
+            vmap, qmap = SpreadMap(solver.V, parts.ids, halo), SpreadMap(solver.Q, parts.ids, halo)
+            vmap.to_function(parts.u, solver.fields["u_n"])
+            qmap.to_function(parts.p, solver.p)
+            xl = np.concatenate([parts.x, halo.x])
+            vmap.to_function_local(wall_velocity(xl, self.walls, self.tol), solver.fields["w"])
+        self.meshes += 1
+        return FEMesh(msh, ft, vmap, qmap, solver.fields, t, self.meshes)
+
+    def advect(self, u_new: np.ndarray, p_new: np.ndarray, t_end: float, dt: float,
+               immersed: float) -> None:  # fmt: skip
+        """Each rank's particles (eq 22; free ones ballistically; those that went through a
+        wall put back on it, Figure 9), with the walls where the step ends."""
+        self.walls.move_to(t_end)
+        comm, parts, part, halo, budget = self.comm, self.parts, self.part, self.halo, self.budget
+        with self.timer("advection"):
+            n = parts.n
+            in_mesh = np.zeros(n + halo.n, dtype=bool)
+            in_mesh[part.near.ravel()] = True
+            free = np.flatnonzero(~in_mesh[:n])
+            u_new[free] = parts.u[free] + dt * self.gravity
+            p_new[free] = 0.0
+            x_new = advect(parts.x, parts.u, u_new, dt, self.scheme)
+            x_new[free] = advect(parts.x[free], parts.u[free], u_new[free], dt, "trapezoidal")
+            area_before, budget.mesh_area = budget.mesh_area, None
+            moved = np.concatenate([x_new, update_halo(comm, halo, parts.ids, x_new)])
+            area_moved = _sum(comm, alpha_shape.signed_areas(moved, part.cells).sum())
+            budget.add(advection=area_moved - area_before)
+            x_new, hit, seg = project_crossings(self.walls, parts.x, x_new, dt)
+            if len(hit):
+                nrm = left_normals(self.walls.a[seg], self.walls.b[seg])
+                rel = u_new[hit] - self.walls.velocity(seg, x_new[hit])
+                u_new[hit] -= np.minimum(np.einsum("kd,kd->k", rel, nrm), 0.0)[:, None] * nrm
+            self.halo_x = update_halo(comm, halo, parts.ids, x_new)
+            xl_new = np.concatenate([x_new, self.halo_x])
+            area_projected = _sum(comm, alpha_shape.signed_areas(xl_new, part.cells).sum())
+            budget.add(walls=area_projected - area_moved)
+            budget.last_area = area_projected
+            xl_old = np.concatenate([parts.x, halo.x])
+            self.inverted += comm.allreduce(alpha_shape.inverted_cells(xl_old, xl_new, part.cells))
+            self.parts = FluidParticles(x=x_new, u=u_new, p=p_new, h=parts.h, ids=parts.ids,
+                                        dudt=(u_new - parts.u) / dt,
+                                        dpdt=(p_new - parts.p) / dt)  # fmt: skip
+
+    # -- what the outputs read -------------------------------------------------------------
+    def _free_surface(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Rank 0: the free-surface edges of all ranks, as points and index pairs."""
+        part, xl = self.part, np.concatenate([self.parts.x, self.halo.x])
+        fs = part.edges[part.colours == Boundary.FREE_SURFACE]
+        ends = self.comm.gather(xl[fs].reshape(-1, 2), root=0)
+        if self.comm.rank != 0:
+            return None
+        pts = np.concatenate(ends)
+        return pts, np.arange(len(pts)).reshape(-1, 2)
+
+    def surface_heights(self, at: list[float]) -> np.ndarray:
+        got = self._free_surface()
+        h = surface_elevation(got[0], got[1], at) if got is not None else None
+        return self.comm.bcast(h, root=0)
+
+    def columns(self, fe: FEMesh) -> dict:
+        """The columns of ``CloudPhase.columns``, reduced over the ranks (the regions and
+        holes counted on rank 0 from the gathered elements)."""
+        comm, parts, part = self.comm, self.parts, self.part
+        xl = np.concatenate([parts.x, self.halo.x])
+        in_mesh = np.zeros(len(xl), dtype=bool)
+        in_mesh[part.near.ravel()] = True
+        xs = parts.x[in_mesh[: parts.n]]
+        up = -self.gravity / max(float(np.linalg.norm(self.gravity)), 1e-300)
+        ids = np.concatenate([parts.ids, self.halo.ids])
+        cells = comm.gather(ids[part.cells], root=0)
+        topo = None
+        if comm.rank == 0:
+            all_cells = np.concatenate(cells)
+            _, compact = np.unique(all_cells, return_inverse=True)
+            compact = compact.reshape(-1, 3)
+            m = int(compact.max()) + 1 if compact.size else 0
+            topo = (alpha_shape.n_regions(compact, m), alpha_shape.n_holes(compact, m))
+        n_regions, n_holes = comm.bcast(topo, root=0)
+        big = -np.inf
+        q = alpha_shape.quality(xl, part.cells)
+        row_cloud = dict(
+            front_x=comm.allreduce(float(xs[:, 0].max()) if len(xs) else big, op=MPI.MAX),
+            top_height=comm.allreduce(float((xs @ up).max()) if len(xs) else big, op=MPI.MAX),
+            n_regions=n_regions,
+            n_holes=n_holes,
+            min_quality=comm.allreduce(float(q.min()) if len(q) else np.inf, op=MPI.MIN),
+            n_free=comm.allreduce(int((~in_mesh[: parts.n]).sum())),
+            inserted=self.inserted,
+            removed=self.removed,
+            inverted=self.inverted,
+        )
+        n_nodes, n_cells = metrics.sizes(fe.msh)
+        rho = self.density
+        u_n = fe.fields["u_n"]
+        ke = metrics.kinetic_energy(u_n, rho)
+        pe = metrics.potential_energy(fe.msh, rho, self.gravity)
+        row = {"n_nodes": n_nodes, "n_cells": n_cells, "fluid_area": fe.area,
+               "kinetic_energy": ke, "potential_energy": pe, "mechanical_energy": ke + pe,
+               "max_speed": metrics.max_abs(u_n), **row_cloud}  # fmt: skip
+        metric = self.metrics
+        if metric.front_length > 0:
+            a, gmag = metric.front_length, float(np.linalg.norm(self.gravity))
+            row["T"] = fe.t * np.sqrt(2 * gmag / a)
+            row["Z"] = (row_cloud["front_x"] - metric.front_origin) / a
+        self.area0 = fe.area if self.area0 is None else self.area0
+        shares = {f"area_{k}": getattr(self.budget, k) / self.area0 for k in BUDGET_TERMS}
+        return {**row, "area_change": fe.area / self.area0 - 1, **shares}
+
+    # -- checkpoints -----------------------------------------------------------------------
+    def state(self) -> list[dict] | None:
+        """Rank 0: every rank's state, in rank order (collective); None elsewhere."""
+        mine = {"parts": self.parts, "part": self.part, "halo": self.halo,
+                "halo_x": self.halo_x, "protected": self.protected, "dec": self.dec,
+                "inserted": self.inserted, "removed": self.removed,
+                "inverted": self.inverted, "budget": self.budget, "area0": self.area0,
+                "rebalanced": self.rebalanced}  # fmt: skip
+        return self.comm.gather(mine, root=0)
+
+    def restore(self, state: list[dict]) -> None:
+        from pfemdem_fenicsx.errors import SimulationError
+
+        if not isinstance(state, list) or len(state) != self.comm.size:
+            got = len(state) if isinstance(state, list) else "one (not spread)"
+            raise SimulationError(f"--restart: the checkpoint holds {got} rank(s)' particles; "
+                                  f"a spread run restarts on as many ranks, not "
+                                  f"{self.comm.size}")  # fmt: skip
+        mine = state[self.comm.rank]
+        for k, v in mine.items():
+            setattr(self, k, v)
+        self.dec: Decomposition = mine["dec"]
