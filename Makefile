@@ -13,7 +13,7 @@ MPIEXEC ?= $(if $(wildcard $(VENV)/bin/mpiexec),$(VENV)/bin/mpiexec,mpiexec)
 PYTEST_ARGS ?=
 DEMO_OUT ?= demo_output
 
-.PHONY: all setup test test-fast test-serial test-mpi demo lint format bench figures verification-table clean
+.PHONY: all setup test test-fast test-serial test-mpi test-mpi3 demo lint format bench figures verification-table clean
 
 all: test
 
@@ -27,13 +27,19 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)
 
-test: test-serial test-mpi
+test: test-serial test-mpi test-mpi3
 
 test-serial: $(STAMP)
 	$(PY) -m pytest $(PYTEST_ARGS)
 
 test-mpi: $(STAMP)
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider $(PYTEST_ARGS)
+
+# the remesher and the particle cloud spread over three ranks (an odd count, a rank with two
+# neighbours)
+test-mpi3: $(STAMP)
+	$(MPIEXEC) -n 3 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider \
+	  tests/test_distributed_remesh.py tests/test_spread_run.py $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)

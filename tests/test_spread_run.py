@@ -1,0 +1,112 @@
+"""PFEM runs with the particle cloud spread over the ranks (``pfem.spread``).
+
+Under ``mpiexec -n 2`` (``make test``) and ``-n 3`` (``make test-mpi3``): the spread run of
+the Martin & Moyce column follows the one-rank run, conserves the fluid and the particles,
+restarts bit for bit on its ranks, and refuses what it does not spread yet. On one rank
+``pfem.spread`` is the one-rank run itself (the serial goldens cover it).
+"""
+
+from pathlib import Path
+
+from mpi4py import MPI
+
+import numpy as np
+import pytest
+
+from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.io import read_csv
+from pfemdem_fenicsx.run.clock import RunInterrupted
+from pfemdem_fenicsx.run.loop import run_case
+
+ROOT = Path(__file__).resolve().parents[1]
+QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
+H_MIN = 0.0015  # the case's
+
+
+def _needs_ranks():
+    if MPI.COMM_WORLD.size < 2:
+        pytest.skip("needs mpiexec -n 2 or more")
+
+
+@pytest.mark.mpi
+def test_the_spread_column_follows_the_one_rank_run(tmp_path):
+    """The column to t = 0.15 s (its front reaches the far wall at 0.2 s): at every output
+    the spread run's front is within 2 h_min of the one-rank run's and its kinetic energy
+    within 2% of its largest; their fluid areas agree to 0.1% and neither changes by more
+    than 0.2% of its first; the spread fluid stays in one piece."""
+    _needs_ranks()
+    comm = MPI.COMM_WORLD
+    sets = ["time.end=0.15", "output.every=10", *QUIET]
+    base = Path(comm.bcast(str(tmp_path), root=0))
+    if comm.rank == 0:
+        run_case(load_case(ROOT / "cases" / "dam_break_water.toml", sets), base / "one",
+                 MPI.COMM_SELF)  # fmt: skip
+    run_case(load_case(ROOT / "cases" / "dam_break_water.toml", [*sets, "pfem.spread=true"]),
+             base / "spread", comm)  # fmt: skip
+    comm.barrier()
+    a = read_csv(base / "one" / "metrics.csv")
+    b = read_csv(base / "spread" / "metrics.csv")
+    # the step follows the largest speed, so the runs' outputs fall at slightly different
+    # times: the one-rank run's columns at the spread run's times, linearly
+    t_a, t_b = np.asarray(a["t"], float), np.asarray(b["t"], float)
+    assert t_b[-1] == pytest.approx(0.15) and abs(len(t_a) - len(t_b)) <= 1
+    cols = ("front_x", "kinetic_energy", "fluid_area")
+    ta = {k: np.interp(t_b, t_a, np.asarray(a[k], float)) for k in cols}
+    tb = {k: np.asarray(b[k], float) for k in cols}
+    assert np.abs(ta["front_x"] - tb["front_x"]).max() <= 2 * H_MIN
+    assert (
+        np.abs(tb["kinetic_energy"] - ta["kinetic_energy"]).max()
+        <= 0.02 * ta["kinetic_energy"].max()
+    )
+    assert np.abs(tb["fluid_area"] / ta["fluid_area"] - 1).max() <= 1e-3
+    for t in (ta, tb):
+        assert np.abs(t["fluid_area"] / t["fluid_area"][0] - 1).max() <= 2e-3
+    assert set(np.asarray(b["n_regions"], int)) == {1}
+
+
+@pytest.mark.mpi
+def test_a_spread_run_restarts_bit_for_bit_on_its_ranks(tmp_path):
+    """Stopped at step k and restarted (each rank's particles from the gathered checkpoint),
+    the spread run's metrics.csv is the uninterrupted one's: the rows before the checkpoint
+    every digit, the others to 1e-12 of each column's scale on two ranks (measured: bit for
+    bit). On three ranks two runs from the same start already differ, spread or not (by
+    2e-10 at t = 0.03 s, measured; the sums of what a rank receives from two others follow
+    the order the messages arrive in), so there the bound is 1e-8."""
+    _needs_ranks()
+    comm = MPI.COMM_WORLD
+    case = load_case(ROOT / "cases" / "dam_break_water.toml",
+                     ["time.end=0.03", "output.every=3", "pfem.spread=true", *QUIET])  # fmt: skip
+    base = Path(comm.bcast(str(tmp_path), root=0))
+    run_case(case, base / "straight", comm)
+    a = read_csv(base / "straight" / "metrics.csv")
+    k = int(a["step"][-1]) // 2
+    with pytest.raises(RunInterrupted):
+        run_case(case, base / "stopped", comm, stop_at=k)
+    comm.barrier()
+    before = (base / "stopped" / "metrics.csv").read_text().splitlines()
+    run_case(case, base / "stopped", comm, restart=True)
+    comm.barrier()
+    after = (base / "stopped" / "metrics.csv").read_text().splitlines()
+    assert after[: len(before)] == before and 2 < len(before) < len(after)
+    b = read_csv(base / "stopped" / "metrics.csv")
+    assert list(a) == list(b) and len(a["t"]) == len(b["t"])
+    bound = 1e-12 if comm.size == 2 else 1e-8
+    for col in a:
+        x, y = np.asarray(a[col], float), np.asarray(b[col], float)
+        # the area budget's terms are shares of the first area: round-off there is 1e-16
+        scale = max(np.abs(x).max(), 1e-6 if col.startswith("area_") else 1e-300)
+        assert np.abs(x - y).max() <= bound * scale, (col, np.abs(x - y).max(), scale)
+
+
+@pytest.mark.mpi
+def test_what_is_not_spread_yet_is_refused(tmp_path):
+    """Grains with pfem.spread on several ranks: a SimulationError that says why and how to
+    run the case, on every rank, before anything is written."""
+    _needs_ranks()
+    comm = MPI.COMM_WORLD
+    case = load_case(ROOT / "cases" / "dam_break_grains.toml", ["pfem.spread=true", *QUIET])
+    out = Path(comm.bcast(str(tmp_path), root=0)) / "run"
+    with pytest.raises(SimulationError, match=r"pfem.spread: not yet with grains.*spread = false"):
+        run_case(case, out, comm)
+    assert not (out / "metrics.csv").exists()
