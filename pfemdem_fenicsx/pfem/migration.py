@@ -15,6 +15,9 @@ import numpy as np
 
 _EXACT = 2**53  # integers a float64 holds exactly
 
+#: what ``send_rows`` has sent from this process to other ranks: calls, rows and bytes
+TRAFFIC = {"calls": 0, "rows": 0, "bytes": 0}
+
 
 def send_rows(
     comm: MPI.Comm, dest: np.ndarray, columns: dict[str, np.ndarray]
@@ -35,6 +38,10 @@ def send_rows(
         return {k: np.asarray(a)[dest == 0] for k, a in columns.items()}
     widths = [int(np.prod(np.shape(a)[1:])) for a in columns.values()]
     width = sum(widths)
+    away = int((dest != comm.rank).sum())
+    TRAFFIC["calls"] += 1
+    TRAFFIC["rows"] += away
+    TRAFFIC["bytes"] += 8 * away * width
     swarm = PETSc.DMSwarm().create(comm=comm)
     try:
         swarm.setDimension(1)

@@ -19,7 +19,7 @@ import numpy as np
 from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.fluid.solver import FluidSolver
-from pfemdem_fenicsx.pfem import alpha_shape
+from pfemdem_fenicsx.pfem import alpha_shape, migration
 from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS, AreaBudget
 from pfemdem_fenicsx.pfem.cloud import initial_particles
 from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect
@@ -72,6 +72,13 @@ def _send(comm: MPI.Comm, dest: np.ndarray, p: FluidParticles) -> FluidParticles
     got = send_rows(comm, dest, _pack(p))
     order = np.argsort(got["ids"], kind="stable")
     return FluidParticles(**{k: v[order] for k, v in got.items()})
+
+
+def _imbalance(comm: MPI.Comm, n: int) -> float:
+    """The largest rank's particle count over the mean, minus one."""
+    counts = comm.allgather(n)
+    mean = sum(counts) / len(counts)
+    return max(counts) / mean - 1.0 if mean > 0 else 0.0
 
 
 def _sum(comm: MPI.Comm, v: float) -> float:
@@ -133,6 +140,8 @@ class SpreadCloudPhase:
         self.inserted = self.removed = 0
         self.inverted = 0
         self.rebalanced = 0
+        self.steps = 0  # remeshes, and the traffic at the last columns
+        self._traffic_at = (0, dict(migration.TRAFFIC))
         self.budget = AreaBudget()
         self.area0: float | None = None
         self.meshes = 0
@@ -150,6 +159,7 @@ class SpreadCloudPhase:
         from the free surface."""
         self.walls.move_to(t)
         comm, s = self.comm, self.settings
+        self.steps += 1
         with self.timer("remesh"):
             if self.part is not None:
                 self._adapt()
@@ -307,6 +317,9 @@ class SpreadCloudPhase:
             inserted=self.inserted,
             removed=self.removed,
             inverted=self.inverted,
+            rebalanced=self.rebalanced,
+            imbalance=_imbalance(comm, parts.n),
+            **self._traffic(),
         )
         n_nodes, n_cells = metrics.sizes(fe.msh)
         rho = self.density
@@ -325,6 +338,17 @@ class SpreadCloudPhase:
         shares = {f"area_{k}": getattr(self.budget, k) / self.area0 for k in BUDGET_TERMS}
         return {**row, "area_change": fe.area / self.area0 - 1, **shares}
 
+    def _traffic(self) -> dict:
+        """Rows and kB that all ranks sent one another per step since the last call (the
+        halo, the migration, the values to and from the mesh), collective."""
+        steps0, t0 = self._traffic_at
+        now = dict(migration.TRAFFIC)
+        steps = max(self.steps - steps0, 1)
+        rows = self.comm.allreduce(now["rows"] - t0["rows"]) / steps
+        kb = self.comm.allreduce(now["bytes"] - t0["bytes"]) / steps / 1e3
+        self._traffic_at = (self.steps, now)
+        return {"sent_rows_per_step": rows, "sent_kb_per_step": kb}
+
     # -- checkpoints -----------------------------------------------------------------------
     def state(self) -> list[dict] | None:
         """Rank 0: every rank's state, in rank order (collective); None elsewhere."""
@@ -332,7 +356,10 @@ class SpreadCloudPhase:
                 "halo_x": self.halo_x, "protected": self.protected, "dec": self.dec,
                 "inserted": self.inserted, "removed": self.removed,
                 "inverted": self.inverted, "budget": self.budget, "area0": self.area0,
-                "rebalanced": self.rebalanced}  # fmt: skip
+                "rebalanced": self.rebalanced, "steps": self.steps}  # fmt: skip
+        steps0, t0 = self._traffic_at
+        mine["traffic_since"] = (self.steps - steps0, migration.TRAFFIC["rows"] - t0["rows"],
+                                 migration.TRAFFIC["bytes"] - t0["bytes"])  # fmt: skip
         return self.comm.gather(mine, root=0)
 
     def restore(self, state: list[dict]) -> None:
@@ -343,7 +370,11 @@ class SpreadCloudPhase:
             raise SimulationError(f"--restart: the checkpoint holds {got} rank(s)' particles; "
                                   f"a spread run restarts on as many ranks, not "
                                   f"{self.comm.size}")  # fmt: skip
-        mine = state[self.comm.rank]
+        mine = dict(state[self.comm.rank])
+        steps, rows, sent = mine.pop("traffic_since")
         for k, v in mine.items():
             setattr(self, k, v)
+        now = migration.TRAFFIC
+        self._traffic_at = (self.steps - steps, {**now, "rows": now["rows"] - rows,
+                                                 "bytes": now["bytes"] - sent})  # fmt: skip
         self.dec: Decomposition = mine["dec"]
