@@ -63,6 +63,13 @@ def test_the_spread_column_follows_the_one_rank_run(tmp_path):
     for t in (ta, tb):
         assert np.abs(t["fluid_area"] / t["fluid_area"][0] - 1).max() <= 2e-3
     assert set(np.asarray(b["n_regions"], int)) == {1}
+    # every rank's stage times, and their spread
+    t = read_csv(base / "spread" / "timings_ranks.csv")
+    per = np.array([t[f"rank{r}_s"] for r in range(comm.size)], float)
+    assert "remesh" in t["stage"] and np.allclose(per.max(axis=0), t["max_s"], atol=1e-6)
+    mean = per.mean(axis=0)
+    want = np.divide(per.max(axis=0), mean, out=np.ones_like(mean), where=mean > 0) - 1
+    assert np.allclose(np.asarray(t["imbalance"], float), want, atol=1e-3)
 
 
 @pytest.mark.mpi

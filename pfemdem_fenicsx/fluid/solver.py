@@ -383,6 +383,10 @@ class FluidSolver:
         schur = None
         if self._compiled_S is not None:
             schur = self._create_form(self._compiled_S, [self.Q, self.Q], msh, subdomains)
+        if getattr(self, "system", None) is not None:
+            # the last mesh's PETSc matrix and vectors: on several ranks nothing else frees
+            # them (9 MB a step at 26k particles on two ranks, measured)
+            self.system.destroy()
         self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver, schur)
         if self.newton:
             self._snes.reset()  # its work vectors have the last mesh's size

@@ -115,13 +115,18 @@ class PFEMOutput:
                        segments=segments, extent=self.extent)  # fmt: skip
 
     def close(self, t: float) -> None:
-        """Close the tables; rank 0 writes timings.csv and the grains' final state."""
+        """Close the tables; rank 0 writes timings.csv (its stages), on several ranks
+        timings_ranks.csv (every rank's seconds per stage, their largest, mean and imbalance:
+        the largest over the mean, minus one), and the grains' final state."""
         self.csv.close()
         if self.gauges is not None:
             self.gauges.close()
         self.instruments.close()
+        ranks = self.comm.gather(dict(self.timer.totals), root=0) if self.comm.size > 1 else None
         if self.comm.rank == 0:
             self.timer.write_csv(self.out / "timings.csv")
+            if ranks is not None:
+                _write_rank_timings(self.out / "timings_ranks.csv", ranks)
             final = self.grains.final()
             if final is not None:
                 np.savez(self.out / "grains_final.npz", **final, t=t)
@@ -226,3 +231,18 @@ def _truncate(path: Path, rows: int) -> None:
         return
     lines = path.read_text().splitlines(keepends=True)
     path.write_text("".join(lines[: rows + 1]))
+
+
+def _write_rank_timings(path: Path, ranks: list[dict]) -> None:
+    import csv
+
+    stages = list(dict.fromkeys(k for r in ranks for k in r))
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh, lineterminator="\n")
+        w.writerow(["stage", *[f"rank{i}_s" for i in range(len(ranks))], "max_s", "mean_s",
+                    "imbalance"])  # fmt: skip
+        for stage in stages:
+            v = np.array([r.get(stage, 0.0) for r in ranks])
+            mean = v.mean()
+            w.writerow([stage, *[f"{x:.6f}" for x in v], f"{v.max():.6f}", f"{mean:.6f}",
+                        f"{v.max() / mean - 1 if mean > 0 else 0.0:.4f}"])  # fmt: skip
