@@ -358,3 +358,24 @@ def new_ids(comm: MPI.Comm, ids: np.ndarray, count: int) -> np.ndarray:
     top = comm.allreduce(int(ids.max()) if len(ids) else -1, op=MPI.MAX)
     start = comm.exscan(count) or 0
     return top + 1 + start + np.arange(count, dtype=np.int64)
+
+
+class OwnParticleMap:
+    """``PartMap`` with the interface of ``mesh.ParticleMap`` for this rank's own particles:
+    the halo's values come from their owners (collective)."""
+
+    def __init__(self, V: dolfinx.fem.FunctionSpace, ids: np.ndarray, halo: Halo):
+        self.map, self.ids, self.halo = PartMap(V, ids, halo), ids, halo
+
+    def to_function(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
+        v = np.asarray(values)
+        comm = self.map.comm
+        self.map.to_function(np.concatenate([v, update_halo(comm, self.halo, self.ids, v)]), f)
+
+    def to_function_local(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
+        """From values at the own particles and the halo (no exchange)."""
+        self.map.to_function(values, f)
+
+    def from_function(self, f: dolfinx.fem.Function, out: np.ndarray) -> None:
+        f.x.scatter_forward()
+        self.map.from_function(f, out)

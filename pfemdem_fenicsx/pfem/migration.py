@@ -13,6 +13,8 @@ from petsc4py import PETSc
 
 import numpy as np
 
+from pfemdem_fenicsx.pfem.particles import FluidParticles
+
 _EXACT = 2**53  # integers a float64 holds exactly
 
 #: what ``send_rows`` has sent from this process to other ranks: calls, rows and bytes
@@ -80,3 +82,12 @@ def send_rows(
         out[name] = (np.rint(block) if integer else block).astype(a.dtype)
         at += w
     return out
+
+
+def send_particles(comm: MPI.Comm, dest: np.ndarray, p: FluidParticles) -> FluidParticles:
+    """The particles sent to ranks ``dest``: this rank's own afterwards, in the order of
+    their ids (collective)."""
+    got = send_rows(comm, dest, {"x": p.x, "u": p.u, "p": p.p, "h": p.h, "ids": p.ids,
+                                 "dudt": p.dudt, "dpdt": p.dpdt})  # fmt: skip
+    order = np.argsort(got["ids"], kind="stable")
+    return FluidParticles(**{k: v[order] for k, v in got.items()})

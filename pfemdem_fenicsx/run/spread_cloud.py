@@ -13,19 +13,17 @@ from __future__ import annotations
 
 from mpi4py import MPI
 
-import dolfinx
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
-from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.pfem import alpha_shape, migration
-from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS, AreaBudget
+from pfemdem_fenicsx.pfem.budget import AreaBudget
 from pfemdem_fenicsx.pfem.cloud import initial_particles
 from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect
 from pfemdem_fenicsx.pfem.distributed import (
     Halo,
-    PartMap,
+    OwnParticleMap,
     PartTriangulation,
     adapt_part,
     new_ids,
@@ -33,13 +31,13 @@ from pfemdem_fenicsx.pfem.distributed import (
     triangulate_distributed,
     update_halo,
 )
-from pfemdem_fenicsx.pfem.migration import send_rows
+from pfemdem_fenicsx.pfem.migration import send_particles
 from pfemdem_fenicsx.pfem.particles import FluidParticles, advect
 from pfemdem_fenicsx.pfem.remesh import protection, size_field
-from pfemdem_fenicsx.pfem.surface import surface_elevation
 from pfemdem_fenicsx.pfem.walls import WallSet, left_normals, project_crossings, wall_velocity
 from pfemdem_fenicsx.run.build import remesh_settings_for
 from pfemdem_fenicsx.run.cloud import FEMesh
+from pfemdem_fenicsx.run.spread_report import SpreadReporting
 from pfemdem_fenicsx.tags import Boundary
 from pfemdem_fenicsx.timing import StageTimer
 
@@ -62,51 +60,11 @@ def problems(case: Case) -> list[str]:
     return out
 
 
-def _pack(p: FluidParticles) -> dict[str, np.ndarray]:
-    return {"x": p.x, "u": p.u, "p": p.p, "h": p.h, "ids": p.ids, "dudt": p.dudt,
-            "dpdt": p.dpdt}  # fmt: skip
-
-
-def _send(comm: MPI.Comm, dest: np.ndarray, p: FluidParticles) -> FluidParticles:
-    """The particles sent to ranks ``dest``; this rank's own, in the order of their ids."""
-    got = send_rows(comm, dest, _pack(p))
-    order = np.argsort(got["ids"], kind="stable")
-    return FluidParticles(**{k: v[order] for k, v in got.items()})
-
-
-def _imbalance(comm: MPI.Comm, n: int) -> float:
-    """The largest rank's particle count over the mean, minus one."""
-    counts = comm.allgather(n)
-    mean = sum(counts) / len(counts)
-    return max(counts) / mean - 1.0 if mean > 0 else 0.0
-
-
 def _sum(comm: MPI.Comm, v: float) -> float:
     return comm.allreduce(float(v), op=MPI.SUM)
 
 
-class SpreadMap:
-    """``PartMap`` with the interface of ``mesh.ParticleMap`` for this rank's own particles:
-    the halo's values come from their owners."""
-
-    def __init__(self, V: dolfinx.fem.FunctionSpace, ids: np.ndarray, halo: Halo):
-        self.map, self.ids, self.halo = PartMap(V, ids, halo), ids, halo
-
-    def to_function(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
-        v = np.asarray(values)
-        comm = self.map.comm
-        self.map.to_function(np.concatenate([v, update_halo(comm, self.halo, self.ids, v)]), f)
-
-    def to_function_local(self, values: np.ndarray, f: dolfinx.fem.Function) -> None:
-        """From values at the own particles and the halo (no exchange)."""
-        self.map.to_function(values, f)
-
-    def from_function(self, f: dolfinx.fem.Function, out: np.ndarray) -> None:
-        f.x.scatter_forward()
-        self.map.from_function(f, out)
-
-
-class SpreadCloudPhase:
+class SpreadCloudPhase(SpreadReporting):
     """The fluid particles and the remesher, spread over the ranks (collective calls)."""
 
     local = True  # every rank holds particle arrays: its own
@@ -132,7 +90,7 @@ class SpreadCloudPhase:
                 whole = FluidParticles(x=np.empty((0, 2)), u=np.empty((0, 2)), p=np.empty(0),
                                        h=np.empty(0), ids=np.empty(0, dtype=np.int64))  # fmt: skip
             self.dec = bisect(comm, whole.x)
-            self.parts = _send(comm, self.dec.owners(whole.x), whole)
+            self.parts = send_particles(comm, self.dec.owners(whole.x), whole)
         self.part: PartTriangulation | None = None  # this step's, in local numbering
         self.halo: Halo | None = None
         self.halo_x: np.ndarray | None = None  # the halo's positions after the advection
@@ -211,12 +169,12 @@ class SpreadCloudPhase:
         comm = self.comm
         dest = self.dec.owners(self.parts.x)
         if comm.allreduce(int((dest != comm.rank).sum())):
-            self.parts = _send(comm, dest, self.parts)
+            self.parts = send_particles(comm, dest, self.parts)
         counts = comm.allgather(self.parts.n)
         mean = sum(counts) / len(counts)
         if mean > 0 and max(counts) / mean - 1.0 > self.rebalance:
             self.dec = bisect(comm, self.parts.x)
-            self.parts = _send(comm, self.dec.owners(self.parts.x), self.parts)
+            self.parts = send_particles(comm, self.dec.owners(self.parts.x), self.parts)
             self.rebalanced += 1
 
     def mesh(self, solver: FluidSolver, t: float) -> FEMesh:
@@ -227,7 +185,10 @@ class SpreadCloudPhase:
             msh, ft = part_mesh(self.comm, self.part, parts.x, halo)
         with self.timer("setup"):
             solver.set_mesh(msh, ft)
-            vmap, qmap = SpreadMap(solver.V, parts.ids, halo), SpreadMap(solver.Q, parts.ids, halo)
+            vmap, qmap = (
+                OwnParticleMap(solver.V, parts.ids, halo),
+                OwnParticleMap(solver.Q, parts.ids, halo),
+            )
             vmap.to_function(parts.u, solver.fields["u_n"])
             qmap.to_function(parts.p, solver.p)
             xl = np.concatenate([parts.x, halo.x])
@@ -269,85 +230,6 @@ class SpreadCloudPhase:
             self.parts = FluidParticles(x=x_new, u=u_new, p=p_new, h=parts.h, ids=parts.ids,
                                         dudt=(u_new - parts.u) / dt,
                                         dpdt=(p_new - parts.p) / dt)  # fmt: skip
-
-    # -- what the outputs read -------------------------------------------------------------
-    def _free_surface(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """Rank 0: the free-surface edges of all ranks, as points and index pairs."""
-        part, xl = self.part, np.concatenate([self.parts.x, self.halo.x])
-        fs = part.edges[part.colours == Boundary.FREE_SURFACE]
-        ends = self.comm.gather(xl[fs].reshape(-1, 2), root=0)
-        if self.comm.rank != 0:
-            return None
-        pts = np.concatenate(ends)
-        return pts, np.arange(len(pts)).reshape(-1, 2)
-
-    def surface_heights(self, at: list[float]) -> np.ndarray:
-        got = self._free_surface()
-        h = surface_elevation(got[0], got[1], at) if got is not None else None
-        return self.comm.bcast(h, root=0)
-
-    def columns(self, fe: FEMesh) -> dict:
-        """The columns of ``CloudPhase.columns``, reduced over the ranks (the regions and
-        holes counted on rank 0 from the gathered elements)."""
-        comm, parts, part = self.comm, self.parts, self.part
-        xl = np.concatenate([parts.x, self.halo.x])
-        in_mesh = np.zeros(len(xl), dtype=bool)
-        in_mesh[part.near.ravel()] = True
-        xs = parts.x[in_mesh[: parts.n]]
-        up = -self.gravity / max(float(np.linalg.norm(self.gravity)), 1e-300)
-        ids = np.concatenate([parts.ids, self.halo.ids])
-        cells = comm.gather(ids[part.cells], root=0)
-        topo = None
-        if comm.rank == 0:
-            all_cells = np.concatenate(cells)
-            _, compact = np.unique(all_cells, return_inverse=True)
-            compact = compact.reshape(-1, 3)
-            m = int(compact.max()) + 1 if compact.size else 0
-            topo = (alpha_shape.n_regions(compact, m), alpha_shape.n_holes(compact, m))
-        n_regions, n_holes = comm.bcast(topo, root=0)
-        big = -np.inf
-        q = alpha_shape.quality(xl, part.cells)
-        row_cloud = dict(
-            front_x=comm.allreduce(float(xs[:, 0].max()) if len(xs) else big, op=MPI.MAX),
-            top_height=comm.allreduce(float((xs @ up).max()) if len(xs) else big, op=MPI.MAX),
-            n_regions=n_regions,
-            n_holes=n_holes,
-            min_quality=comm.allreduce(float(q.min()) if len(q) else np.inf, op=MPI.MIN),
-            n_free=comm.allreduce(int((~in_mesh[: parts.n]).sum())),
-            inserted=self.inserted,
-            removed=self.removed,
-            inverted=self.inverted,
-            rebalanced=self.rebalanced,
-            imbalance=_imbalance(comm, parts.n),
-            **self._traffic(),
-        )
-        n_nodes, n_cells = metrics.sizes(fe.msh)
-        rho = self.density
-        u_n = fe.fields["u_n"]
-        ke = metrics.kinetic_energy(u_n, rho)
-        pe = metrics.potential_energy(fe.msh, rho, self.gravity)
-        row = {"n_nodes": n_nodes, "n_cells": n_cells, "fluid_area": fe.area,
-               "kinetic_energy": ke, "potential_energy": pe, "mechanical_energy": ke + pe,
-               "max_speed": metrics.max_abs(u_n), **row_cloud}  # fmt: skip
-        metric = self.metrics
-        if metric.front_length > 0:
-            a, gmag = metric.front_length, float(np.linalg.norm(self.gravity))
-            row["T"] = fe.t * np.sqrt(2 * gmag / a)
-            row["Z"] = (row_cloud["front_x"] - metric.front_origin) / a
-        self.area0 = fe.area if self.area0 is None else self.area0
-        shares = {f"area_{k}": getattr(self.budget, k) / self.area0 for k in BUDGET_TERMS}
-        return {**row, "area_change": fe.area / self.area0 - 1, **shares}
-
-    def _traffic(self) -> dict:
-        """Rows and kB that all ranks sent one another per step since the last call (the
-        halo, the migration, the values to and from the mesh), collective."""
-        steps0, t0 = self._traffic_at
-        now = dict(migration.TRAFFIC)
-        steps = max(self.steps - steps0, 1)
-        rows = self.comm.allreduce(now["rows"] - t0["rows"]) / steps
-        kb = self.comm.allreduce(now["bytes"] - t0["bytes"]) / steps / 1e3
-        self._traffic_at = (self.steps, now)
-        return {"sent_rows_per_step": rows, "sent_kb_per_step": kb}
 
     # -- checkpoints -----------------------------------------------------------------------
     def state(self) -> list[dict] | None:
