@@ -6,6 +6,7 @@ restarts bit for bit on its ranks, and refuses what it does not spread yet. On o
 ``pfem.spread`` is the one-rank run itself (the serial goldens cover it).
 """
 
+import dataclasses
 from pathlib import Path
 
 from mpi4py import MPI
@@ -14,6 +15,7 @@ import numpy as np
 import pytest
 
 from pfemdem_fenicsx.case import load_case
+from pfemdem_fenicsx.case.sections import GaugeSection
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.io import read_csv
 from pfemdem_fenicsx.run.clock import RunInterrupted
@@ -34,16 +36,22 @@ def test_the_spread_column_follows_the_one_rank_run(tmp_path):
     """The column to t = 0.15 s (its front reaches the far wall at 0.2 s): at every output
     the spread run's front is within 2 h_min of the one-rank run's and its kinetic energy
     within 2% of its largest; their fluid areas agree to 0.1% and neither changes by more
-    than 0.2% of its first; the spread fluid stays in one piece."""
+    than 0.2% of its first; the spread fluid stays in one piece; two wave gauges read the
+    same free surface to 2 h_min."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
     sets = ["time.end=0.15", "output.every=10", *QUIET]
     base = Path(comm.bcast(str(tmp_path), root=0))
+    # two wave gauges: in the column and where the front passes
+    gauges = [GaugeSection("column", 0.02), GaugeSection("tank", 0.12)]
+
+    def case(extra):
+        c = load_case(ROOT / "cases" / "dam_break_water.toml", [*sets, *extra])
+        return dataclasses.replace(c, gauges=gauges)
+
     if comm.rank == 0:
-        run_case(load_case(ROOT / "cases" / "dam_break_water.toml", sets), base / "one",
-                 MPI.COMM_SELF)  # fmt: skip
-    run_case(load_case(ROOT / "cases" / "dam_break_water.toml", [*sets, "pfem.spread=true"]),
-             base / "spread", comm)  # fmt: skip
+        run_case(case([]), base / "one", MPI.COMM_SELF)
+    run_case(case(["pfem.spread=true"]), base / "spread", comm)
     comm.barrier()
     a = read_csv(base / "one" / "metrics.csv")
     b = read_csv(base / "spread" / "metrics.csv")
@@ -63,6 +71,15 @@ def test_the_spread_column_follows_the_one_rank_run(tmp_path):
     for t in (ta, tb):
         assert np.abs(t["fluid_area"] / t["fluid_area"][0] - 1).max() <= 2e-3
     assert set(np.asarray(b["n_regions"], int)) == {1}
+    # the free surface the gauges read, gathered from the ranks' edges
+    ga, gb = read_csv(base / "one" / "gauges.csv"), read_csv(base / "spread" / "gauges.csv")
+    tg = np.asarray(gb["t"], float)
+    for name in ("column", "tank"):
+        want = np.interp(tg, np.asarray(ga["t"], float), np.asarray(ga[name], float))
+        got = np.asarray(gb[name], float)
+        both = np.isfinite(want) & np.isfinite(got)
+        assert both.sum() > len(tg) // 2
+        assert np.abs(got[both] - want[both]).max() <= 2 * H_MIN, name
     # every rank's stage times, and their spread
     t = read_csv(base / "spread" / "timings_ranks.csv")
     per = np.array([t[f"rank{r}_s"] for r in range(comm.size)], float)
