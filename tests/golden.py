@@ -1,4 +1,4 @@
-"""Golden outputs: three short runs whose metrics.csv is stored under tests/data and must be
+"""Golden outputs: four short runs whose metrics.csv is stored under tests/data and must be
 reproduced to 1e-12 (relative to each column's scale), so that any change that moves a
 result shows up (``tests/test_golden.py``).
 
@@ -27,12 +27,23 @@ QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
 # to a horizon; docs/solvers.md, "Repeatability".
 SOLVE: dict[int, list[str]] = {1: [], 2: []}
 
-#: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3, the
-#: grains dam break to 0.1 s, and a dry collapse (300 grains, settled) for 200 steps.
+#: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3 (its
+#: particle cloud on rank 0, and spread), the grains dam break to 0.1 s, and a dry collapse
+#: (300 grains, settled) for 200 steps.
 RUNS = {
     "dam_break_water": (
         "dam_break_water.toml",
         [f"time.end={3.0 / np.sqrt(2 * 9.81 / 0.05715):.12g}", "output.every=5"],
+    ),
+    # the water dam break with the cloud spread over the ranks (a golden for 2 ranks; on
+    # one rank it is dam_break_water)
+    "dam_break_water_spread": (
+        "dam_break_water.toml",
+        [
+            f"time.end={3.0 / np.sqrt(2 * 9.81 / 0.05715):.12g}",
+            "output.every=5",
+            "pfem.spread=true",
+        ],
     ),
     "dam_break_grains": ("dam_break_grains.toml", ["time.end=0.1", "output.every=10"]),
     "collapse_dry": (

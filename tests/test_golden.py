@@ -1,5 +1,6 @@
-"""Behaviour kept: three short runs reproduce their stored metrics.csv (tests/golden.py) to
-1e-12 of each column's scale, on one rank and on two (each against its own golden file: the
+"""Behaviour kept: four short runs reproduce their stored metrics.csv (tests/golden.py) to
+1e-12 of each column's scale, on one rank and on two (the spread cloud's on two only; each
+against its own golden file: the
 two-rank runs differ from the serial ones at round-off, which the remeshing amplifies). The
 runs solve with the runs' own GMRES, which repeats bit for bit on one rank and on two."""
 
