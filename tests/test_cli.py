@@ -43,6 +43,19 @@ def test_validate_ok_and_bad(tmp_path):
     assert r.returncode == 2 and "time.dt: must be a number" in r.stderr
 
 
+def test_validate_names_what_a_spread_run_refuses():
+    """``pfem.spread`` on a case with grains: validate says, with the reason, that several
+    ranks refuse it; on a water case it says nothing of the kind."""
+    grains = ROOT / "cases" / "dam_break_grains.toml"
+    r = pfemdem("validate", grains, "--set", "pfem.spread=true")
+    assert r.returncode == 0, r.stderr
+    assert "warning: pfem.spread: on several ranks the run is refused" in r.stdout
+    assert "grains" in r.stdout.split("pfem.spread:")[1]
+    water = pfemdem("validate", ROOT / "cases" / "dam_break_water.toml", "--set",
+                    "pfem.spread=true")  # fmt: skip
+    assert water.returncode == 0 and "pfem.spread" not in water.stdout
+
+
 def test_run_writes_contract_outputs(tmp_path):
     out = tmp_path / "run"
     r = run_tank(out, "time.end=0.04", "output.every=2", "mesh.h=0.05")

@@ -36,6 +36,29 @@ def case_warnings(case: Case) -> list[str]:
                    f"{GRAIN_FRACTION_LIMIT:g}, the largest with which the stability map's dense "
                    "flow kept the grains' overlaps below 1e-2 r_min (docs/stability.md): lower "
                    "contacts.substep_fraction")  # fmt: skip
+    if case.pfem is not None and case.pfem.spread and spread_problems(case):
+        out.append("pfem.spread: on several ranks the run is refused, as it is not yet spread "
+                   "with " + "; ".join(spread_problems(case)) + " (on one rank it runs as "
+                   "pfem.spread = false)")  # fmt: skip
+    return out
+
+
+def spread_problems(case: Case) -> list[str]:
+    """Why ``case`` cannot run with ``pfem.spread`` on several ranks (empty: it can; the
+    spread cloud of ``run.spread_cloud`` does not spread these yet)."""
+    pf, out = case.pfem, []
+    if case.grains:
+        out.append("grains (the grains and their exchange still live on rank 0)")
+    if not pf.fill_air:
+        out.append("pfem.fill_air = false")
+    if pf.volume_correction:
+        out.append("pfem.volume_correction = true")
+    if pf.adapt_now:
+        out.append("pfem.adapt_now = true")
+    if any(getattr(w, "manning", 0.0) for w in case.walls):
+        out.append("rough walls (manning)")
+    if case.probes or case.pressure_sensors or case.output.wall_loads:
+        out.append("probes, pressure sensors or wall loads")
     return out
 
 

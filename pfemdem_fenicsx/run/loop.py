@@ -126,7 +126,7 @@ class PFEMRun:
         if case.pfem.spread and comm.size > 1:
             from pfemdem_fenicsx.run import spread_cloud
 
-            why = spread_cloud.problems(case)
+            why = limits.spread_problems(case)
             if why:
                 raise SimulationError("pfem.spread: not yet with " + "; ".join(why)
                                       + " (set pfem.spread = false)")  # fmt: skip

@@ -4,7 +4,8 @@ with a halo of its neighbours', builds its part of the mesh, and advects them
 (``pfem/distributed.py``; docs/parallel.md). The same interface as ``cloud.CloudPhase``;
 one rank's run is that phase's, so ``run.loop`` takes this one on several ranks only.
 
-What it does not spread yet, and refuses (``problems``): grains, ``fill_air = false``,
+What it does not spread yet, and refuses (``limits.spread_problems``): grains,
+``fill_air = false``,
 the volume correction, rough walls, probes, pressure sensors, wall loads and
 ``adapt_now``.
 """
@@ -40,24 +41,6 @@ from pfemdem_fenicsx.run.cloud import FEMesh
 from pfemdem_fenicsx.run.spread_report import SpreadReporting
 from pfemdem_fenicsx.tags import Boundary
 from pfemdem_fenicsx.timing import StageTimer
-
-
-def problems(case: Case) -> list[str]:
-    """Why ``case`` cannot run with ``pfem.spread`` (empty: it can)."""
-    pf, out = case.pfem, []
-    if case.grains:
-        out.append("grains (the grains and their exchange still live on rank 0)")
-    if not pf.fill_air:
-        out.append("pfem.fill_air = false")
-    if pf.volume_correction:
-        out.append("pfem.volume_correction = true")
-    if pf.adapt_now:
-        out.append("pfem.adapt_now = true")
-    if any(getattr(w, "manning", 0.0) for w in case.walls):
-        out.append("rough walls (manning)")
-    if case.probes or case.pressure_sensors or case.output.wall_loads:
-        out.append("probes, pressure sensors or wall loads")
-    return out
 
 
 def _sum(comm: MPI.Comm, v: float) -> float:
