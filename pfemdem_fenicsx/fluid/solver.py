@@ -385,7 +385,7 @@ class FluidSolver:
             schur = self._create_form(self._compiled_S, [self.Q, self.Q], msh, subdomains)
         if getattr(self, "system", None) is not None:
             # the last mesh's PETSc matrix and vectors: on several ranks nothing else frees
-            # them (9 MB a step at 26k particles on two ranks, measured)
+            # them, and each rank's memory grew by their size at every step
             self.system.destroy()
         self.system = MixedSystem(self.a, self.L, self.W, self.u, self.p, self.linear_solver, schur)
         if self.newton:
