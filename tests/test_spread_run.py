@@ -94,9 +94,12 @@ def test_a_spread_run_restarts_bit_for_bit_on_its_ranks(tmp_path):
     """Stopped at step k and restarted (each rank's particles from the gathered checkpoint),
     the spread run's metrics.csv is the uninterrupted one's: the rows before the checkpoint
     every digit, the others to 1e-12 of each column's scale on two ranks (measured: bit for
-    bit). On three ranks two runs from the same start already differ, spread or not (by
-    2e-10 at t = 0.03 s, measured; the sums of what a rank receives from two others follow
-    the order the messages arrive in), so there the bound is 1e-8."""
+    bit). On three ranks two runs from the same start already differ, spread or not (the
+    sums of what a rank receives from two others follow the order the messages arrive in):
+    measured to t = 0.03 s, two straight runs differed by up to 2.4e-14 of a column's scale
+    spread and 8.7e-12 with rank 0 remeshing, and the restarted run from the straight one by
+    up to 1.2e-10 (min_quality), a difference the remeshing amplifies step by step. There
+    the bound is 1e-8, about a hundred times that."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
     case = load_case(ROOT / "cases" / "dam_break_water.toml",

@@ -42,6 +42,7 @@ from pfemdem_fenicsx.pfem.remesh import (
     colour_edges,
     insertion_pairs,
     removal_mask,
+    surface_alpha_filter,
     through_walls,
 )
 from pfemdem_fenicsx.pfem.walls import WallSet
@@ -111,11 +112,7 @@ def triangulate_part(
     owned[:n_owned] = True
     # only the elements with a vertex of this rank's are certain (module docstring)
     keep = owned[cells].any(axis=1) & alpha_shape.alpha_filter(x, cells, h, s.alpha)
-    if s.alpha_surface < s.alpha:
-        surface = h <= s.h_min * (1 + 1e-9)
-        all_surface = surface[cells].all(axis=1)
-        R = alpha_shape.circumradii(x, cells[all_surface])
-        keep[all_surface] &= R < s.alpha_surface * s.h_min
+    keep &= surface_alpha_filter(x, cells, h, s)
     cells = cells[keep]
     cells = cells[~through_walls(x, cells, h, walls)]
     first = (cells[np.arange(len(cells)), np.argmin(ids[cells], axis=1)] if len(cells)

@@ -180,6 +180,20 @@ def inside_mesh(q: np.ndarray, x: np.ndarray, cells: np.ndarray, k: int = 12) ->
     return ins.any(axis=1)
 
 
+def surface_alpha_filter(x: np.ndarray, cells: np.ndarray, h: np.ndarray,
+                         s: RemeshSettings) -> np.ndarray:  # fmt: skip
+    """Mask of the elements kept by ``alpha_surface``: an element whose three nodes lay on
+    the last free surface (h = h_min) and that is large spans a hole or a gap between two
+    surfaces, and a stricter alpha applies to it (all kept when alpha_surface >= alpha)."""
+    keep = np.ones(len(cells), dtype=bool)
+    if s.alpha_surface < s.alpha:
+        surface = h <= s.h_min * (1 + 1e-9)
+        all_surface = surface[cells].all(axis=1)
+        R = alpha_shape.circumradii(x, cells[all_surface])
+        keep[all_surface] = R < s.alpha_surface * s.h_min
+    return keep
+
+
 def triangulate(
     x: np.ndarray,
     h: np.ndarray,
@@ -209,13 +223,7 @@ def triangulate(
         rest = np.flatnonzero(~fluid)
         fluid[rest] = inside_mesh(x[cells[idx[rest]]].mean(axis=1), points, old_cells)
         keep[idx] = fluid
-    if s.alpha_surface < s.alpha:
-        # elements whose three nodes lay on the last free surface (h = h_min) and that are
-        # large span a hole or a gap between two surfaces: a stricter alpha for them
-        surface = h <= s.h_min * (1 + 1e-9)
-        all_surface = surface[cells].all(axis=1)
-        R = alpha_shape.circumradii(x, cells[all_surface])
-        keep[all_surface] &= R < s.alpha_surface * s.h_min
+    keep &= surface_alpha_filter(x, cells, h, s)
     cells = cells[keep]
     cells = cells[~through_walls(x, cells, h, walls)]
     edges, _ = alpha_shape.boundary_edges(cells)

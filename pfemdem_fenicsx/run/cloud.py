@@ -57,6 +57,26 @@ class FEMesh:
         return metrics.fluid_area(self.msh)
 
 
+def mesh_columns(fe: FEMesh, density: float, gravity: np.ndarray) -> dict:
+    """metrics.csv's columns of a step's mesh and the velocity at its start (collective)."""
+    n_nodes, n_cells = metrics.sizes(fe.msh)
+    u_n = fe.fields["u_n"]
+    ke = metrics.kinetic_energy(u_n, density)
+    pe = metrics.potential_energy(fe.msh, density, gravity)
+    return {"n_nodes": n_nodes, "n_cells": n_cells, "fluid_area": fe.area,
+            "kinetic_energy": ke, "potential_energy": pe, "mechanical_energy": ke + pe,
+            "max_speed": metrics.max_abs(u_n)}  # fmt: skip
+
+
+def front_columns(t: float, front_x: float, metric, gravity: np.ndarray) -> dict:
+    """The front in the case's units (``metrics.front_length`` > 0): T = t sqrt(2 g / a) and
+    Z = (x_front - x_0) / a; none without a front length."""
+    if metric.front_length <= 0:
+        return {}
+    a, gmag = metric.front_length, float(np.linalg.norm(gravity))
+    return {"T": t * np.sqrt(2 * gmag / a), "Z": (front_x - metric.front_origin) / a}
+
+
 class CloudPhase:
     """The fluid particles and the remesher. Per step: ``remesh`` (adapt, triangulate,
     alpha-shape, colour), ``mesh`` (the dolfinx mesh, the solver on it, u^n, p^n and the
@@ -206,18 +226,8 @@ class CloudPhase:
             )
 
         local = comm.bcast(on_root(comm, of_cloud), root=0)
-        n_nodes, n_cells = metrics.sizes(fe.msh)
-        rho = self.density
-        u_n = fe.fields["u_n"]
-        ke = metrics.kinetic_energy(u_n, rho)
-        pe = metrics.potential_energy(fe.msh, rho, self.gravity)
-        row = {"n_nodes": n_nodes, "n_cells": n_cells, "fluid_area": fe.area,
-               "kinetic_energy": ke, "potential_energy": pe, "mechanical_energy": ke + pe,
-               "max_speed": metrics.max_abs(u_n), **local}  # fmt: skip
-        if metric.front_length > 0:
-            a, gmag = metric.front_length, float(np.linalg.norm(self.gravity))
-            row["T"] = fe.t * np.sqrt(2 * gmag / a)
-            row["Z"] = (local["front_x"] - metric.front_origin) / a
+        row = {**mesh_columns(fe, self.density, self.gravity), **local,
+               **front_columns(fe.t, local["front_x"], metric, self.gravity)}  # fmt: skip
         self.area0 = fe.area if self.area0 is None else self.area0
         shares = on_root(comm, lambda: {f"area_{k}": getattr(self.budget, k) / self.area0
                                         for k in BUDGET_TERMS})  # fmt: skip

@@ -21,7 +21,7 @@ from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.pfem import alpha_shape, migration
 from pfemdem_fenicsx.pfem.budget import AreaBudget
 from pfemdem_fenicsx.pfem.cloud import initial_particles
-from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect
+from pfemdem_fenicsx.pfem.decomposition import bisect, imbalance
 from pfemdem_fenicsx.pfem.distributed import (
     Halo,
     OwnParticleMap,
@@ -58,7 +58,7 @@ class SpreadCloudPhase(SpreadReporting):
         pf = case.pfem
         self.comm, self.walls, self.timer = comm, walls, timer
         self.settings = remesh_settings_for(case)
-        self.cfl, self.scheme = pf.cfl, pf.advection
+        self.scheme = pf.advection
         self.rebalance = pf.rebalance
         self.gravity = np.asarray(case.physics.gravity, dtype=float)
         self.density = case.fluid.density
@@ -153,9 +153,7 @@ class SpreadCloudPhase(SpreadReporting):
         dest = self.dec.owners(self.parts.x)
         if comm.allreduce(int((dest != comm.rank).sum())):
             self.parts = send_particles(comm, dest, self.parts)
-        counts = comm.allgather(self.parts.n)
-        mean = sum(counts) / len(counts)
-        if mean > 0 and max(counts) / mean - 1.0 > self.rebalance:
+        if imbalance(comm, self.parts.n) > self.rebalance:
             self.dec = bisect(comm, self.parts.x)
             self.parts = send_particles(comm, self.dec.owners(self.parts.x), self.parts)
             self.rebalanced += 1
@@ -242,4 +240,3 @@ class SpreadCloudPhase(SpreadReporting):
         now = migration.TRAFFIC
         self._traffic_at = (self.steps - steps, {**now, "rows": now["rows"] - rows,
                                                  "bytes": now["bytes"] - sent})  # fmt: skip
-        self.dec: Decomposition = mine["dec"]

@@ -8,19 +8,12 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.fluid import metrics
 from pfemdem_fenicsx.pfem import alpha_shape, migration
 from pfemdem_fenicsx.pfem.budget import BUDGET_TERMS
+from pfemdem_fenicsx.pfem.decomposition import imbalance
 from pfemdem_fenicsx.pfem.surface import surface_elevation
-from pfemdem_fenicsx.run.cloud import FEMesh
+from pfemdem_fenicsx.run.cloud import FEMesh, front_columns, mesh_columns
 from pfemdem_fenicsx.tags import Boundary
-
-
-def _imbalance(comm: MPI.Comm, n: int) -> float:
-    """The largest rank's particle count over the mean, minus one."""
-    counts = comm.allgather(n)
-    mean = sum(counts) / len(counts)
-    return max(counts) / mean - 1.0 if mean > 0 else 0.0
 
 
 class SpreadReporting:
@@ -73,22 +66,11 @@ class SpreadReporting:
             removed=self.removed,
             inverted=self.inverted,
             rebalanced=self.rebalanced,
-            imbalance=_imbalance(comm, parts.n),
+            imbalance=imbalance(comm, parts.n),
             **self._traffic(),
         )
-        n_nodes, n_cells = metrics.sizes(fe.msh)
-        rho = self.density
-        u_n = fe.fields["u_n"]
-        ke = metrics.kinetic_energy(u_n, rho)
-        pe = metrics.potential_energy(fe.msh, rho, self.gravity)
-        row = {"n_nodes": n_nodes, "n_cells": n_cells, "fluid_area": fe.area,
-               "kinetic_energy": ke, "potential_energy": pe, "mechanical_energy": ke + pe,
-               "max_speed": metrics.max_abs(u_n), **row_cloud}  # fmt: skip
-        metric = self.metrics
-        if metric.front_length > 0:
-            a, gmag = metric.front_length, float(np.linalg.norm(self.gravity))
-            row["T"] = fe.t * np.sqrt(2 * gmag / a)
-            row["Z"] = (row_cloud["front_x"] - metric.front_origin) / a
+        row = {**mesh_columns(fe, self.density, self.gravity), **row_cloud,
+               **front_columns(fe.t, row_cloud["front_x"], self.metrics, self.gravity)}  # fmt: skip
         self.area0 = fe.area if self.area0 is None else self.area0
         shares = {f"area_{k}": getattr(self.budget, k) / self.area0 for k in BUDGET_TERMS}
         return {**row, "area_change": fe.area / self.area0 - 1, **shares}
