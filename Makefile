@@ -35,11 +35,12 @@ test-serial: $(STAMP)
 test-mpi: $(STAMP)
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider $(PYTEST_ARGS)
 
-# the remesher and the particle cloud spread over three ranks (an odd count, a rank with two
+# the remesher, the particle cloud and the grains spread over three ranks (an odd count, a rank with two
 # neighbours)
 test-mpi3: $(STAMP)
 	$(MPIEXEC) -n 3 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider \
-	  tests/test_distributed_remesh.py tests/test_spread_run.py $(PYTEST_ARGS)
+	  tests/test_distributed_remesh.py tests/test_spread_run.py tests/test_distributed_grains.py \
+	  $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)

@@ -112,10 +112,28 @@ def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, m
     return it, res
 
 
+def _sweeps(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, count):
+    """``count`` sweeps of the projected Gauss-Seidel of ``_gauss_seidel`` through ``order``,
+    with the Delassus diagonal w, iw of ``_prepare`` (which has applied the warm start to V
+    already): the local solve of one iteration of the domain decomposition
+    (``dem.distributed``). Returns the largest change of a contact velocity in the last
+    sweep."""
+    res = 0.0
+    for _ in range(count):
+        res = 0.0
+        for q in range(len(order)):
+            res = max(res, _solve_one(order[q], a, b, n, ra, rb, inv_m, inv_i, V, P, target,
+                                      mu, w, iw))  # fmt: skip
+    return res
+
+
 if HAVE_NUMBA:
     gauss_seidel = numba.njit(cache=True, nogil=True)(_gauss_seidel)
+    sweeps = numba.njit(cache=True, nogil=True)(_sweeps)
+    prepare = _prepare
 else:  # pragma: no cover
     gauss_seidel = None
+    sweeps, prepare = _sweeps, _prepare  # the numpy-free Python loops: slow, but the same
 
 
 def _pair_gaps(pairs, y, r, margin, i, j, n, gap, q):
@@ -231,3 +249,71 @@ if HAVE_NUMBA:
     gauss_seidel_queue = numba.njit(cache=True, nogil=True)(_gauss_seidel_queue)
 else:  # pragma: no cover
     gauss_seidel_queue = None
+
+
+def _contacts_of_bodies(a, b, rows):
+    """The contacts of each body row as compressed rows (start, contacts): body r's are
+    contacts[start[r]:start[r + 1]]."""
+    k = len(a)
+    start = np.zeros(rows + 1, dtype=np.int64)
+    for c in range(k):
+        start[a[c] + 1] += 1
+        start[b[c] + 1] += 1
+    for r in range(rows):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    contacts = np.empty(2 * k, dtype=np.int64)
+    for c in range(k):
+        contacts[fill[a[c]]] = c
+        fill[a[c]] += 1
+        contacts[fill[b[c]]] = c
+        fill[b[c]] += 1
+    return start, contacts
+
+
+def _queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, tol, max_updates,
+                 start, contacts, queued):  # fmt: skip
+    """The queue of ``_gauss_seidel_queue`` started from the contacts flagged in ``queued``
+    (updated in place), with the Delassus diagonal w, iw of ``_prepare`` and the compressed
+    rows of ``_contacts_of_bodies``: the local solve of one iteration of the domain
+    decomposition (``dem.distributed``), which queues again the contacts of the bodies whose
+    velocities the gluing changed. Returns (updates, residual, converged) as the full
+    solve does, the residual over the contacts solved."""
+    k = len(a)
+    queue = np.empty(max(k, 1), dtype=np.int64)
+    size = 0
+    for c in range(k):
+        if queued[c]:
+            queue[size] = c
+            size += 1
+    head, updates, res = 0, 0, 0.0
+    while size > 0 and updates < max_updates:
+        c = queue[head]
+        head = head + 1 if head + 1 < k else 0
+        size -= 1
+        queued[c] = False
+        e = _solve_one(c, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw)
+        updates += 1
+        if e > tol:
+            for body in (a[c], b[c]):
+                if inv_m[body] == 0.0:
+                    continue  # a wall: the impulse does not move it
+                for q in range(start[body], start[body + 1]):
+                    d = contacts[q]
+                    if not queued[d]:
+                        queued[d] = True
+                        tail = head + size
+                        queue[tail - k if tail >= k else tail] = d
+                        size += 1
+        else:
+            res = max(res, e)
+    if size > 0:
+        return updates, np.inf, False
+    return updates, res, True
+
+
+if HAVE_NUMBA:
+    contacts_of_bodies = numba.njit(cache=True, nogil=True)(_contacts_of_bodies)
+    queue_solve = numba.njit(cache=True, nogil=True)(_queue_solve)
+else:  # pragma: no cover
+    contacts_of_bodies, queue_solve = _contacts_of_bodies, _queue_solve

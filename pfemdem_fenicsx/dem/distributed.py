@@ -1,0 +1,464 @@
+"""The grains spread over the ranks, and their NSCD step solved by domain decomposition.
+
+Each rank owns the grains whose centres lay in its box of a ``pfem.decomposition`` when the
+Verlet list was last built, and keeps copies (ghosts) of the other ranks' grains within
+2 r_max + skin of its box: the partners of every listed pair that involves a grain it owns.
+A pair belongs to the rank that owns its lower-id grain, a wall contact to its grain's owner;
+each rank detects and solves its own contacts.
+
+The contact problem is decomposed as in NSCDD (Visseq et al., Comput. Mech. 49, 2012). A
+grain that contacts of n ranks touch is split among those ranks, each copy with mass m / n
+(and inertia I / n). After each rank's local projected Gauss-Seidel, the copies are glued by
+averaging their velocities. At convergence every copy moves alike, and the average obeys the
+grain's momentum balance m (v - v_free) = the sum of the impulses of all its contacts on all
+ranks: the serial problem, solved to its tolerance. The averaging keeps the copies' total
+momentum, so the step keeps Newton's third law to round-off. The local solve is the queue of
+``contact_kernels``: after a gluing only the contacts of grains whose velocity it changed by
+more than the tolerance are solved again.
+
+Ghost values go to and from their owners through a dolfinx ``IndexMap``'s scatters
+(forward: the owners' values to the copies; reverse with add: the copies' sums to the
+owners). When the Verlet list is rebuilt the grains move to the rank of their box, with the
+impulses of the contacts they own (the warm start), through ``pfem.migration.send_rows``;
+the boxes are cut again when the grain counts are out of balance; then the ghosts are
+renewed.
+
+On one rank this is the serial step with the compiled queue, its pairs from the top down
+but ties in another order; ``advance_part`` takes ``substeps``' absolute rule with the
+largest speed and the smallest diameter over all ranks, as the serial step does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from mpi4py import MPI
+
+import dolfinx
+import numpy as np
+from dolfinx import cpp
+from scipy.spatial import cKDTree
+
+from pfemdem_fenicsx.dem import contact_kernels as ck
+from pfemdem_fenicsx.dem.contacts import detect, warm_start
+from pfemdem_fenicsx.dem.grains import Grains
+from pfemdem_fenicsx.dem.neighbours import Contacts
+from pfemdem_fenicsx.dem.solver import _body_arrays
+from pfemdem_fenicsx.dem.step import AdvanceInfo, ContactLaw, wall_impulses
+from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect, imbalance, whole
+from pfemdem_fenicsx.pfem.migration import send_rows
+from pfemdem_fenicsx.pfem.walls import WallSet
+
+_INDEXMAP_TAG = 7321  # the tag of the ghost maps' set-up messages
+_GRAIN = ("ids", "y", "v", "w", "r", "m")  # a grain's row when it moves between ranks
+
+
+@dataclass
+class GrainPart:
+    """This rank's grains: rows [0, n_own) its own, then the ghosts (copies of other ranks'
+    grains), with their global ``ids``. ``count``, ``r_min`` and ``r_max`` are over all
+    ranks."""
+
+    g: Grains
+    ids: np.ndarray
+    n_own: int
+    count: int
+    r_min: float
+    r_max: float
+    dec: Decomposition
+    rebalance: float = 0.1  # cut the boxes again above this grain-count imbalance
+    ghost_rank: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int32))
+    shared: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # own
+    # rows that are ghosts on other ranks
+    imap: object = None  # the ghosts' dolfinx IndexMap (None: to be built)
+    pairs: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
+    y0: np.ndarray | None = None  # own positions when the list was built
+    last: Contacts | None = None  # this rank's contacts of the last sub-step (global keys)
+    builds: int = 0  # Verlet list builds (each with a migration)
+    rebalances: int = 0
+    _vectors: dict = field(default_factory=dict)  # one dolfinx vector per block size
+
+    @property
+    def own(self) -> slice:
+        return slice(0, self.n_own)
+
+    def own_state(self) -> dict[str, np.ndarray]:
+        """Copies of this rank's own grains' rows: ids, y, v, w, r, m."""
+        g, o = self.g, self.own
+        return {"ids": self.ids[o].copy(), "y": g.y[o].copy(), "v": g.v[o].copy(),
+                "w": g.w[o].copy(), "r": g.r[o].copy(), "m": g.m[o].copy()}  # fmt: skip
+
+
+def spread_grains(comm: MPI.Comm, g: Grains | None, ids: np.ndarray | None = None,
+                  rebalance: float = 0.1) -> GrainPart:  # fmt: skip
+    """Spread the grains each rank holds (``g``, None for none; ``ids`` default 0..n-1 on
+    rank 0, which must then hold them all) over the ranks by recursive coordinate bisection
+    (collective). The part is built (ghosts, list) at its first step."""
+    if g is None:
+        g = Grains(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0), np.empty(0))
+    if ids is None:
+        if comm.rank != 0 and g.count:
+            raise ValueError("grains without ids can only come from rank 0")
+        ids = np.arange(g.count, dtype=np.int64)
+    count = comm.allreduce(g.count)
+    if not count:
+        raise ValueError("no grains to spread")
+    r_min = comm.allreduce(float(g.r.min(initial=np.inf)), op=MPI.MIN)
+    r_max = comm.allreduce(float(g.r.max(initial=0.0)), op=MPI.MAX)
+    d = g.y.shape[1]
+    dec = bisect(comm, g.y) if comm.size > 1 else whole(d)
+    got = send_rows(comm, dec.owners(g.y) if g.count else np.empty(0, dtype=np.int64),
+                    {"ids": ids, "y": g.y, "v": g.v, "w": g.w, "r": g.r, "m": g.m})  # fmt: skip
+    order = np.argsort(got["ids"], kind="stable")
+    got = {k: a[order] for k, a in got.items()}
+    mine = Grains(got["y"], got["v"], got["w"], got["r"], got["m"])
+    return GrainPart(mine, got["ids"].astype(np.int64), mine.count, count, r_min, r_max, dec,
+                     rebalance)  # fmt: skip
+
+
+def gather_grains(comm: MPI.Comm, part: GrainPart, root: int = 0) -> dict | None:
+    """Every rank's own grains on ``root``, in the order of their ids (collective; None on the
+    other ranks)."""
+    rows = comm.gather(part.own_state(), root=root)
+    if comm.rank != root:
+        return None
+    out = {k: np.concatenate([r[k] for r in rows]) for k in _GRAIN}
+    order = np.argsort(out["ids"], kind="stable")
+    return {k: a[order] for k, a in out.items()}
+
+
+# -- ghost values ------------------------------------------------------------------------------
+def _vector(part: GrainPart, bs: int):
+    if bs not in part._vectors:
+        part._vectors[bs] = dolfinx.la.vector(part.imap, bs=bs, dtype=np.float64)
+    return part._vectors[bs]
+
+
+def forward(part: GrainPart, own: np.ndarray) -> np.ndarray:
+    """The owners' values ``own`` (n_own, bs) at this rank's ghosts (collective)."""
+    own = own.reshape(part.n_own, -1)
+    bs = own.shape[1]
+    vec = _vector(part, bs)
+    vec.array[: part.n_own * bs] = own.ravel()
+    vec.scatter_forward()
+    return vec.array[part.n_own * bs : part.g.count * bs].reshape(-1, bs).copy()
+
+
+def reverse_add(part: GrainPart, rows: np.ndarray) -> np.ndarray:
+    """Per own grain, its value in ``rows`` (n_own + ghosts, bs) plus the values other ranks'
+    copies of it hold (collective)."""
+    rows = rows.reshape(part.g.count, -1)
+    bs = rows.shape[1]
+    vec = _vector(part, bs)
+    vec.array[: part.g.count * bs] = rows.ravel()
+    vec.scatter_reverse(dolfinx.la.InsertMode.add)
+    return vec.array[: part.n_own * bs].reshape(-1, bs).copy()
+
+
+# -- the list, the migration and the ghosts ----------------------------------------------------
+def _send_contacts(comm: MPI.Comm, c: Contacts | None, dest_of_own: np.ndarray,
+                   n_own: int, ids: np.ndarray) -> Contacts | None:  # fmt: skip
+    """The last contacts' impulses to the new owners of their lower-id grains, as keyed
+    rows (the warm start needs no more)."""
+    if c is None:
+        c = Contacts(*(np.empty(0, dtype=np.int64) for _ in range(2)), np.empty((0, 2)),
+                     np.empty(0), np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64),
+                     np.empty(0, dtype=np.int64))  # fmt: skip
+    dest = dest_of_own[c.i] if c.count else np.empty(0, dtype=np.int64)
+    dt = np.full(c.count, c.dt)
+    got = send_rows(comm, dest, {"key": c.key, "p_n": c.p_n, "p_t": c.p_t, "dt": dt})
+    k = len(got["key"])
+    kept = Contacts(np.zeros(k, dtype=np.int64), np.zeros(k, dtype=np.int64), np.zeros((k, 2)),
+                    np.zeros(k), np.zeros((k, 2)), np.zeros(k), got["key"].astype(np.int64),
+                    np.full(k, -1, dtype=np.int64), p_n=got["p_n"], p_t=got["p_t"])  # fmt: skip
+    dts = comm.allreduce(float(got["dt"].max(initial=0.0)), op=MPI.MAX)
+    kept.dt = dts
+    return kept if k or dts else None
+
+
+def rebuild(comm: MPI.Comm, part: GrainPart, reach: float) -> None:
+    """Move the grains to the ranks of their boxes (cut again first if the counts are out of
+    balance by more than ``part.rebalance``), renew the ghosts within ``reach`` (2 r_max + the
+    skin) and list the pairs within ``reach`` that this rank owns, from the top down
+    (collective)."""
+    g, o = part.g, part.own
+    if comm.size > 1 and imbalance(comm, part.n_own) > part.rebalance:
+        part.dec = bisect(comm, g.y[o])
+        part.rebalances += 1
+    dest = part.dec.owners(g.y[o]) if part.n_own else np.empty(0, dtype=np.int32)
+    last = _send_contacts(comm, part.last, dest, part.n_own, part.ids)
+    got = send_rows(comm, dest, {k: v[o] for k, v in zip(_GRAIN, (part.ids, g.y, g.v, g.w,
+                                                                   g.r, g.m))})  # fmt: skip
+    order = np.argsort(got["ids"], kind="stable")
+    own = {k: a[order] for k, a in got.items()}
+    n_own = len(own["ids"])
+    # the ghosts: other ranks' grains within reach of this rank's box
+    rows, ranks = part.dec.halo(own["y"], reach)
+    ghost = send_rows(comm, ranks, {**{k: own[k][rows] for k in _GRAIN}, "row": rows,
+                                    "rank": np.full(len(rows), comm.rank)})  # fmt: skip
+    order = np.argsort(ghost["ids"], kind="stable")
+    ghost = {k: a[order] for k, a in ghost.items()}
+    cat = {k: np.concatenate([own[k], ghost[k]]) for k in _GRAIN}
+    part.g = Grains(cat["y"], cat["v"], cat["w"], cat["r"], cat["m"])
+    part.ids, part.n_own = cat["ids"].astype(np.int64), n_own
+    part.ghost_rank = ghost["rank"].astype(np.int32)
+    part.shared = np.unique(rows)
+    counts = np.array(comm.allgather(n_own), dtype=np.int64)
+    offsets = counts.cumsum() - counts
+    number = offsets[part.ghost_rank] + ghost["row"].astype(np.int64)
+    part.imap = cpp.common.IndexMap(comm, n_own, number, part.ghost_rank, _INDEXMAP_TAG)
+    part._vectors = {}
+    part.pairs = _own_pairs(part.g.y, part.ids, n_own, reach)
+    part.y0 = part.g.y[:n_own].copy()
+    part.last = last
+    part.builds += 1
+
+
+def _own_pairs(y: np.ndarray, ids: np.ndarray, n_own: int, reach: float) -> np.ndarray:
+    """Pairs of rows within ``reach`` whose lower-id grain is one of the first ``n_own`` rows,
+    lower id first, from the top down (as ``NeighbourList`` orders them)."""
+    if len(y) < 2:
+        return np.empty((0, 2), dtype=np.int64)
+    pairs = cKDTree(y).query_pairs(reach, output_type="ndarray")
+    swap = ids[pairs[:, 0]] > ids[pairs[:, 1]]
+    pairs[swap] = pairs[swap][:, ::-1]
+    pairs = pairs[pairs[:, 0] < n_own]
+    # the serial list's order: its pairs come from the tree in index (= id) order
+    pairs = pairs[np.lexsort((ids[pairs[:, 1]], ids[pairs[:, 0]]))]
+    top = np.maximum(y[pairs[:, 0], 1], y[pairs[:, 1], 1])
+    return np.ascontiguousarray(pairs[np.argsort(-top, kind="stable")])
+
+
+class _Listed:
+    """The part's pair list in the place of ``detect``'s Verlet list."""
+
+    token, builds = 0, 0
+
+    def __init__(self, pairs: np.ndarray):
+        self.pairs = pairs
+
+    def pairs_for(self, y, r, margin) -> np.ndarray:
+        return self.pairs
+
+
+def _subset(c: Contacts, keep: np.ndarray) -> Contacts:
+    return Contacts(c.i[keep], c.j[keep], c.n[keep], c.gap[keep], c.wall_velocity[keep],
+                    c.mu[keep], c.key[keep], c.wall_segment[keep], pair=c.pair[keep])  # fmt: skip
+
+
+def detect_part(part: GrainPart, walls: WallSet | None, margin: float, law: ContactLaw,
+                ) -> Contacts:  # fmt: skip
+    """This rank's contacts: the listed pairs and its own grains' walls with gaps below
+    ``margin``, keyed by the grains' ids (and the walls' segment ids) so that the warm start
+    finds them after a migration."""
+    c = detect(part.g, walls, margin, law.mu, law.mu_wall, _Listed(part.pairs))
+    c = _subset(c, (c.j >= 0) | (c.i < part.n_own))
+    disc = c.j >= 0
+    key = np.empty(c.count, dtype=np.int64)
+    key[disc] = part.ids[c.i[disc]] * (part.count + 1) + part.ids[c.j[disc]]
+    if walls is not None and (~disc).any():
+        sid = walls.segment_id[c.wall_segment[~disc]]
+        key[~disc] = -(part.ids[c.i[~disc]] * (walls.n_all_segments + 1) + sid + 1)
+    c.key, c.listing = key, None
+    return c
+
+
+# -- the contact problem -----------------------------------------------------------------------
+@dataclass
+class PartSolveInfo:
+    iterations: int  # local solves per contact, the largest over the ranks, rounded up
+    residual: float
+    converged: bool
+    glued: int  # grains split among ranks (over all ranks)
+    rounds: int  # local solves and gluings
+
+
+def solve_part(comm: MPI.Comm, part: GrainPart, c: Contacts, dt: float, tol: float,
+               max_iter: int) -> PartSolveInfo:  # fmt: skip
+    """The contact problem of ``c`` (this rank's contacts) by the domain decomposition of the
+    module's text; updates the part's velocities (own and ghost rows) and c's impulses
+    (collective). ``tol`` (m/s) bounds both the local queue's corrections and the gluing's
+    change of a copy's velocity (the rotation times the radius); ``max_iter`` bounds the
+    solves per contact, as in the serial queue."""
+    g, nl = part.g, part.g.count
+    touched = np.zeros(nl)
+    touched[c.i] = 1.0
+    touched[c.j[c.j >= 0]] = 1.0
+    mult = np.empty(nl)
+    mult[: part.n_own] = reverse_add(part, touched)[:, 0]
+    mult[part.n_own :] = forward(part, mult[: part.n_own])[:, 0]
+    glue = (touched > 0) & (mult > 1)
+    glued = comm.allreduce(int(np.count_nonzero(glue[: part.n_own] | (mult[: part.n_own] > 1))))
+    V, inv, a, b, ra, rb = _body_arrays(g, c)
+    split = np.maximum(mult, 1.0)
+    inv[:nl] *= split[:, None]
+    P = np.column_stack([c.p_n, c.p_t])
+    n = np.ascontiguousarray(c.n)
+    inv_m, inv_i = inv[:, 0].copy(), inv[:, 2].copy()
+    target = -c.gap / dt
+    if c.count:
+        w, iw = ck.prepare(a, b, n, ra, rb, inv_m, inv_i, V, P)
+        start, contacts = ck.contacts_of_bodies(a, b, len(V))
+    queued = np.ones(c.count, dtype=np.bool_)
+    budget = max_iter * max(c.count, 1)
+    updates, rounds, res, ok = 0, 0, 0.0, True
+    lever = np.where(touched > 0, g.r, 0.0)
+    # the rows a gluing changes: own grains that are ghosts elsewhere, and the ghosts
+    vec = _vector(part, 3)
+    arr = vec.array.reshape(-1, 3)
+    shared, ghosts = part.shared, np.arange(part.n_own, nl)
+    copies = np.concatenate([shared[mult[shared] > 0], ghosts[touched[ghosts] > 0]])
+    m_shared = mult[shared, None]
+    while True:
+        rounds += 1
+        local_res, local_ok = 0.0, True
+        if c.count and queued.any():
+            u, local_res, local_ok = ck.queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target,
+                                                    c.mu, w, iw, tol, budget - updates, start,
+                                                    contacts, queued)  # fmt: skip
+            updates += int(u)
+        jump = 0.0
+        if glued:
+            # the gluing: every copy takes the average of the copies that contacts touch
+            arr[ghosts] = V[ghosts] * touched[ghosts, None]
+            arr[shared] = V[shared] * touched[shared, None]
+            vec.scatter_reverse(dolfinx.la.InsertMode.add)
+            arr[shared] = np.where(m_shared > 0, arr[shared] / np.maximum(m_shared, 1.0),
+                                   V[shared])  # fmt: skip
+            vec.scatter_forward()
+            dv = np.abs(arr[copies] - V[copies])
+            change = np.maximum(np.maximum(dv[:, 0], dv[:, 1]), dv[:, 2] * lever[copies])
+            V[copies] = arr[copies]
+            moved = copies[change > tol]
+            jump = float(change.max(initial=0.0))
+            if len(moved) and c.count:
+                hit = np.zeros(len(V), dtype=bool)
+                hit[moved] = True
+                queued |= hit[a] | hit[b]
+        state = np.array([max(local_res, jump), float(not local_ok), float(updates >= budget)])
+        comm.Allreduce(MPI.IN_PLACE, state, op=MPI.MAX)
+        res = float(state[0])
+        if state[1] or state[2]:
+            ok = False
+            break
+        if res <= tol or not glued:
+            break
+    c.p_n, c.p_t = P[:, 0].copy(), P[:, 1].copy()
+    g.v[:] = V[:nl, :2]
+    g.w[:] = V[:nl, 2]
+    its = comm.allreduce(-(-updates // max(c.count, 1)), op=MPI.MAX)
+    return PartSolveInfo(its, res, ok and res <= tol, glued, rounds)
+
+
+# -- the step ----------------------------------------------------------------------------------
+def step_part(comm: MPI.Comm, part: GrainPart, dt: float, gravity, walls: WallSet | None,
+              law: ContactLaw, force: np.ndarray | None = None,
+              timer=None) -> PartSolveInfo:  # fmt: skip
+    """One Moreau-Jean step of the spread grains, as ``step.step`` (collective): free
+    velocities of the own grains (``force``: per own grain), the list rebuilt (with the
+    migration) once some grain has moved too far, the ghosts' positions and free velocities
+    from their owners, detection, the decomposed contact solve, then the positions."""
+    import time
+
+    t0 = time.perf_counter()
+    g, o = part.g, part.own
+    g.v[o] += dt * np.asarray(gravity, dtype=float)
+    if force is not None:
+        g.v[o] += dt * force / g.m[o, None]
+    vmax = comm.allreduce(float(np.sqrt(np.einsum("nd,nd->n", g.v[o], g.v[o]).max(initial=0.0))),
+                          op=MPI.MAX)  # fmt: skip
+    margin = 2.0 * vmax * dt + 1e-3 * part.r_min
+    if walls is not None:
+        margin += 2.0 * walls.max_speed() * dt
+    skin = law.skin * part.r_min
+    stale = part.imap is None or margin >= skin
+    if not stale:
+        d = g.y[o] - part.y0
+        far = float(np.einsum("nd,nd->n", d, d).max(initial=0.0))
+        stale = comm.allreduce(far > (0.5 * (skin - margin)) ** 2, op=MPI.LOR)
+    if stale:
+        rebuild(comm, part, 2 * part.r_max + max(skin, margin))
+        g = part.g
+    else:
+        rows = forward(part, np.column_stack([g.y[o], g.v[o], g.w[o]]))
+        ng = part.n_own
+        g.y[ng:], g.v[ng:], g.w[ng:] = rows[:, :2], rows[:, 2:4], rows[:, 4]
+    c = detect_part(part, walls, margin, law)
+    c.dt = dt
+    warm_start(c, part.last)
+    t1 = time.perf_counter()
+    info = solve_part(comm, part, c, dt, law.tol / dt, law.max_iter)
+    part.last = c
+    g.y[part.own] += dt * g.v[part.own]
+    if timer is not None:
+        timer.add("dem-detect", t1 - t0)
+        timer.add("dem-solve", time.perf_counter() - t1)
+    return info
+
+
+def substeps_part(comm: MPI.Comm, part: GrainPart, dt: float, fraction: float,
+                  force: np.ndarray | None, gravity) -> int:  # fmt: skip
+    """``step.substeps``' absolute rule over all ranks (collective)."""
+    g, o = part.g, part.own
+    v = np.sqrt(np.einsum("nd,nd->n", g.v[o], g.v[o]))
+    g_acc = float(np.linalg.norm(gravity)) if gravity is not None else 0.0
+    f_acc = np.linalg.norm(force, axis=1) / g.m[o] if force is not None else 0.0
+    vmax = comm.allreduce(float((v + (g_acc + f_acc) * dt).max(initial=0.0)), op=MPI.MAX)
+    return max(1, math.ceil(vmax * dt / (fraction * 2 * part.r_min)))
+
+
+def advance_part(comm: MPI.Comm, part: GrainPart, t: float, dt: float, gravity,
+                 walls: WallSet | None = None, law: ContactLaw | None = None,
+                 force: np.ndarray | None = None, fraction: float = 0.1,
+                 timer=None) -> AdvanceInfo:  # fmt: skip
+    """``step.advance`` for the spread grains (collective): the sub-steps of the absolute
+    rule, each a ``step_part``, the walls placed at each sub-step's start. ``force`` is per
+    own grain, constant over the step (the grains keep their ranks within it only between
+    list builds, so it is mapped by id at each build). The wall impulses are summed over the
+    ranks; ``contacts`` is this rank's last contacts."""
+    law = law or ContactLaw()
+    if law.method != "gauss-seidel" or law.criterion != "change":
+        raise ValueError("the spread grains solve by Gauss-Seidel with the 'change' criterion, "
+                         f"not {law.method!r} with {law.criterion!r}")  # fmt: skip
+    if law.substep_rule != "absolute":
+        raise ValueError("the spread grains take the absolute sub-step rule, not "
+                         f"{law.substep_rule!r}")  # fmt: skip
+    n = substeps_part(comm, part, dt, fraction, force, gravity)
+    its, res, ok, h, tk = 0, 0.0, True, dt / n, t
+    impulse = np.zeros((len(walls.walls), 4)) if walls is not None else None
+    ids, built, f = part.ids[part.own].copy(), part.builds, force
+    for _ in range(n):
+        if walls is not None:
+            walls.move_to(tk)
+        if force is not None and part.builds != built:  # the grains moved rank: f by id
+            f, built = _forces_by_id(comm, part, ids, force), part.builds
+        info = step_part(comm, part, h, gravity, walls, law, f, timer)
+        if walls is not None:
+            impulse += wall_impulses(part.last, part.g, walls)
+        its, res, ok = max(its, info.iterations), max(res, info.residual), ok and info.converged
+        tk = tk + h
+    if impulse is not None:
+        impulse = comm.allreduce(impulse, op=MPI.SUM)
+    return AdvanceInfo(n, its, res, part.last, ok, impulse)
+
+
+def _forces_by_id(comm: MPI.Comm, part: GrainPart, ids: np.ndarray, force: np.ndarray):
+    """The step's force at the part's own grains, from rows given per id at the step's start
+    (the grains may have moved rank since)."""
+    own = part.ids[part.own]
+    got = send_rows(comm, _owner_ranks(comm, part, ids), {"ids": ids, "f": force})
+    at = np.searchsorted(own, got["ids"])
+    out = np.empty((part.n_own, force.shape[1]))
+    out[at] = got["f"]
+    return out
+
+
+def _owner_ranks(comm: MPI.Comm, part: GrainPart, ids: np.ndarray) -> np.ndarray:
+    """The rank that owns each grain id now: every rank's own ids, gathered (a rebuild's
+    worth of traffic, once per list build)."""
+    all_ids = np.concatenate(comm.allgather(part.ids[part.own]))
+    ranks = np.concatenate([np.full(k, r, dtype=np.int64)
+                            for r, k in enumerate(comm.allgather(part.n_own))])  # fmt: skip
+    order = np.argsort(all_ids)
+    return ranks[order][np.searchsorted(all_ids[order], ids)]
