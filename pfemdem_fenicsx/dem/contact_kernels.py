@@ -112,28 +112,12 @@ def _gauss_seidel(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, m
     return it, res
 
 
-def _sweeps(order, a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, count):
-    """``count`` sweeps of the projected Gauss-Seidel of ``_gauss_seidel`` through ``order``,
-    with the Delassus diagonal w, iw of ``_prepare`` (which has applied the warm start to V
-    already): the local solve of one iteration of the domain decomposition
-    (``dem.distributed``). Returns the largest change of a contact velocity in the last
-    sweep."""
-    res = 0.0
-    for _ in range(count):
-        res = 0.0
-        for q in range(len(order)):
-            res = max(res, _solve_one(order[q], a, b, n, ra, rb, inv_m, inv_i, V, P, target,
-                                      mu, w, iw))  # fmt: skip
-    return res
-
-
 if HAVE_NUMBA:
     gauss_seidel = numba.njit(cache=True, nogil=True)(_gauss_seidel)
-    sweeps = numba.njit(cache=True, nogil=True)(_sweeps)
     prepare = _prepare
 else:  # pragma: no cover
     gauss_seidel = None
-    sweeps, prepare = _sweeps, _prepare  # the numpy-free Python loops: slow, but the same
+    prepare = _prepare  # Python loops without numba: slow, but the same
 
 
 def _pair_gaps(pairs, y, r, margin, i, j, n, gap, q):
@@ -272,20 +256,31 @@ def _contacts_of_bodies(a, b, rows):
 
 
 def _queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, tol, max_updates,
-                 start, contacts, queued):  # fmt: skip
-    """The queue of ``_gauss_seidel_queue`` started from the contacts flagged in ``queued``
-    (updated in place), with the Delassus diagonal w, iw of ``_prepare`` and the compressed
-    rows of ``_contacts_of_bodies``: the local solve of one iteration of the domain
+                 start, contacts, queued, seeds, rows):  # fmt: skip
+    """The queue of ``_gauss_seidel_queue`` started from the contacts ``seeds`` and those of
+    the bodies ``rows`` (through the compressed rows of ``_contacts_of_bodies``), with the
+    Delassus diagonal w, iw of ``_prepare``: the local solve of one iteration of the domain
     decomposition (``dem.distributed``), which queues again the contacts of the bodies whose
-    velocities the gluing changed. Returns (updates, residual, converged) as the full
+    velocities the gluing changed. ``queued`` (all False on return from a converged solve)
+    flags the contacts in the queue. Returns (updates, residual, converged) as the full
     solve does, the residual over the contacts solved."""
     k = len(a)
     queue = np.empty(max(k, 1), dtype=np.int64)
     size = 0
-    for c in range(k):
-        if queued[c]:
+    for q in range(len(seeds)):
+        c = seeds[q]
+        if not queued[c]:
+            queued[c] = True
             queue[size] = c
             size += 1
+    for q in range(len(rows)):
+        body = rows[q]
+        for p in range(start[body], start[body + 1]):
+            c = contacts[p]
+            if not queued[c]:
+                queued[c] = True
+                queue[size] = c
+                size += 1
     head, updates, res = 0, 0, 0.0
     while size > 0 and updates < max_updates:
         c = queue[head]

@@ -6,10 +6,11 @@ Verlet list was last built, and keeps copies (ghosts) of the other ranks' grains
 A pair belongs to the rank that owns its lower-id grain, a wall contact to its grain's owner;
 each rank detects and solves its own contacts.
 
-The contact problem is decomposed as in NSCDD (Visseq et al., Comput. Mech. 49, 2012). A
-grain that contacts of n ranks touch is split among those ranks, each copy with mass m / n
-(and inertia I / n). After each rank's local projected Gauss-Seidel, the copies are glued by
-averaging their velocities. At convergence every copy moves alike, and the average obeys the
+The contact problem is decomposed as in NSCDD (Alart, Iceta and Dureisseix, Comput. Methods
+Appl. Mech. Engrg. 205-208, 59-67, 2012; LMGC90's parallel solver). A grain that contacts of
+n ranks touch is split among those ranks, each copy with mass m / n (and inertia I / n).
+After each rank's local projected Gauss-Seidel, the copies are glued by averaging their
+velocities. At convergence every copy moves alike, and the average obeys the
 grain's momentum balance m (v - v_free) = the sum of the impulses of all its contacts on all
 ranks: the serial problem, solved to its tolerance. The averaging keeps the copies' total
 momentum, so the step keeps Newton's third law to round-off. The local solve is the queue of
@@ -31,6 +32,7 @@ largest speed and the smallest diameter over all ranks, as the serial step does.
 from __future__ import annotations
 
 import math
+import secrets
 from dataclasses import dataclass, field
 
 from mpi4py import MPI
@@ -76,6 +78,7 @@ class GrainPart:
     y0: np.ndarray | None = None  # own positions when the list was built
     last: Contacts | None = None  # this rank's contacts of the last sub-step (global keys)
     builds: int = 0  # Verlet list builds (each with a migration)
+    token: int = field(default_factory=lambda: secrets.randbits(63))  # names the part's lists
     rebalances: int = 0
     _vectors: dict = field(default_factory=dict)  # one dolfinx vector per block size
 
@@ -224,8 +227,6 @@ def _own_pairs(y: np.ndarray, ids: np.ndarray, n_own: int, reach: float) -> np.n
     swap = ids[pairs[:, 0]] > ids[pairs[:, 1]]
     pairs[swap] = pairs[swap][:, ::-1]
     pairs = pairs[pairs[:, 0] < n_own]
-    # the serial list's order: its pairs come from the tree in index (= id) order
-    pairs = pairs[np.lexsort((ids[pairs[:, 1]], ids[pairs[:, 0]]))]
     top = np.maximum(y[pairs[:, 0], 1], y[pairs[:, 1], 1])
     return np.ascontiguousarray(pairs[np.argsort(-top, kind="stable")])
 
@@ -253,14 +254,18 @@ def detect_part(part: GrainPart, walls: WallSet | None, margin: float, law: Cont
     ``margin``, keyed by the grains' ids (and the walls' segment ids) so that the warm start
     finds them after a migration."""
     c = detect(part.g, walls, margin, law.mu, law.mu_wall, _Listed(part.pairs))
-    c = _subset(c, (c.j >= 0) | (c.i < part.n_own))
+    mine = (c.j >= 0) | (c.i < part.n_own)  # not the ghosts' walls
+    if not mine.all():
+        c = _subset(c, mine)
     disc = c.j >= 0
     key = np.empty(c.count, dtype=np.int64)
     key[disc] = part.ids[c.i[disc]] * (part.count + 1) + part.ids[c.j[disc]]
     if walls is not None and (~disc).any():
         sid = walls.segment_id[c.wall_segment[~disc]]
         key[~disc] = -(part.ids[c.i[~disc]] * (walls.n_all_segments + 1) + sid + 1)
-    c.key, c.listing = key, None
+    # between list builds the disc contacts match the last sub-step's by their pair index;
+    # after one (the pairs renumbered, the impulses migrated) by key
+    c.key, c.listing = key, (part.token, part.builds)
     return c
 
 
@@ -300,7 +305,8 @@ def solve_part(comm: MPI.Comm, part: GrainPart, c: Contacts, dt: float, tol: flo
     if c.count:
         w, iw = ck.prepare(a, b, n, ra, rb, inv_m, inv_i, V, P)
         start, contacts = ck.contacts_of_bodies(a, b, len(V))
-    queued = np.ones(c.count, dtype=np.bool_)
+    queued = np.zeros(c.count, dtype=np.bool_)
+    seeds, rows = np.arange(c.count), np.empty(0, dtype=np.int64)
     budget = max_iter * max(c.count, 1)
     updates, rounds, res, ok = 0, 0, 0.0, True
     lever = np.where(touched > 0, g.r, 0.0)
@@ -313,11 +319,12 @@ def solve_part(comm: MPI.Comm, part: GrainPart, c: Contacts, dt: float, tol: flo
     while True:
         rounds += 1
         local_res, local_ok = 0.0, True
-        if c.count and queued.any():
+        if c.count and (len(seeds) or len(rows)):
             u, local_res, local_ok = ck.queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target,
                                                     c.mu, w, iw, tol, budget - updates, start,
-                                                    contacts, queued)  # fmt: skip
+                                                    contacts, queued, seeds, rows)  # fmt: skip
             updates += int(u)
+        seeds = rows = np.empty(0, dtype=np.int64)
         jump = 0.0
         if glued:
             # the gluing: every copy takes the average of the copies that contacts touch
@@ -330,12 +337,8 @@ def solve_part(comm: MPI.Comm, part: GrainPart, c: Contacts, dt: float, tol: flo
             dv = np.abs(arr[copies] - V[copies])
             change = np.maximum(np.maximum(dv[:, 0], dv[:, 1]), dv[:, 2] * lever[copies])
             V[copies] = arr[copies]
-            moved = copies[change > tol]
+            rows = copies[change > tol]
             jump = float(change.max(initial=0.0))
-            if len(moved) and c.count:
-                hit = np.zeros(len(V), dtype=bool)
-                hit[moved] = True
-                queued |= hit[a] | hit[b]
         state = np.array([max(local_res, jump), float(not local_ok), float(updates >= budget)])
         comm.Allreduce(MPI.IN_PLACE, state, op=MPI.MAX)
         res = float(state[0])
