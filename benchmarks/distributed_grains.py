@@ -32,6 +32,7 @@ import numpy as np
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.dem import distributed as dd
+from pfemdem_fenicsx.dem import parts
 from pfemdem_fenicsx.dem.step import advance
 from pfemdem_fenicsx.io import write_table
 from pfemdem_fenicsx.pfem.decomposition import imbalance
@@ -116,7 +117,7 @@ def serial_row(g, t0, args, gravity, walls, law) -> dict:
 
 
 def spread_row(comm, g0, t0, args, gravity, walls, law) -> dict:
-    part = dd.spread_grains(comm, pickle.loads(pickle.dumps(g0)) if comm.rank == 0 else None)
+    part = parts.spread_grains(comm, pickle.loads(pickle.dumps(g0)) if comm.rank == 0 else None)
     walls.move_to(t0)
     dd.advance_part(comm, part, t0, args.dt, gravity, walls, law)  # loads the kernels
     solve, seen = dd.solve_part, []

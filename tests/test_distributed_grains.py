@@ -18,6 +18,7 @@ import pytest
 
 from pfemdem_fenicsx.case import load_case
 from pfemdem_fenicsx.dem import distributed as dd
+from pfemdem_fenicsx.dem import parts
 from pfemdem_fenicsx.dem.contacts import max_overlap
 from pfemdem_fenicsx.dem.step import advance
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, walls_for
@@ -56,11 +57,11 @@ def _frictionless_step(column, comm, tol_factor):
     g = _copy(g0)
     walls.move_to(0.0)
     advance(g, 0.0, dt, gravity, walls, law)
-    part = dd.spread_grains(comm, _copy(g0) if comm.rank == 0 else None)
+    part = parts.spread_grains(comm, _copy(g0) if comm.rank == 0 else None)
     walls.move_to(0.0)
     info = dd.advance_part(comm, part, 0.0, dt, gravity, walls, law)
     assert info.converged
-    out = dd.gather_grains(comm, part)
+    out = parts.gather_grains(comm, part)
     out = comm.bcast(out, root=0)
     assert np.array_equal(out["ids"], np.arange(g0.count))
     return out["v"], g.v, law.tol / dt
@@ -85,7 +86,7 @@ def test_a_collapse_keeps_its_grains_and_its_momentum_balance(column):
     gravity's impulse less what they gave the walls, to round-off: Newton's third law
     between the ranks' contacts and in the gluing (measured: 2e-14 of gravity's impulse)."""
     _, g0, walls, law, gravity = column
-    part = dd.spread_grains(COMM, _copy(g0) if COMM.rank == 0 else None)
+    part = parts.spread_grains(COMM, _copy(g0) if COMM.rank == 0 else None)
     serial = _copy(g0)
     mass = float(g0.m.sum())
     dt = 2e-3
@@ -112,7 +113,7 @@ def test_a_collapse_keeps_its_grains_and_its_momentum_balance(column):
             p1 = COMM.allreduce((part.g.m[o, None] * part.g.v[o]).sum(axis=0))
             expected = dt * mass * gravity - info.wall_impulse[:, :2].sum(axis=0)
             worst = max(worst, float(np.abs(p1 - p0 - expected).max()) / (dt * mass * 9.81))
-            out = COMM.bcast(dd.gather_grains(COMM, part), root=0)
+            out = COMM.bcast(parts.gather_grains(COMM, part), root=0)
             spread = _copy(g0)
             spread.y = out["y"]
             overlaps.append(max_overlap(spread, walls))

@@ -114,6 +114,28 @@ class ContactsSection:
         "the displacement between grains in contact range and against a wall's normal, with "
         "no grain moving more than a quarter of the Verlet skin (relative)",
     )
+    spread: bool = spec(
+        False,
+        doc="on several ranks, each rank steps the grains of its region (owned grains and "
+        "ghosts, the contact problem decomposed: docs/parallel.md); the grain-fluid exchange "
+        "stays on rank 0. Needs method = gauss-seidel, convergence = change and "
+        "substep_rule = absolute",
+    )
+
+    def problems(self) -> list[str]:
+        if not self.spread:
+            return []
+        out = []
+        if self.method != "gauss-seidel":
+            out.append(f"contacts.spread: the spread grains solve by Gauss-Seidel, not "
+                       f"contacts.method = {self.method!r}")  # fmt: skip
+        if self.convergence != "change":
+            out.append(f"contacts.spread: the spread grains test convergence by 'change', not "
+                       f"contacts.convergence = {self.convergence!r}")  # fmt: skip
+        if self.substep_rule != "absolute":
+            out.append("contacts.spread: the spread grains take the absolute sub-step rule, not "
+                       f"contacts.substep_rule = {self.substep_rule!r}")  # fmt: skip
+        return out
 
 
 @dataclass(frozen=True)

@@ -78,7 +78,7 @@ class Case:
         if (self.domain is not None or self.pfem is not None) and self.fluid is None:
             out.append("[fluid]: missing section (needed with [domain] or [pfem])")
         if self.grains is not None:
-            out += self.grains.problems() + self.packing.problems()
+            out += self.grains.problems() + self.packing.problems() + self.contacts.problems()
             if (self.kernels.backend == "compiled"
                     and self.contacts.method != "gauss-seidel"):  # fmt: skip
                 out.append(f"kernels.backend: the compiled contact solver is Gauss-Seidel only, "

@@ -311,6 +311,30 @@ def force_on_fluid(
     return total
 
 
+def fluid_force_and_balance(
+    ex: Exchange,
+    x: np.ndarray,
+    cells: np.ndarray,
+    u_n: np.ndarray,
+    u: np.ndarray,
+    p: np.ndarray,
+    timer: StageTimer,
+    force_scale: float = 0.0,
+    surface: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    """The first half of ``step_grains_in_fluid``: the fluid force on each grain and the
+    relative mismatch of Newton's third law against what the fluid received ("coupling")."""
+    with timer("coupling"):
+        u_drag = u_n if ex.scheme == "explicit" else u
+        gp = nodal_gradient(x, cells, p, ex.mass)
+        S = surface_loads(x, surface, p) if surface is not None and len(surface) else None
+        F = fluid_force_on_grains(ex, x, cells, u_drag, p, gp, loads=S)
+        back = force_on_fluid(ex, x, cells, u_drag, p, gp, loads=S)
+        scale = max(float(np.abs(F).sum()), force_scale)
+        mismatch = float(np.abs(back + F.sum(axis=0)).max()) / scale if scale > 0 else 0.0
+    return F, mismatch
+
+
 def step_grains_in_fluid(
     g: Grains,
     ex: Exchange,
@@ -341,14 +365,7 @@ def step_grains_in_fluid(
     before it enters) the forces are 1e-16 N and their round-off, 1e-17 N, is not a
     relative error of 50%."""
     timer = timer or StageTimer()
-    with timer("coupling"):
-        u_drag = u_n if ex.scheme == "explicit" else u
-        gp = nodal_gradient(x, cells, p, ex.mass)
-        S = surface_loads(x, surface, p) if surface is not None and len(surface) else None
-        F = fluid_force_on_grains(ex, x, cells, u_drag, p, gp, loads=S)
-        back = force_on_fluid(ex, x, cells, u_drag, p, gp, loads=S)
-        scale = max(float(np.abs(F).sum()), force_scale)
-        mismatch = float(np.abs(back + F.sum(axis=0)).max()) / scale if scale > 0 else 0.0
+    F, mismatch = fluid_force_and_balance(ex, x, cells, u_n, u, p, timer, force_scale, surface)
     with timer("dem"):
         v0 = g.v.copy()
         info = advance(g, t, dt, gravity, walls, law, force=F, fraction=fraction,

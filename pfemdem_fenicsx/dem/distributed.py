@@ -1,28 +1,17 @@
-"""The grains spread over the ranks, and their NSCD step solved by domain decomposition.
+"""The NSCD step of the grains spread over the ranks (``dem.parts``), its contact problem
+solved by domain decomposition.
 
-Each rank owns the grains whose centres lay in its box of a ``pfem.decomposition`` when the
-Verlet list was last built, and keeps copies (ghosts) of the other ranks' grains within
-2 r_max + skin of its box: the partners of every listed pair that involves a grain it owns.
-A pair belongs to the rank that owns its lower-id grain, a wall contact to its grain's owner;
-each rank detects and solves its own contacts.
-
-The contact problem is decomposed as in NSCDD (Alart, Iceta and Dureisseix, Comput. Methods
-Appl. Mech. Engrg. 205-208, 59-67, 2012; LMGC90's parallel solver). A grain that contacts of
-n ranks touch is split among those ranks, each copy with mass m / n (and inertia I / n).
-After each rank's local projected Gauss-Seidel, the copies are glued by averaging their
-velocities. At convergence every copy moves alike, and the average obeys the
-grain's momentum balance m (v - v_free) = the sum of the impulses of all its contacts on all
-ranks: the serial problem, solved to its tolerance. The averaging keeps the copies' total
-momentum, so the step keeps Newton's third law to round-off. The local solve is the queue of
-``contact_kernels``: after a gluing only the contacts of grains whose velocity it changed by
-more than the tolerance are solved again.
-
-Ghost values go to and from their owners through a dolfinx ``IndexMap``'s scatters
-(forward: the owners' values to the copies; reverse with add: the copies' sums to the
-owners). When the Verlet list is rebuilt the grains move to the rank of their box, with the
-impulses of the contacts they own (the warm start), through ``pfem.migration.send_rows``;
-the boxes are cut again when the grain counts are out of balance; then the ghosts are
-renewed.
+Each rank detects its own contacts: the listed pairs whose lower-id grain it owns, and its
+own grains' walls. The contact problem is decomposed as in NSCDD (Alart, Iceta and
+Dureisseix, Comput. Methods Appl. Mech. Engrg. 205-208, 59-67, 2012; LMGC90's parallel
+solver). A grain that contacts of n ranks touch is split among those ranks, each copy with
+mass m / n (and inertia I / n). After each rank's local projected Gauss-Seidel, the copies
+are glued by averaging their velocities. At convergence every copy moves alike, and the
+average obeys the grain's momentum balance m (v - v_free) = the sum of the impulses of all
+its contacts on all ranks: the serial problem, solved to its tolerance. The averaging keeps
+the copies' total momentum, so the step keeps Newton's third law to round-off. The local
+solve is the queue of ``contact_kernels``: after a gluing only the contacts of grains whose
+velocity it changed by more than the tolerance are solved again.
 
 On one rank this is the serial step with the compiled queue, its pairs from the top down
 but ties in another order; ``advance_part`` takes ``substeps``' absolute rule with the
@@ -32,205 +21,24 @@ largest speed and the smallest diameter over all ranks, as the serial step does.
 from __future__ import annotations
 
 import math
-import secrets
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from mpi4py import MPI
 
 import dolfinx
 import numpy as np
-from dolfinx import cpp
-from scipy.spatial import cKDTree
 
 from pfemdem_fenicsx.dem import contact_kernels as ck
 from pfemdem_fenicsx.dem.contacts import detect, warm_start
-from pfemdem_fenicsx.dem.grains import Grains
 from pfemdem_fenicsx.dem.neighbours import Contacts
+from pfemdem_fenicsx.dem.parts import GrainPart, forward, ghost_vector, rebuild, reverse_add
 from pfemdem_fenicsx.dem.solver import _body_arrays
 from pfemdem_fenicsx.dem.step import AdvanceInfo, ContactLaw, wall_impulses
-from pfemdem_fenicsx.pfem.decomposition import Decomposition, bisect, imbalance, whole
 from pfemdem_fenicsx.pfem.migration import send_rows
 from pfemdem_fenicsx.pfem.walls import WallSet
 
-_INDEXMAP_TAG = 7321  # the tag of the ghost maps' set-up messages
-_GRAIN = ("ids", "y", "v", "w", "r", "m")  # a grain's row when it moves between ranks
 
-
-@dataclass
-class GrainPart:
-    """This rank's grains: rows [0, n_own) its own, then the ghosts (copies of other ranks'
-    grains), with their global ``ids``. ``count``, ``r_min`` and ``r_max`` are over all
-    ranks."""
-
-    g: Grains
-    ids: np.ndarray
-    n_own: int
-    count: int
-    r_min: float
-    r_max: float
-    dec: Decomposition
-    rebalance: float = 0.1  # cut the boxes again above this grain-count imbalance
-    ghost_rank: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int32))
-    shared: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64))  # own
-    # rows that are ghosts on other ranks
-    imap: object = None  # the ghosts' dolfinx IndexMap (None: to be built)
-    pairs: np.ndarray = field(default_factory=lambda: np.empty((0, 2), dtype=np.int64))
-    y0: np.ndarray | None = None  # own positions when the list was built
-    last: Contacts | None = None  # this rank's contacts of the last sub-step (global keys)
-    builds: int = 0  # Verlet list builds (each with a migration)
-    token: int = field(default_factory=lambda: secrets.randbits(63))  # names the part's lists
-    rebalances: int = 0
-    _vectors: dict = field(default_factory=dict)  # one dolfinx vector per block size
-
-    @property
-    def own(self) -> slice:
-        return slice(0, self.n_own)
-
-    def own_state(self) -> dict[str, np.ndarray]:
-        """Copies of this rank's own grains' rows: ids, y, v, w, r, m."""
-        g, o = self.g, self.own
-        return {"ids": self.ids[o].copy(), "y": g.y[o].copy(), "v": g.v[o].copy(),
-                "w": g.w[o].copy(), "r": g.r[o].copy(), "m": g.m[o].copy()}  # fmt: skip
-
-
-def spread_grains(comm: MPI.Comm, g: Grains | None, ids: np.ndarray | None = None,
-                  rebalance: float = 0.1) -> GrainPart:  # fmt: skip
-    """Spread the grains each rank holds (``g``, None for none; ``ids`` default 0..n-1 on
-    rank 0, which must then hold them all) over the ranks by recursive coordinate bisection
-    (collective). The part is built (ghosts, list) at its first step."""
-    if g is None:
-        g = Grains(np.empty((0, 2)), np.empty((0, 2)), np.empty(0), np.empty(0), np.empty(0))
-    if ids is None:
-        if comm.rank != 0 and g.count:
-            raise ValueError("grains without ids can only come from rank 0")
-        ids = np.arange(g.count, dtype=np.int64)
-    count = comm.allreduce(g.count)
-    if not count:
-        raise ValueError("no grains to spread")
-    r_min = comm.allreduce(float(g.r.min(initial=np.inf)), op=MPI.MIN)
-    r_max = comm.allreduce(float(g.r.max(initial=0.0)), op=MPI.MAX)
-    d = g.y.shape[1]
-    dec = bisect(comm, g.y) if comm.size > 1 else whole(d)
-    got = send_rows(comm, dec.owners(g.y) if g.count else np.empty(0, dtype=np.int64),
-                    {"ids": ids, "y": g.y, "v": g.v, "w": g.w, "r": g.r, "m": g.m})  # fmt: skip
-    order = np.argsort(got["ids"], kind="stable")
-    got = {k: a[order] for k, a in got.items()}
-    mine = Grains(got["y"], got["v"], got["w"], got["r"], got["m"])
-    return GrainPart(mine, got["ids"].astype(np.int64), mine.count, count, r_min, r_max, dec,
-                     rebalance)  # fmt: skip
-
-
-def gather_grains(comm: MPI.Comm, part: GrainPart, root: int = 0) -> dict | None:
-    """Every rank's own grains on ``root``, in the order of their ids (collective; None on the
-    other ranks)."""
-    rows = comm.gather(part.own_state(), root=root)
-    if comm.rank != root:
-        return None
-    out = {k: np.concatenate([r[k] for r in rows]) for k in _GRAIN}
-    order = np.argsort(out["ids"], kind="stable")
-    return {k: a[order] for k, a in out.items()}
-
-
-# -- ghost values ------------------------------------------------------------------------------
-def _vector(part: GrainPart, bs: int):
-    if bs not in part._vectors:
-        part._vectors[bs] = dolfinx.la.vector(part.imap, bs=bs, dtype=np.float64)
-    return part._vectors[bs]
-
-
-def forward(part: GrainPart, own: np.ndarray) -> np.ndarray:
-    """The owners' values ``own`` (n_own, bs) at this rank's ghosts (collective)."""
-    own = own.reshape(part.n_own, -1)
-    bs = own.shape[1]
-    vec = _vector(part, bs)
-    vec.array[: part.n_own * bs] = own.ravel()
-    vec.scatter_forward()
-    return vec.array[part.n_own * bs : part.g.count * bs].reshape(-1, bs).copy()
-
-
-def reverse_add(part: GrainPart, rows: np.ndarray) -> np.ndarray:
-    """Per own grain, its value in ``rows`` (n_own + ghosts, bs) plus the values other ranks'
-    copies of it hold (collective)."""
-    rows = rows.reshape(part.g.count, -1)
-    bs = rows.shape[1]
-    vec = _vector(part, bs)
-    vec.array[: part.g.count * bs] = rows.ravel()
-    vec.scatter_reverse(dolfinx.la.InsertMode.add)
-    return vec.array[: part.n_own * bs].reshape(-1, bs).copy()
-
-
-# -- the list, the migration and the ghosts ----------------------------------------------------
-def _send_contacts(comm: MPI.Comm, c: Contacts | None, dest_of_own: np.ndarray,
-                   n_own: int, ids: np.ndarray) -> Contacts | None:  # fmt: skip
-    """The last contacts' impulses to the new owners of their lower-id grains, as keyed
-    rows (the warm start needs no more)."""
-    if c is None:
-        c = Contacts(*(np.empty(0, dtype=np.int64) for _ in range(2)), np.empty((0, 2)),
-                     np.empty(0), np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64),
-                     np.empty(0, dtype=np.int64))  # fmt: skip
-    dest = dest_of_own[c.i] if c.count else np.empty(0, dtype=np.int64)
-    dt = np.full(c.count, c.dt)
-    got = send_rows(comm, dest, {"key": c.key, "p_n": c.p_n, "p_t": c.p_t, "dt": dt})
-    k = len(got["key"])
-    kept = Contacts(np.zeros(k, dtype=np.int64), np.zeros(k, dtype=np.int64), np.zeros((k, 2)),
-                    np.zeros(k), np.zeros((k, 2)), np.zeros(k), got["key"].astype(np.int64),
-                    np.full(k, -1, dtype=np.int64), p_n=got["p_n"], p_t=got["p_t"])  # fmt: skip
-    dts = comm.allreduce(float(got["dt"].max(initial=0.0)), op=MPI.MAX)
-    kept.dt = dts
-    return kept if k or dts else None
-
-
-def rebuild(comm: MPI.Comm, part: GrainPart, reach: float) -> None:
-    """Move the grains to the ranks of their boxes (cut again first if the counts are out of
-    balance by more than ``part.rebalance``), renew the ghosts within ``reach`` (2 r_max + the
-    skin) and list the pairs within ``reach`` that this rank owns, from the top down
-    (collective)."""
-    g, o = part.g, part.own
-    if comm.size > 1 and imbalance(comm, part.n_own) > part.rebalance:
-        part.dec = bisect(comm, g.y[o])
-        part.rebalances += 1
-    dest = part.dec.owners(g.y[o]) if part.n_own else np.empty(0, dtype=np.int32)
-    last = _send_contacts(comm, part.last, dest, part.n_own, part.ids)
-    got = send_rows(comm, dest, {k: v[o] for k, v in zip(_GRAIN, (part.ids, g.y, g.v, g.w,
-                                                                   g.r, g.m))})  # fmt: skip
-    order = np.argsort(got["ids"], kind="stable")
-    own = {k: a[order] for k, a in got.items()}
-    n_own = len(own["ids"])
-    # the ghosts: other ranks' grains within reach of this rank's box
-    rows, ranks = part.dec.halo(own["y"], reach)
-    ghost = send_rows(comm, ranks, {**{k: own[k][rows] for k in _GRAIN}, "row": rows,
-                                    "rank": np.full(len(rows), comm.rank)})  # fmt: skip
-    order = np.argsort(ghost["ids"], kind="stable")
-    ghost = {k: a[order] for k, a in ghost.items()}
-    cat = {k: np.concatenate([own[k], ghost[k]]) for k in _GRAIN}
-    part.g = Grains(cat["y"], cat["v"], cat["w"], cat["r"], cat["m"])
-    part.ids, part.n_own = cat["ids"].astype(np.int64), n_own
-    part.ghost_rank = ghost["rank"].astype(np.int32)
-    part.shared = np.unique(rows)
-    counts = np.array(comm.allgather(n_own), dtype=np.int64)
-    offsets = counts.cumsum() - counts
-    number = offsets[part.ghost_rank] + ghost["row"].astype(np.int64)
-    part.imap = cpp.common.IndexMap(comm, n_own, number, part.ghost_rank, _INDEXMAP_TAG)
-    part._vectors = {}
-    part.pairs = _own_pairs(part.g.y, part.ids, n_own, reach)
-    part.y0 = part.g.y[:n_own].copy()
-    part.last = last
-    part.builds += 1
-
-
-def _own_pairs(y: np.ndarray, ids: np.ndarray, n_own: int, reach: float) -> np.ndarray:
-    """Pairs of rows within ``reach`` whose lower-id grain is one of the first ``n_own`` rows,
-    lower id first, from the top down (as ``NeighbourList`` orders them)."""
-    if len(y) < 2:
-        return np.empty((0, 2), dtype=np.int64)
-    pairs = cKDTree(y).query_pairs(reach, output_type="ndarray")
-    swap = ids[pairs[:, 0]] > ids[pairs[:, 1]]
-    pairs[swap] = pairs[swap][:, ::-1]
-    pairs = pairs[pairs[:, 0] < n_own]
-    top = np.maximum(y[pairs[:, 0], 1], y[pairs[:, 1], 1])
-    return np.ascontiguousarray(pairs[np.argsort(-top, kind="stable")])
-
-
+# -- detection ---------------------------------------------------------------------------------
 class _Listed:
     """The part's pair list in the place of ``detect``'s Verlet list."""
 
@@ -311,7 +119,7 @@ def solve_part(comm: MPI.Comm, part: GrainPart, c: Contacts, dt: float, tol: flo
     updates, rounds, res, ok = 0, 0, 0.0, True
     lever = np.where(touched > 0, g.r, 0.0)
     # the rows a gluing changes: own grains that are ghosts elsewhere, and the ghosts
-    vec = _vector(part, 3)
+    vec = ghost_vector(part, 3)
     arr = vec.array.reshape(-1, 3)
     shared, ghosts = part.shared, np.arange(part.n_own, nl)
     copies = np.concatenate([shared[mult[shared] > 0], ghosts[touched[ghosts] > 0]])

@@ -92,6 +92,10 @@ class DiscOutput:
 
 def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     """A dry granular run to ``time.end`` (or until the pile is at rest)."""
+    if case.contacts.spread and comm.size > 1:
+        raise SimulationError("contacts.spread: a dry run steps the grains alike on every "
+                              "rank; it does not spread them yet (set contacts.spread = "
+                              "false)")  # fmt: skip
     out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()

@@ -13,9 +13,10 @@ from pfemdem_fenicsx.coupling.closure import PAPER
 from pfemdem_fenicsx.coupling.exchange import grain_exchange, step_grains_in_fluid
 from pfemdem_fenicsx.coupling.overlaps import Overlaps, mesh_overlaps
 from pfemdem_fenicsx.dem.contacts import max_overlap
+from pfemdem_fenicsx.dem.parts import GrainPart
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.pfem.walls import WallSet
-from pfemdem_fenicsx.run import limits
+from pfemdem_fenicsx.run import grain_parts, limits
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
 from pfemdem_fenicsx.run.progress import say
@@ -61,6 +62,12 @@ class GrainPhase:
         self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
         self.volume0: float | None = None  # fluid volume of the first output
         self._pieces: tuple[int, Overlaps] | None = None  # (mesh number, own pieces on it)
+        # contacts.spread on several ranks: every rank steps the grains of its region
+        # (dem.distributed); rank 0 keeps all of them, gathered after each step, for the exchange
+        self.spread = case.contacts.spread and comm.size > 1
+        self.collective_state = self.spread
+        self.part: GrainPart | None = None  # spread: this rank's grains (from the 1st step)
+        self.contact_count = 0  # the last sub-step's contacts, over all ranks
         if self.g is not None:
             c, r = self.closure, self.g.r
             how = "the paper's closure" if c == PAPER else (
@@ -137,8 +144,11 @@ class GrainPhase:
     def advance(self, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
                 dt: float) -> None:  # fmt: skip
         """The fluid force on each grain from the solved u, p, Newton's third law checked
-        against what the fluid received, then the NSCD step from t to t + dt (on rank 0; a
-        failure stops every rank)."""
+        against what the fluid received, then the NSCD step from t to t + dt (on rank 0, or
+        spread over the ranks; a failure stops every rank)."""
+        if self.spread:
+            grain_parts.advance(self, u_new, p_new, t, dt)
+            return
         problem = None
         if self.root:
             try:
@@ -159,6 +169,7 @@ class GrainPhase:
         )  # fmt: skip
         self.balance = max(self.balance, imbalance)
         self.dt = dt
+        self.contact_count = self.info.contacts.count if self.info.contacts else 0
         if not np.isfinite(g.y).all() or not np.isfinite(g.v).all():
             raise SimulationError(f"t = {t + dt:.6g} s: non-finite grain state")
         self.f_fluid = F
@@ -182,7 +193,7 @@ class GrainPhase:
                 "grain_kinetic_energy": g.kinetic_energy(),
                 "grain_max_speed": g.max_speed(),
                 "max_overlap": max_overlap(g, self.walls),
-                "contacts": info.contacts.count if info and info.contacts else 0,
+                "contacts": self.contact_count,
                 "substeps": info.substeps if info else 0,
                 "dem_iterations": info.iterations if info else 0,
                 "dem_converged": int(info.converged) if info else 1,
@@ -218,22 +229,35 @@ class GrainPhase:
         g = self.g
         return {"y": g.y, "v": g.v, "w": g.w, "r": g.r, "m": g.m}
 
-    def state(self) -> dict:
+    def state(self) -> dict | None:
         """The grains (their contacts of the last step, which warm start the next, and the
         Verlet list), the forces and ages the next exchange starts from, and the columns the
-        next output reports; the exchange itself is rebuilt at the next step."""
-        return {"g": self.g, "f_contact": self.f_contact, "f_fluid": self.f_fluid,
+        next output reports; the exchange itself is rebuilt at the next step. Spread: also
+        every rank's part, in rank order (collective; None on the other ranks)."""
+        states, g = None, self.g
+        if self.spread:
+            states, g = grain_parts.gather_state(self)
+            if not self.root:
+                return None
+        return {"g": g, "f_contact": self.f_contact, "f_fluid": self.f_fluid,
                 "age": self.age, "info": self.info, "summary": self.summary,
-                "balance": self.balance, "volume0": self.volume0, "dt": self.dt}  # fmt: skip
+                "balance": self.balance, "volume0": self.volume0, "dt": self.dt,
+                "contact_count": self.contact_count, "parts": states}  # fmt: skip
 
     def restore(self, state: dict) -> None:
+        """The state of ``state``. Spread on as many ranks as the checkpoint's, each rank
+        takes its part back; on another count (or from a run on rank 0) the grains are
+        spread afresh at the next step, their warm start lost (collective)."""
         self.volume0 = state["volume0"]
+        self.contact_count = state.get("contact_count", 0)
         if self.root:
             self.g, self.info, self.dt = state["g"], state["info"], state.get("dt", 0.0)
             self.f_contact, self.f_fluid = state["f_contact"], state["f_fluid"]
             self.age = state["age"]
             self.summary, self.balance = state["summary"], state["balance"]
             self.ex = None
+        if self.spread:
+            self.part = grain_parts.restored_part(self.comm, state.get("parts"))
 
 
 class NoGrains:

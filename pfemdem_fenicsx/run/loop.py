@@ -169,7 +169,8 @@ class PFEMRun:
         start of the last step taken, which the final checkpoint holds."""
         if not self.case.output.keep_last_state:
             return
-        if self.cloud.collective_state or self.comm.rank == 0:
+        collective = any(getattr(p, "collective_state", False) for p in self.phases.values())
+        if collective or self.comm.rank == 0:
             state = checkpoint.capture(self.case, self.phases, self.comm)
         if self.comm.rank == 0:
             self.step_state = self.last_state
