@@ -1,4 +1,4 @@
-"""Golden outputs: four short runs whose metrics.csv is stored under tests/data and must be
+"""Golden outputs: short runs whose metrics.csv is stored under tests/data and must be
 reproduced to 1e-12 (relative to each column's scale), so that any change that moves a
 result shows up (``tests/test_golden.py``).
 
@@ -28,7 +28,8 @@ QUIET = ["output.png=false", "output.vtk=false", "output.progress_every=0"]
 SOLVE: dict[int, list[str]] = {1: [], 2: []}
 
 #: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3 (its
-#: particle cloud on rank 0, and spread), the grains dam break to 0.1 s, and a dry collapse
+#: particle cloud on rank 0, and spread), the grains dam break to 0.1 s (its grains on rank
+#: 0, and spread), and a dry collapse
 #: (300 grains, settled) for 200 steps.
 RUNS = {
     "dam_break_water": (
@@ -46,6 +47,12 @@ RUNS = {
         ],
     ),
     "dam_break_grains": ("dam_break_grains.toml", ["time.end=0.1", "output.every=10"]),
+    # the grains dam break with the grains stepped on every rank (a golden for 2 ranks; on
+    # one rank it is dam_break_grains)
+    "dam_break_grains_spread": (
+        "dam_break_grains.toml",
+        ["time.end=0.1", "output.every=10", "contacts.spread=true"],
+    ),
     "collapse_dry": (
         "granular_collapse_dry.toml",
         ["grains.count=300", "time.end=0.02", "output.every=10"],

@@ -1,7 +1,7 @@
-"""Behaviour kept: four short runs reproduce their stored metrics.csv (tests/golden.py) to
-1e-12 of each column's scale, on one rank and on two (the spread cloud's on two only; each
-against its own golden file: the
-two-rank runs differ from the serial ones at round-off, which the remeshing amplifies). The
+"""Behaviour kept: short runs reproduce their stored metrics.csv (tests/golden.py) to 1e-12
+of each column's scale, on one rank and on two (the spread cloud's and the spread grains' on
+two only; each against its own golden file: the two-rank runs differ from the serial ones
+at round-off, which the remeshing amplifies). The
 runs solve with the runs' own GMRES, which repeats bit for bit on one rank and on two."""
 
 from mpi4py import MPI
@@ -15,7 +15,7 @@ from pfemdem_fenicsx.io import read_csv
 
 #: runs with grains: their goldens come from the compiled (numba) contact solver, the default
 #: where numba is installed; the numpy solver stops at other solutions within the tolerance
-WITH_GRAINS = {"dam_break_grains", "collapse_dry"}
+WITH_GRAINS = {"dam_break_grains", "dam_break_grains_spread", "collapse_dry"}
 
 
 @pytest.mark.mpi
