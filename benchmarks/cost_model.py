@@ -19,11 +19,13 @@ Two terms that two ranks cannot measure are added, with their assumptions printe
   exchanges; the GMRES iterations' inner products among them), each ``--latency`` times
   log2 P.
 
-Lituya Bay with ten times the grains: the grains and their exchange with the fluid still
-run on rank 0, so they take ten times the seconds of the one-rank run's table
-(docs/lituya.md: grains 2556 s, coupling 1843 s, fluid 202 s, remeshing and mesh 155 s of
-4923 s, for 4175 fluid steps), whatever P; the fluid and the remeshing speed up as the
-water model's step at N0 does.
+Lituya Bay with ten times the grains, with ``contacts.spread``: the rows of
+docs/data/parallel_spread_grains_runs.csv (``benchmarks/parallel_speedup.py`` on
+cases/lituya_bay.toml to 20 s, the slide and its impact, on one rank and on two). The
+grains' step (``dem``) is fitted as a / P + c from them and takes ten times its seconds;
+their exchange with the fluid (``coupling``) runs on rank 0 alone, so it takes ten times its
+one-rank seconds whatever P; the fluid and the remeshing speed up as the water model's step
+at N0 does.
 
     python benchmarks/cost_model.py [--particles 1e7] [--ranks 1 2 8 64 512]
 
@@ -45,9 +47,19 @@ ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "docs" / "data"
 STAGES = ["remesh", "mesh", "setup", "assembly", "solve", "advection"]
 B = 0.94  # growth of the one-rank step with N (docs/pfem.md, benchmarks/pfem_step.py)
-# docs/lituya.md, the one-rank run's timings.csv (s) and its fluid steps
-LITUYA = {"grains": 2556.0, "coupling": 1843.0, "fluid": 202.0, "remesh": 155.0}
-LITUYA_STEPS = 4175
+FLUID = ["remesh", "mesh", "setup", "assembly", "solve", "advection"]
+
+
+def lituya(path: Path) -> tuple[dict, dict, dict]:
+    """Seconds per fluid step of Lituya's run with contacts.spread on one rank: the grains'
+    step, its exchange and the fluid and remeshing; and the grains' fit (a, c)."""
+    rows = [r for r in csv.DictReader(open(path)) if r["case"] == "lituya_bay"]
+    one = next(r for r in rows if r["ranks"] == "1")
+    two = next(r for r in rows if r["ranks"] == "2")
+    per = {k: float(one[k]) / float(one["steps"]) for k in ("dem", "coupling", *FLUID)}
+    d1, d2 = per["dem"], float(two["dem"]) / float(two["steps"])
+    c = max(d1 - 2.0 * (d1 - d2), 0.0)
+    return per, {"a": d1 - c, "c": c}, {"steps": float(one["steps"])}
 
 
 def fit(path: Path) -> tuple[dict, dict, float]:
@@ -90,10 +102,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "cost_model.csv")
     args = ap.parse_args()
     a, c, n0 = fit(DATA / "parallel_pfem_step.csv")
+    lit, grains, _ = lituya(DATA / "parallel_spread_grains_runs.csv")
     kb2 = halo_kb(DATA / "parallel_spread_water_metrics.csv")
     print(f"fit at N0 = {n0:.0f} nodes (s per step): halving part a, fixed part c")
     for s in STAGES:
         print(f"  {s:<10} a = {a[s]:.4f}  c = {c[s]:.4f}")
+    print(f"Lituya, contacts.spread, per fluid step: grains a = {grains['a']:.4f}, "
+          f"c = {grains['c']:.4f}; coupling {lit['coupling']:.4f} on rank 0")  # fmt: skip
     print(f"halo on two ranks: {kb2:.0f} kB a step; bandwidth {args.bandwidth:.1e} B/s, "
           f"latency {args.latency:.1e} s x log2 P x {args.collectives} calls")  # fmt: skip
     rows = []
@@ -103,15 +118,14 @@ def main() -> None:
         lit_fluid = water(n0, p, a, c, n0, kb2, args.bandwidth, args.latency,
                           args.collectives)  # fmt: skip
         one = water(n0, 1, a, c, n0, kb2, args.bandwidth, args.latency, 0)
-        # the fluid and remeshing of Lituya's table, scaled as the water model scales them
+        # the fluid and remeshing of Lituya's run, scaled as the water model scales them
         ratio = sum(lit_fluid.values()) / sum(one.values())
-        fluid = (LITUYA["fluid"] + LITUYA["remesh"]) / LITUYA_STEPS * ratio
-        lituya = {"grains": 10 * LITUYA["grains"] / LITUYA_STEPS,
-                  "coupling": 10 * LITUYA["coupling"] / LITUYA_STEPS,
-                  "fluid and remesh": fluid}  # fmt: skip
+        fluid = sum(lit[k] for k in FLUID) * ratio
+        lit10 = {"grains": 10 * (grains["a"] / p + grains["c"]),
+                 "coupling": 10 * lit["coupling"], "fluid and remesh": fluid}  # fmt: skip
         rows.append({"ranks": p, "water_s": sum(w.values()), "water_top": max(w, key=w.get),
-                     "lituya10_s": sum(lituya.values()),
-                     "lituya10_top": max(lituya, key=lituya.get),
+                     "lituya10_s": sum(lit10.values()),
+                     "lituya10_top": max(lit10, key=lit10.get),
                      **{f"water_{k}_s": v for k, v in w.items()}})  # fmt: skip
     print(f"\n{'ranks':>6} {'water ' + format(args.particles, '.0e') + ' s/step':>20} "
           f"{'largest stage':>14} {'Lituya x10 grains s/step':>25} {'largest':>10}")  # fmt: skip
