@@ -40,7 +40,7 @@ test-mpi: $(STAMP)
 test-mpi3: $(STAMP)
 	$(MPIEXEC) -n 3 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider \
 	  tests/test_distributed_remesh.py tests/test_spread_run.py tests/test_distributed_grains.py \
-	  $(PYTEST_ARGS)
+	  tests/test_spread_grains_run.py $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)
