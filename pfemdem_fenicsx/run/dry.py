@@ -1,12 +1,15 @@
 """The dry granular run: grains filled into their region, settled, then stepped with NSCD
 (sub-stepped as the grains' speed requires) while the walls move or are removed.
 
-Every rank computes the same (deterministic) grains; rank 0 writes metrics.csv, timings.csv,
-grains.pvd with one VTP per output, PNGs and grains_final.npz.
+Every rank computes the same (deterministic) grains; with ``contacts.spread`` on several
+ranks each rank steps the grains of its region (``dem.distributed``) after the settling, and
+the grains are gathered on every rank only at outputs and rest checks. Rank 0 writes
+metrics.csv, timings.csv, grains.pvd with one VTP per output, PNGs and grains_final.npz.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from pathlib import Path
@@ -16,9 +19,10 @@ from mpi4py import MPI
 import numpy as np
 
 from pfemdem_fenicsx.case import Case
+from pfemdem_fenicsx.dem import distributed, parts
 from pfemdem_fenicsx.dem.contacts import max_overlap
 from pfemdem_fenicsx.dem.grains import Grains, main_body
-from pfemdem_fenicsx.dem.step import advance
+from pfemdem_fenicsx.dem.step import AdvanceInfo, advance
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.io import CSVWriter, SeriesWriter, plot_discs, write_disc_frame
 from pfemdem_fenicsx.run import limits
@@ -39,8 +43,12 @@ class RestDetector:
         self.gap = case.metrics.main_body_gap * case.grains.radius
         self.quiet = 0.0
 
+    def due(self, step: int) -> bool:
+        """Whether ``step`` is one the detector looks at."""
+        return self.speed > 0 and step % self.every == 0
+
     def __call__(self, g: Grains, step: int, dt: float) -> bool:
-        if not (self.speed > 0 and step % self.every == 0):
+        if not self.due(step):
             return False
         body = main_body(g, self.gap)
         slow = np.sqrt(np.einsum("nd,nd->n", g.v[body], g.v[body]).mean())  # rms
@@ -90,12 +98,42 @@ class DiscOutput:
                    f"{self.case.case.name}, t = {t:.4g} s", extent=self.extent)  # fmt: skip
 
 
+class SpreadGrains:
+    """The grains of a dry run spread over the ranks (``contacts.spread``): each rank steps
+    its own; ``gather`` brings every grain's state back into each rank's copy (collective)."""
+
+    def __init__(self, comm: MPI.Comm, g: Grains, case: Case):
+        self.comm, self.fraction = comm, case.contacts.substep_fraction
+        rebalance = case.pfem.rebalance if case.pfem is not None else 0.1
+        self.part = parts.spread_grains(comm, g if comm.rank == 0 else None,
+                                        rebalance=rebalance)  # fmt: skip
+
+    def advance(self, t: float, dt: float, gravity, walls, law, timer) -> AdvanceInfo:
+        """One step of the spread grains; its contacts are counted over all ranks (the
+        returned info's ``contacts`` holds the counts only)."""
+        info = distributed.advance_part(self.comm, self.part, t, dt, gravity, walls, law,
+                                        fraction=self.fraction, timer=timer)  # fmt: skip
+        c = info.contacts
+        count = self.comm.allreduce(c.count if c is not None else 0)
+        active = self.comm.allreduce(c.active if c is not None else 0)
+        return dataclasses.replace(info, contacts=_Counts(count, active))
+
+    def gather(self, g: Grains) -> None:
+        """Every rank's own grains into ``g`` (rows in id order) on every rank."""
+        out = self.comm.bcast(parts.gather_grains(self.comm, self.part), root=0)
+        g.y[:], g.v[:], g.w[:] = out["y"], out["v"], out["w"]
+
+
+@dataclasses.dataclass
+class _Counts:
+    """A spread step's contacts, counted over the ranks."""
+
+    count: int
+    active: int
+
+
 def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
     """A dry granular run to ``time.end`` (or until the pile is at rest)."""
-    if case.contacts.spread and comm.size > 1:
-        raise SimulationError("contacts.spread: a dry run steps the grains alike on every "
-                              "rank; it does not spread them yet (set contacts.spread = "
-                              "false)")  # fmt: skip
     out = prepare_output(case, out, comm)
     timer = StageTimer()
     wall0 = time.perf_counter()
@@ -113,6 +151,10 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
             f"held at rest by static forces ({wall})")  # fmt: skip
         say(comm, f"  {how}")
     law = contact_law_for(case)
+    spread = None
+    if case.contacts.spread and comm.size > 1:
+        with timer("dem"):
+            spread = SpreadGrains(comm, g, case)
     output = DiscOutput(case, out, comm, timer, walls)
     at_rest = RestDetector(case)
     dt, t_end = case.time.dt, case.time.end
@@ -124,22 +166,21 @@ def run_grains(case: Case, out: str | Path, comm: MPI.Comm) -> RunSummary:
         while step < n_steps:
             step_dt = min(dt, t_end - t)
             with timer("dem"):
-                info = advance(
-                    g,
-                    t,
-                    step_dt,
-                    gravity,
-                    walls,
-                    law,
-                    timer=timer,
-                    fraction=case.contacts.substep_fraction,
-                )
+                if spread is not None:
+                    info = spread.advance(t, step_dt, gravity, walls, law, timer)
+                else:
+                    info = advance(g, t, step_dt, gravity, walls, law, timer=timer,
+                                   fraction=case.contacts.substep_fraction)  # fmt: skip
             t += step_dt
             step += 1
+            at_output = step % case.output.every == 0 or step == n_steps
+            if spread is not None and (at_output or at_rest.due(step)):
+                with timer("dem"):
+                    spread.gather(g)
             if not np.isfinite(g.y).all():
                 raise SimulationError(f"step {step} (t = {t:.6g} s): non-finite grain state")
             rest = at_rest(g, step, step_dt)
-            if step % case.output.every == 0 or step == n_steps or rest:
+            if at_output or rest:
                 output.write(step, t, dt, g, info)
             progress(step, t, step_dt, f"{info.iterations} ({info.substeps} sub-steps)")
             if rest:

@@ -36,9 +36,6 @@ def case_warnings(case: Case) -> list[str]:
                    f"{GRAIN_FRACTION_LIMIT:g}, the largest with which the stability map's dense "
                    "flow kept the grains' overlaps below 1e-2 r_min (docs/stability.md): lower "
                    "contacts.substep_fraction")  # fmt: skip
-    if case.is_dry and case.contacts.spread:
-        out.append("contacts.spread: a dry run does not spread its grains yet; on several "
-                   "ranks it is refused")  # fmt: skip
     if case.pfem is not None and case.pfem.spread and spread_problems(case):
         out.append("pfem.spread: on several ranks the run is refused, as it is not yet spread "
                    "with " + "; ".join(spread_problems(case)) + " (on one rank it runs as "
