@@ -138,3 +138,27 @@ def test_a_collapse_keeps_its_grains_and_its_momentum_balance(column):
     assert all(converged)
     assert np.mean(overlaps) < 1.5 * np.mean(serial_overlaps)
     assert max(overlaps) < 2.0 * max(serial_overlaps)
+
+
+@pytest.mark.mpi
+def test_the_ranks_voidage_is_the_serial_voidage(column):
+    """The void fraction each grain's drag sees (``coupling.drag_void_fraction``, over discs
+    of eps_scale radii), computed by each rank for its own grains from its own and ghost
+    grains after a step that moved them, is the serial one to round-off (1e-14): the ghosts
+    reach the discs' neighbours (``GrainPart.halo``). With the default skin alone they would
+    not: eps_scale = 4 needs 5 r_max, the contacts 2 r_max + skin."""
+    from pfemdem_fenicsx.coupling.closure import PAPER
+    from pfemdem_fenicsx.coupling.exchange import drag_void_fraction
+    from pfemdem_fenicsx.run.grain_parts import void_fractions
+
+    _, g0, walls, law, gravity = column
+    part = parts.spread_grains(COMM, _copy(g0) if COMM.rank == 0 else None)
+    part.halo = (PAPER.eps_scale + 1.0) * part.r_max + law.skin * part.r_min
+    walls.move_to(0.0)
+    dd.advance_part(COMM, part, 0.0, 2e-3, gravity, walls, law)
+    eps = void_fractions(COMM, part, PAPER)
+    out = parts.gather_grains(COMM, part)
+    if COMM.rank == 0:
+        serial = drag_void_fraction(out["y"], out["r"], PAPER)
+        assert np.abs(eps - serial).max() <= 1e-14
+        assert (serial < 1.0 - 1.0 / PAPER.eps_scale**2 - 0.1).mean() > 0.9  # in a packing

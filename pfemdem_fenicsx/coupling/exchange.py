@@ -131,16 +131,17 @@ def grain_exchange(
         ov = bump_projection(y, H, volume, x, cells, fallback=own)
     has = mass > 0
     ub = grain_averages(ov, x, cells, u_n, n)
-    disc = voidage_disc_overlaps(y, r, closure.eps_scale)  # once: voidage and screening
+    screened = closure.self_induced and age is not None and n
+    disc = None  # once: voidage and screening
+    if drag_eps is None or screened:
+        disc = voidage_disc_overlaps(y, r, closure.eps_scale)
     if drag_eps is None:
-        drag_eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc", disc)
-        if closure.volume_factor != 1.0:
-            drag_eps = 1.0 - closure.volume_factor * (1.0 - drag_eps)
+        drag_eps = drag_void_fraction(y, r, closure, disc)
     d = 2.0 * r
     slip = np.linalg.norm(ub - v, axis=1)
     beta = drag_factor(drag_gamma(drag_eps, slip, d, rho, eta, closure.drag_law), volume, d, eta)
     beta_m = np.zeros(n)
-    if closure.self_induced and age is not None and n:
+    if screened:
         beta, beta_m = _undisturbed_drag(
             closure, y, r, d, volume, drag_eps, slip, rho, eta, np.asarray(age, dtype=float), disc
         )
@@ -182,6 +183,19 @@ def grain_exchange(
     fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi_momentum, "q": q, "kappa": kappa,
               "v": v_nodal, "phi_c": phi}  # fmt: skip
     return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m, own)
+
+
+def drag_void_fraction(y: np.ndarray, r: np.ndarray, closure: Closure = PAPER,
+                       disc=None) -> np.ndarray:  # fmt: skip
+    """The void fraction each grain's drag sees under ``closure`` (``grain_void_fraction``
+    over discs of ``closure.eps_scale`` radii, the grain's own area in or out as
+    ``closure.drag_eps`` says, the solid scaled by ``closure.volume_factor``). It needs only
+    the grains within (eps_scale + 1) r_max of each (``disc``: their
+    ``voidage_disc_overlaps``, if already computed)."""
+    eps = grain_void_fraction(y, r, closure.eps_scale, closure.drag_eps == "disc", disc)
+    if closure.volume_factor != 1.0:
+        eps = 1.0 - closure.volume_factor * (1.0 - eps)
+    return eps
 
 
 def _undisturbed_drag(closure, y, r, d, volume, drag_eps, slip, rho, eta, age, disc):

@@ -63,6 +63,7 @@ class GrainPart:
     builds: int = 0  # Verlet list builds (each with a migration)
     token: int = field(default_factory=lambda: secrets.randbits(63))  # names the part's lists
     rebalances: int = 0
+    halo: float = 0.0  # ghosts at least this far from the box (besides the contacts' reach)
     _vectors: dict = field(default_factory=dict)  # one dolfinx vector per block size
 
     @property
@@ -229,8 +230,8 @@ def _send_contacts(comm: MPI.Comm, c: Contacts | None,
 def rebuild(comm: MPI.Comm, part: GrainPart, reach: float) -> None:
     """Move the grains to the ranks of their boxes (cut again first if the counts are out of
     balance by more than ``part.rebalance``), renew the ghosts within ``reach`` (2 r_max + the
-    skin) and list the pairs within ``reach`` that this rank owns, from the top down
-    (collective)."""
+    skin), or ``part.halo`` if wider, and list the pairs within ``reach`` that this rank
+    owns, from the top down (collective)."""
     g, o = part.g, part.own
     if comm.size > 1 and imbalance(comm, part.n_own) > part.rebalance:
         part.dec = bisect(comm, g.y[o])
@@ -243,7 +244,7 @@ def rebuild(comm: MPI.Comm, part: GrainPart, reach: float) -> None:
     own = {k: a[order] for k, a in got.items()}
     n_own = len(own["ids"])
     # the ghosts: other ranks' grains within reach of this rank's box
-    rows, ranks = part.dec.halo(own["y"], reach)
+    rows, ranks = part.dec.halo(own["y"], max(reach, part.halo))
     ghost = send_rows(comm, ranks, {**{k: own[k][rows] for k in _GRAIN}, "row": rows,
                                     "rank": np.full(len(rows), comm.rank)})  # fmt: skip
     order = np.argsort(ghost["ids"], kind="stable")

@@ -1,6 +1,7 @@
 """The grain phase's step with ``contacts.spread`` on several ranks: the grains stepped on
-every rank (``dem.parts``, ``dem.distributed``), rank 0 keeping all of them for the exchange
-with the fluid, which it computes alone; and the phase's checkpoint of the ranks' parts."""
+every rank (``dem.parts``, ``dem.distributed``), and each rank's grains' voidage for the
+drag law computed there; rank 0 keeps all of them for the rest of the exchange with the
+fluid, which it computes alone; and the phase's checkpoint of the ranks' parts."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.coupling.exchange import fluid_force_and_balance
+from pfemdem_fenicsx.coupling.exchange import drag_void_fraction, fluid_force_and_balance
 from pfemdem_fenicsx.dem import distributed, parts
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.tags import Boundary
@@ -22,9 +23,10 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
     """``GrainPhase.advance`` spread (collective): rank 0 computes the fluid force on each
     grain from the solved u, p (and checks the third law against what the fluid received);
     each rank takes its own grains' rows of it and steps its grains from t to t + dt; rank 0
-    gathers them all back and keeps the contact force of the step, F_c^n of eq (20). The
-    grains are spread over the ranks at the first step, from rank 0's (settled) grains and
-    their last contacts."""
+    gathers them all back and keeps the contact force of the step, F_c^n of eq (20), and the
+    void fraction each grain's drag will see at the next step, which each rank computes for
+    its own grains (``void_fractions``). The grains are spread over the ranks at the first
+    step, from rank 0's (settled) grains and their last contacts."""
     comm, g = phase.comm, phase.g
     F = None
     if phase.root:
@@ -38,12 +40,17 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
         if phase.part is None:
             phase.part = parts.spread_grains(comm, copy.deepcopy(g) if phase.root else None,
                                              rebalance=phase.case.pfem.rebalance)  # fmt: skip
+        # the ghosts reach the voidage discs' neighbours too, until the next list build
+        c, part = phase.closure, phase.part
+        part.halo = (c.eps_scale + 1.0) * part.r_max + phase.law.skin * part.r_min
         force = parts.scatter_from_root(comm, phase.part, F)
         info = distributed.advance_part(
             comm, phase.part, t, dt, phase.gravity, phase.walls, phase.law, force=force,
             fraction=phase.fraction, timer=phase.timer,
         )  # fmt: skip
         out = parts.gather_grains(comm, phase.part)
+    with phase.timer("coupling"):
+        phase.drag_eps = void_fractions(comm, phase.part, phase.closure)
     phase.contact_count = comm.allreduce(info.contacts.count if info.contacts else 0)
     phase.info = dataclasses.replace(info, contacts=None)
     phase.dt = dt
@@ -59,6 +66,21 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
     problem = comm.bcast(problem, root=0)
     if problem:
         raise SimulationError(problem)
+
+
+def void_fractions(comm: MPI.Comm, part: parts.GrainPart, closure) -> np.ndarray | None:
+    """The void fraction of every grain's drag law (``coupling.drag_void_fraction``) on
+    rank 0, in id order, each rank computing its own grains' from its own and its ghosts'
+    positions, the ghosts' brought up to date first (collective; None elsewhere). The part's
+    ghosts must reach (eps_scale + 1) r_max (``GrainPart.halo``)."""
+    o, n = part.own, part.n_own
+    part.g.y[n:] = parts.forward(part, part.g.y[o])
+    eps = drag_void_fraction(part.g.y, part.g.r, closure)[:n]
+    got = comm.gather((part.ids[o], eps), root=0)
+    if comm.rank != 0:
+        return None
+    ids = np.concatenate([i for i, _ in got])
+    return np.concatenate([e for _, e in got])[np.argsort(ids, kind="stable")]
 
 
 def gather_state(phase) -> tuple[list | None, object]:

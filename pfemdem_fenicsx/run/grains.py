@@ -68,6 +68,7 @@ class GrainPhase:
         self.collective_state = self.spread
         self.part: GrainPart | None = None  # spread: this rank's grains (from the 1st step)
         self.contact_count = 0  # the last sub-step's contacts, over all ranks
+        self.drag_eps = None  # spread: the drag's void fractions the ranks computed (rank 0)
         if self.g is not None:
             c, r = self.closure, self.g.r
             how = "the paper's closure" if c == PAPER else (
@@ -128,7 +129,7 @@ class GrainPhase:
         self.ex = grain_exchange(
             g.y, g.r, g.m, g.v, self.f_contact, cloud.parts.x, cloud.tri.cells, cloud.parts.u,
             self.density, self.viscosity, dt, self.gravity, closure=c, age=self.age,
-            pieces=pieces,
+            pieces=pieces, drag_eps=self.drag_eps,
         )  # fmt: skip
         self.age = np.where(self.ex.volume > 0, self.age + dt, 0.0)
         if c.scheme == "explicit" and not self.warned_drag:
@@ -242,7 +243,8 @@ class GrainPhase:
         return {"g": g, "f_contact": self.f_contact, "f_fluid": self.f_fluid,
                 "age": self.age, "info": self.info, "summary": self.summary,
                 "balance": self.balance, "volume0": self.volume0, "dt": self.dt,
-                "contact_count": self.contact_count, "parts": states}  # fmt: skip
+                "contact_count": self.contact_count, "parts": states,
+                "drag_eps": self.drag_eps}  # fmt: skip
 
     def restore(self, state: dict) -> None:
         """The state of ``state``. Spread on as many ranks as the checkpoint's, each rank
@@ -256,6 +258,7 @@ class GrainPhase:
             self.age = state["age"]
             self.summary, self.balance = state["summary"], state["balance"]
             self.ex = None
+            self.drag_eps = state.get("drag_eps") if self.spread else None
         if self.spread:
             self.part = grain_parts.restored_part(self.comm, state.get("parts"))
 
