@@ -16,13 +16,18 @@ its peak resident set (``getrusage``) when it ends. Prints a table and writes
   assembly, solve, advection, dem, coupling, output, ...).
 
 The machine's other load moves the wall times: run the rank counts in one sitting and read
-the ratios, not the seconds.
+the ratios, not the seconds. A shared machine can also give several busy processes less than
+a core each while it shows its cores idle: before the first run and after the last, the same
+single-threaded workload runs in one process and then in as many at once as the largest rank
+count, and ``cores_before`` / ``cores_after`` (N t_1 / mean t_N) say how many cores the
+processes had (a speed-up cannot exceed it). ``--cores-only`` measures that alone.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import os
 import shutil
 import subprocess
 import sys
@@ -46,6 +51,38 @@ finally:
     with open(os.path.join(rss_dir, f"rank{rank}.txt"), "w") as fh:
         fh.write(f"{kb}\\n")
 """
+
+
+#: the capacity check's workload, one thread: interpreted loops and small numpy products
+WORKLOAD = """
+import time
+import numpy as np
+t0 = time.perf_counter()
+a = np.random.default_rng(0).random((300, 300))
+for _ in range(60):
+    a = a @ a
+    a /= np.abs(a).max()
+s = 0
+for i in range(2_000_000):
+    s += i % 7
+print(time.perf_counter() - t0)
+"""
+
+
+def cores(n: int) -> float:
+    """How many cores ``n`` busy single-threaded processes get here: n t_1 / mean t_n, with
+    t_1 the workload's time alone and t_n its times in n processes at once."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+           "MKL_NUM_THREADS": "1"}  # fmt: skip
+
+    def times(k: int) -> list[float]:
+        procs = [subprocess.Popen([sys.executable, "-c", WORKLOAD], stdout=subprocess.PIPE,
+                                  env=env, text=True) for _ in range(k)]  # fmt: skip
+        return [float(p.communicate()[0]) for p in procs]
+
+    alone = min(times(1)[0] for _ in range(2))
+    together = sum(times(n)) / n
+    return round(n * alone / together, 2)
 
 
 def find_mpiexec() -> str:
@@ -92,20 +129,33 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=RESULTS / "parallel_speedup",
                     help="the runs' directories (ranksN)")  # fmt: skip
     ap.add_argument("--csv", type=Path, default=RESULTS / "parallel_speedup.csv")
+    ap.add_argument("--cores-only", action="store_true",
+                    help="only measure the cores that N busy processes get (N: the largest "
+                         "rank count)")  # fmt: skip
     args = ap.parse_args()
+    if args.cores_only:
+        n = max(args.ranks)
+        print(f"{n} busy processes get {cores(n):.2f} cores ({os.cpu_count()} listed)")
+        return
     if not args.case.exists():
         ap.error(f"no case file {args.case}")
     if any(n < 1 for n in args.ranks):
         ap.error("rank counts must be >= 1")
     mpiexec = find_mpiexec()
+    busy = max(args.ranks)
+    before = cores(busy)
+    print(f"[parallel_speedup] {busy} busy processes get {before:.2f} cores", flush=True)
     rows = []
     for n in args.ranks:
         print(f"[parallel_speedup] {args.case.name} on {n} rank(s) ...", flush=True)
         rows.append(run_one(args.case, args.set, n, args.out / f"ranks{n}", mpiexec))
+    after = cores(busy)
     stages = [k for k in rows[0] if k not in ("case", "ranks", "wall_s", "max_rss_mb")]
     for r in rows:
         r["speedup"] = round(rows[0]["wall_s"] / r["wall_s"], 3)
-    columns = ["case", "ranks", "wall_s", "speedup", "max_rss_mb", *stages]
+        r["cores_before"], r["cores_after"] = before, after
+    columns = ["case", "ranks", "wall_s", "speedup", "max_rss_mb", "cores_before",
+               "cores_after", *stages]  # fmt: skip
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     with open(args.csv, "w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=columns, restval="")
@@ -116,6 +166,10 @@ def main() -> None:
     for r in rows:
         print(f"{r['ranks']:>5} {r['wall_s']:>8.1f} {r['speedup']:>8.2f} {r['max_rss_mb']:>8.0f}  "
               + " ".join(f"{r.get(s, float('nan')):>9.2f}" for s in stages))  # fmt: skip
+    print(f"{busy} busy processes got {before:.2f} cores before the runs, {after:.2f} after")
+    if min(before, after) < 0.9 * min(busy, os.cpu_count() or busy):
+        print("warning: the machine gave the processes less than the cores it lists: the "
+              "speed-ups are bounded by the cores above")  # fmt: skip
     print(f"wrote {args.csv}")
 
 

@@ -129,12 +129,11 @@ def test_a_collapse_keeps_its_grains_and_its_momentum_balance(column):
         assert glued > 0 and rounds > 1
         moved = owned0 != set(part.ids[part.own].tolist())
         assert COMM.allreduce(moved, op=MPI.LOR)  # grains changed rank
-    if COMM.size > 2 and not all(converged):
-        # measured on 3 ranks: 9 of the 50 steps use up the serial solver's budget of 1000
-        # solves per contact, and the largest overlap reaches 2.9e-4 m (12% of r)
-        pytest.xfail("three ranks' gluing needs more than the serial budget of solves")
-    # the overlaps the tolerance leaves are the serial run's (measured on 2 ranks: mean
-    # 1.41e-5 m and largest 2.23e-5 m, against 1.09e-5 m and 1.74e-5 m serial)
+    # every step converges within the spread budget (contacts.spread_budget = 2: 2000 solves
+    # per contact; measured on 3 ranks: up to 1411, where the serial solve needs up to 784;
+    # with the serial budget of 1000, 8 of the 50 steps ran out), and the overlaps the
+    # tolerance leaves are the serial run's (measured: mean 1.41e-5 m and largest 2.23e-5 m
+    # on 2 ranks, 1.55e-5 m and 2.55e-5 m on 3, against 1.09e-5 m and 1.74e-5 m serial)
     assert all(converged)
     assert np.mean(overlaps) < 1.5 * np.mean(serial_overlaps)
     assert max(overlaps) < 2.0 * max(serial_overlaps)

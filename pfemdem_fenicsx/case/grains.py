@@ -121,6 +121,14 @@ class ContactsSection:
         "stays on rank 0. Needs method = gauss-seidel, convergence = change and "
         "substep_rule = absolute",
     )
+    spread_budget: float = spec(
+        2.0,
+        in_range(1.0, 100.0),
+        "with spread on several ranks: the decomposed contact solve may take this many times "
+        "max_iter solves per contact (its gluing re-solves the contacts at the cuts: the "
+        "2000-grain collapse of cases/granular_collapse_dry.toml needs up to 1411 on 3 ranks "
+        "where the serial solve needs 784; docs/parallel.md)",
+    )
 
     def problems(self) -> list[str]:
         if not self.spread:

@@ -163,6 +163,30 @@ else:  # pragma: no cover
     pair_gaps = wall_gaps = None
 
 
+def _contacts_of_bodies(a, b, rows):
+    """The contacts of each body row as compressed rows (start, contacts): body r's are
+    contacts[start[r]:start[r + 1]]."""
+    k = len(a)
+    start = np.zeros(rows + 1, dtype=np.int64)
+    for c in range(k):
+        start[a[c] + 1] += 1
+        start[b[c] + 1] += 1
+    for r in range(rows):
+        start[r + 1] += start[r]
+    fill = start[:-1].copy()
+    contacts = np.empty(2 * k, dtype=np.int64)
+    for c in range(k):
+        contacts[fill[a[c]]] = c
+        fill[a[c]] += 1
+        contacts[fill[b[c]]] = c
+        fill[b[c]] += 1
+    return start, contacts
+
+
+if HAVE_NUMBA:
+    _contacts_of_bodies = numba.njit(cache=True, nogil=True)(_contacts_of_bodies)
+
+
 def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, max_updates):
     """Projected Gauss-Seidel driven by a queue of contacts, in the manner of the peer's
     solver: the contacts start in the queue in their order; one taken from it is solved
@@ -175,21 +199,7 @@ def _gauss_seidel_queue(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, tol, ma
     correction below ``tol`` (those above it were each followed by their neighbours'
     solves); stopped by ``max_updates``, the largest correction of the last len(a) updates."""
     k = len(a)
-    rows = len(inv_m)
-    # the contacts of each body, as compressed rows
-    count = np.zeros(rows + 1, dtype=np.int64)
-    for c in range(k):
-        count[a[c] + 1] += 1
-        count[b[c] + 1] += 1
-    for r in range(rows):
-        count[r + 1] += count[r]
-    fill = count[:-1].copy()
-    touching = np.empty(2 * k, dtype=np.int64)
-    for c in range(k):
-        touching[fill[a[c]]] = c
-        fill[a[c]] += 1
-        touching[fill[b[c]]] = c
-        fill[b[c]] += 1
+    count, touching = _contacts_of_bodies(a, b, len(inv_m))  # each body's contacts
     w, iw = _prepare(a, b, n, ra, rb, inv_m, inv_i, V, P)
     queue = np.empty(k, dtype=np.int64)  # a ring: at most k contacts are queued at once
     queued = np.ones(k, dtype=np.bool_)
@@ -233,26 +243,6 @@ if HAVE_NUMBA:
     gauss_seidel_queue = numba.njit(cache=True, nogil=True)(_gauss_seidel_queue)
 else:  # pragma: no cover
     gauss_seidel_queue = None
-
-
-def _contacts_of_bodies(a, b, rows):
-    """The contacts of each body row as compressed rows (start, contacts): body r's are
-    contacts[start[r]:start[r + 1]]."""
-    k = len(a)
-    start = np.zeros(rows + 1, dtype=np.int64)
-    for c in range(k):
-        start[a[c] + 1] += 1
-        start[b[c] + 1] += 1
-    for r in range(rows):
-        start[r + 1] += start[r]
-    fill = start[:-1].copy()
-    contacts = np.empty(2 * k, dtype=np.int64)
-    for c in range(k):
-        contacts[fill[a[c]]] = c
-        fill[a[c]] += 1
-        contacts[fill[b[c]]] = c
-        fill[b[c]] += 1
-    return start, contacts
 
 
 def _queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, tol, max_updates,
@@ -307,8 +297,8 @@ def _queue_solve(a, b, n, ra, rb, inv_m, inv_i, V, P, target, mu, w, iw, tol, ma
     return updates, res, True
 
 
+contacts_of_bodies = _contacts_of_bodies
 if HAVE_NUMBA:
-    contacts_of_bodies = numba.njit(cache=True, nogil=True)(_contacts_of_bodies)
     queue_solve = numba.njit(cache=True, nogil=True)(_queue_solve)
 else:  # pragma: no cover
-    contacts_of_bodies, queue_solve = _contacts_of_bodies, _queue_solve
+    queue_solve = _queue_solve

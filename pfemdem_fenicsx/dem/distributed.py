@@ -169,7 +169,9 @@ def step_part(comm: MPI.Comm, part: GrainPart, dt: float, gravity, walls: WallSe
     """One Moreau-Jean step of the spread grains, as ``step.step`` (collective): free
     velocities of the own grains (``force``: per own grain), the list rebuilt (with the
     migration) once some grain has moved too far, the ghosts' positions and free velocities
-    from their owners, detection, the decomposed contact solve, then the positions."""
+    from their owners, detection, the decomposed contact solve (on several ranks with a
+    budget of ``law.spread_budget`` times ``law.max_iter`` solves per contact), then the
+    positions."""
     import time
 
     t0 = time.perf_counter()
@@ -199,7 +201,8 @@ def step_part(comm: MPI.Comm, part: GrainPart, dt: float, gravity, walls: WallSe
     c.dt = dt
     warm_start(c, part.last)
     t1 = time.perf_counter()
-    info = solve_part(comm, part, c, dt, law.tol / dt, law.max_iter)
+    budget = law.max_iter if comm.size == 1 else round(law.spread_budget * law.max_iter)
+    info = solve_part(comm, part, c, dt, law.tol / dt, budget)
     part.last = c
     g.y[part.own] += dt * g.v[part.own]
     if timer is not None:

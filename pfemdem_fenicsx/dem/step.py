@@ -48,6 +48,7 @@ class ContactLaw:
     criterion: str = "change"  # the largest change of a sweep; "normal"; "overlap"
     queue: bool = True  # compiled Gauss-Seidel with "change": solve from a queue of contacts
     substep_rule: str = "absolute"  # what ``substeps`` bounds: see SUBSTEP_RULES
+    spread_budget: float = 2.0  # the spread solve's budget: this many times max_iter
 
     def __post_init__(self):
         if self.mu < 0 or self.mu_wall < 0:
@@ -58,6 +59,8 @@ class ContactLaw:
             raise ValueError(f"the Verlet skin must be positive, got {self.skin}")
         if not self.tol > 0 or self.max_iter < 1:
             raise ValueError("tol must be positive and max_iter at least 1")
+        if not self.spread_budget >= 1.0:
+            raise ValueError(f"spread_budget must be at least 1, got {self.spread_budget}")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, not {self.method!r}")
         if self.substep_rule not in SUBSTEP_RULES:

@@ -156,6 +156,7 @@ def contact_law_for(case: Case, settling: bool = False) -> ContactLaw:
         criterion=cs.convergence,
         queue=cs.queue,
         substep_rule=cs.substep_rule,
+        spread_budget=cs.spread_budget,
     )
 
 
