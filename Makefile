@@ -11,6 +11,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 MPIEXEC ?= $(if $(wildcard $(VENV)/bin/mpiexec),$(VENV)/bin/mpiexec,mpiexec)
 PYTEST_ARGS ?=
+# the serial tests run in this many worker processes (pytest-xdist; 1: in this process)
+TEST_JOBS ?= 2
 DEMO_OUT ?= demo_output
 
 .PHONY: all setup test test-fast test-serial test-mpi test-mpi3 demo lint format bench figures verification-table clean
@@ -30,7 +32,7 @@ setup: $(STAMP)
 test: test-serial test-mpi test-mpi3
 
 test-serial: $(STAMP)
-	$(PY) -m pytest $(PYTEST_ARGS)
+	$(PY) -m pytest $(if $(filter-out 1,$(TEST_JOBS)),-n $(TEST_JOBS)) $(PYTEST_ARGS)
 
 test-mpi: $(STAMP)
 	$(MPIEXEC) -n 2 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider $(PYTEST_ARGS)
