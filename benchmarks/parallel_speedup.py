@@ -71,7 +71,8 @@ print(time.perf_counter() - t0)
 
 def cores(n: int) -> float:
     """How many cores ``n`` busy single-threaded processes get here: n t_1 / mean t_n, with
-    t_1 the workload's time alone and t_n its times in n processes at once."""
+    t_1 the workload's mean time alone just before and just after t_n, its times in n
+    processes at once (the machine's other load moves it by some tenths)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "MKL_NUM_THREADS": "1"}  # fmt: skip
 
@@ -80,8 +81,9 @@ def cores(n: int) -> float:
                                   env=env, text=True) for _ in range(k)]  # fmt: skip
         return [float(p.communicate()[0]) for p in procs]
 
-    alone = min(times(1)[0] for _ in range(2))
+    before = times(1)[0]
     together = sum(times(n)) / n
+    alone = 0.5 * (before + times(1)[0])  # alone on both sides of the n at once
     return round(n * alone / together, 2)
 
 
