@@ -148,11 +148,11 @@ def test_the_ranks_voidage_is_the_serial_voidage(column):
     not: eps_scale = 4 needs 5 r_max, the contacts 2 r_max + skin."""
     from pfemdem_fenicsx.coupling.closure import PAPER
     from pfemdem_fenicsx.coupling.exchange import drag_void_fraction
-    from pfemdem_fenicsx.run.grain_parts import void_fractions
+    from pfemdem_fenicsx.run.grain_parts import void_fractions, voidage_reach
 
     _, g0, walls, law, gravity = column
     part = parts.spread_grains(COMM, _copy(g0) if COMM.rank == 0 else None)
-    part.halo = (PAPER.eps_scale + 1.0) * part.r_max + law.skin * part.r_min
+    part.halo = voidage_reach(PAPER, law, part)
     walls.move_to(0.0)
     dd.advance_part(COMM, part, 0.0, 2e-3, gravity, walls, law)
     eps = void_fractions(COMM, part, PAPER)

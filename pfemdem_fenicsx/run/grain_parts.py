@@ -40,9 +40,7 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
         if phase.part is None:
             phase.part = parts.spread_grains(comm, copy.deepcopy(g) if phase.root else None,
                                              rebalance=phase.case.pfem.rebalance)  # fmt: skip
-        # the ghosts reach the voidage discs' neighbours too, until the next list build
-        c, part = phase.closure, phase.part
-        part.halo = (c.eps_scale + 1.0) * part.r_max + phase.law.skin * part.r_min
+            phase.part.halo = voidage_reach(phase.closure, phase.law, phase.part)
         force = parts.scatter_from_root(comm, phase.part, F)
         info = distributed.advance_part(
             comm, phase.part, t, dt, phase.gravity, phase.walls, phase.law, force=force,
@@ -68,11 +66,18 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
         raise SimulationError(problem)
 
 
+def voidage_reach(closure, law, part: parts.GrainPart) -> float:
+    """How far the ghosts must reach for ``void_fractions``: the voidage disc's neighbours,
+    (eps_scale + 1) r_max, plus the Verlet skin the grains may move by between list builds
+    (``GrainPart.halo``, set before the part's first build)."""
+    return (closure.eps_scale + 1.0) * part.r_max + law.skin * part.r_min
+
+
 def void_fractions(comm: MPI.Comm, part: parts.GrainPart, closure) -> np.ndarray | None:
     """The void fraction of every grain's drag law (``coupling.drag_void_fraction``) on
     rank 0, in id order, each rank computing its own grains' from its own and its ghosts'
     positions, the ghosts' brought up to date first (collective; None elsewhere). The part's
-    ghosts must reach (eps_scale + 1) r_max (``GrainPart.halo``)."""
+    ghosts must reach ``voidage_reach`` (``GrainPart.halo``)."""
     o, n = part.own, part.n_own
     part.g.y[n:] = parts.forward(part, part.g.y[o])
     eps = drag_void_fraction(part.g.y, part.g.r, closure)[:n]
