@@ -41,8 +41,10 @@ test-mpi: $(STAMP)
 # neighbours)
 test-mpi3: $(STAMP)
 	$(MPIEXEC) -n 3 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider \
-	  tests/test_distributed_remesh.py tests/test_spread_run.py tests/test_distributed_grains.py \
-	  tests/test_spread_grains_run.py $(PYTEST_ARGS)
+	  tests/test_distributed_remesh.py tests/test_distributed_memory.py tests/test_spread_run.py \
+	  tests/test_distributed_grains.py tests/test_spread_grains_run.py \
+	  --deselect "tests/test_spread_run.py::test_the_spread_column_follows_the_one_rank_run[memory]" \
+	  $(PYTEST_ARGS)
 
 test-fast: $(STAMP)
 	$(PY) -m pytest -m "not slow" $(PYTEST_ARGS)

@@ -183,13 +183,6 @@ def test_bisection_on_one_rank_is_all_of_space():
     assert dec.size == 1 and np.isinf(dec.lo).all() and np.isinf(dec.hi).all()
 
 
-def test_fill_air_off_is_refused():
-    x, h, ids = cloud("random")
-    s = RemeshSettings(h_min=0.01, h_max=0.04, fill_air=False)
-    with pytest.raises(NotImplementedError, match="fill_air"):
-        triangulate_part(x, h, ids, len(x), TANK, s)
-
-
 # -- on the ranks of mpiexec -----------------------------------------------------------------
 def spread(comm, x, h, ids, cost=None):
     """Rank 0's cloud bisected over the ranks and sent to its owners: each rank's (x, h, ids)

@@ -32,15 +32,23 @@ def _needs_ranks():
 
 
 @pytest.mark.mpi
-def test_the_spread_column_follows_the_one_rank_run(tmp_path):
-    """The column to t = 0.15 s (its front reaches the far wall at 0.2 s): at every output
+@pytest.mark.parametrize("memory", ["fill_air", "memory", "memory_and_correction"])
+def test_the_spread_column_follows_the_one_rank_run(tmp_path, memory):
+    """The column to t = 0.15 s (its front reaches the far wall at 0.2 s); with the memory of
+    recent fluid (``pfem.fill_air = false``) or without, and with the volume correction
+    (which must then keep the area): at every output
     the spread run's front is within 2 h_min of the one-rank run's and its kinetic energy
     within 2% of its largest; their fluid areas agree to 0.1% and neither changes by more
     than 0.2% of its first; the spread fluid stays in one piece; two wave gauges read the
     same free surface to 2 h_min."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
-    sets = ["time.end=0.15", "output.every=10", *QUIET]
+    extra = {
+        "fill_air": [],
+        "memory": ["pfem.fill_air=false"],
+        "memory_and_correction": ["pfem.fill_air=false", "pfem.volume_correction=true"],
+    }
+    sets = ["time.end=0.15", "output.every=10", *extra[memory], *QUIET]
     base = Path(comm.bcast(str(tmp_path), root=0))
     # two wave gauges: in the column and where the front passes
     gauges = [GaugeSection("column", 0.02), GaugeSection("tank", 0.12)]
@@ -71,6 +79,14 @@ def test_the_spread_column_follows_the_one_rank_run(tmp_path):
     for t in (ta, tb):
         assert np.abs(t["fluid_area"] / t["fluid_area"][0] - 1).max() <= 2e-3
     assert set(np.asarray(b["n_regions"], int)) == {1}
+    if memory == "memory_and_correction":
+        # the correction gives back what the remeshing lost: without it the area changes by
+        # 4.5e-4 here, with it by 6.5e-6 on one rank and 5.9e-6 spread; the areas it gave
+        # back (3.79e-4 and 3.61e-4 of the first) follow each run's remeshing
+        for m in (a, b):
+            assert np.abs(np.asarray(m["area_change"], float)).max() <= 5e-5
+        given = [float(m["area_correction"][-1]) for m in (a, b)]
+        assert given[0] > 1e-4 and given[1] == pytest.approx(given[0], rel=0.2)
     # the free surface the gauges read, gathered from the ranks' edges
     ga, gb = read_csv(base / "one" / "gauges.csv"), read_csv(base / "spread" / "gauges.csv")
     tg = np.asarray(gb["t"], float)
@@ -90,20 +106,23 @@ def test_the_spread_column_follows_the_one_rank_run(tmp_path):
 
 
 @pytest.mark.mpi
-def test_a_spread_run_restarts_bit_for_bit_on_its_ranks(tmp_path):
-    """Stopped at step k and restarted (each rank's particles from the gathered checkpoint),
-    the spread run's metrics.csv is the uninterrupted one's: the rows before the checkpoint
-    every digit, the others to 1e-12 of each column's scale on two ranks (measured: bit for
-    bit). On three ranks two runs from the same start already differ, spread or not (the
-    sums of what a rank receives from two others follow the order the messages arrive in):
-    measured to t = 0.03 s, two straight runs differed by up to 2.4e-14 of a column's scale
-    spread and 8.7e-12 with rank 0 remeshing, and the restarted run from the straight one by
-    up to 1.2e-10 (min_quality), a difference the remeshing amplifies step by step. There
-    the bound is 1e-8, about a hundred times that."""
+@pytest.mark.parametrize("fill_air", ["true", "false"])
+def test_a_spread_run_restarts_bit_for_bit_on_its_ranks(tmp_path, fill_air):
+    """Stopped at step k and restarted (each rank's particles, and with ``fill_air = false``
+    the elements it remembers, from the gathered checkpoint), the spread run's metrics.csv
+    is the uninterrupted one's: the rows before the checkpoint every digit, the others to
+    1e-12 of each column's scale on two ranks (measured: bit for bit). On three ranks two
+    runs from the same start already differ, spread or not (the sums of what a rank
+    receives from two others follow the order the messages arrive in): measured to
+    t = 0.03 s, two straight runs differed by up to 2.4e-14 of a column's scale spread and
+    8.7e-12 with rank 0 remeshing, and the restarted run from the straight one by up to
+    1.2e-10 (min_quality), a difference the remeshing amplifies step by step. There the
+    bound is 1e-8, about a hundred times that."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
     case = load_case(ROOT / "cases" / "dam_break_water.toml",
-                     ["time.end=0.03", "output.every=3", "pfem.spread=true", *QUIET])  # fmt: skip
+                     ["time.end=0.03", "output.every=3", "pfem.spread=true",
+                      f"pfem.fill_air={fill_air}", *QUIET])  # fmt: skip
     base = Path(comm.bcast(str(tmp_path), root=0))
     run_case(case, base / "straight", comm)
     a = read_csv(base / "straight" / "metrics.csv")

@@ -37,10 +37,17 @@ import ufl
 from pfemdem_fenicsx.pfem import alpha_shape
 from pfemdem_fenicsx.pfem.decomposition import Decomposition
 from pfemdem_fenicsx.pfem.migration import send_rows
+from pfemdem_fenicsx.pfem.part_memory import (
+    PartMemory,
+    gather_recent,
+    memory_width,
+    recent_region,
+)
 from pfemdem_fenicsx.pfem.remesh import (
     RemeshSettings,
     colour_edges,
     insertion_pairs,
+    recent_fluid,
     removal_mask,
     surface_alpha_filter,
     through_walls,
@@ -97,13 +104,13 @@ def triangulate_part(
     n_owned: int,
     walls: WallSet,
     s: RemeshSettings,
+    previous: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> PartTriangulation:
     """The alpha-shape elements and boundary edges of the whole cloud that this rank owns,
     from its own points (the first ``n_owned`` of x) and its halo (every other point within
-    ``halo_width(s)`` of its own): as ``remesh.triangulate`` finds them with ``fill_air``
-    (the memory of last steps' fluid is not spread over ranks)."""
-    if not s.fill_air:
-        raise NotImplementedError("a remesh spread over ranks needs pfem.fill_air = true")
+    ``halo_width(s)`` of its own): as ``remesh.triangulate`` finds them. ``previous``: the
+    last steps' fluid around this rank (``part_memory.recent_region``, on x first), which,
+    unless ``s.fill_air``, an element's centroid must lie in."""
     ids = np.asarray(ids, dtype=np.int64)
     d = x.shape[1]
     xj = x + JITTER * s.h_min * jitter(ids, d)
@@ -112,6 +119,8 @@ def triangulate_part(
     owned[:n_owned] = True
     # only the elements with a vertex of this rank's are certain (module docstring)
     keep = owned[cells].any(axis=1) & alpha_shape.alpha_filter(x, cells, h, s.alpha)
+    if previous is not None and not s.fill_air:
+        keep[np.flatnonzero(keep)] = recent_fluid(x, cells[keep], previous)
     keep &= surface_alpha_filter(x, cells, h, s)
     cells = cells[keep]
     cells = cells[~through_walls(x, cells, h, walls)]
@@ -180,13 +189,23 @@ def return_to_owners(comm: MPI.Comm, halo: Halo, at: np.ndarray, values: np.ndar
 
 def triangulate_distributed(comm: MPI.Comm, dec: Decomposition, x: np.ndarray, h: np.ndarray,
                             ids: np.ndarray, walls: WallSet, s: RemeshSettings,
+                            memory: PartMemory | None = None,
                             ) -> tuple[PartTriangulation, Halo]:  # fmt: skip
     """This rank's part of the alpha shape of the cloud whose particles x, h, ids are spread
-    over the ranks by ``dec`` (each rank passes its own), and the halo it used (collective)."""
-    halo = gather_halo(comm, dec, x, h, ids, halo_width(s))
+    over the ranks by ``dec`` (each rank passes its own), and the halo it used (collective).
+    ``memory`` (``fill_air = false``): the ranks' last steps' elements, which the elements
+    must lie in (``part_memory``) and which learn this step's."""
+    width = memory_width(s) if memory is not None else halo_width(s)
+    halo = gather_halo(comm, dec, x, h, ids, width)
     local = np.concatenate([ids, halo.ids])
-    part = triangulate_part(np.concatenate([x, halo.x]), np.concatenate([h, halo.h]),
-                            local, len(x), walls, s)  # fmt: skip
+    xl = np.concatenate([x, halo.x])
+    previous = None
+    if memory is not None and not memory.empty:
+        previous = recent_region(*gather_recent(comm, dec, memory, width), memory.steps,
+                                 local, xl)  # fmt: skip
+    part = triangulate_part(xl, np.concatenate([h, halo.h]), local, len(x), walls, s, previous)
+    if memory is not None:
+        memory.remember(local[part.cells], xl[part.cells])
     # each boundary edge to the rank that owns its element, which tags it in its mesh
     home = part.edge_home
     dest = np.full(len(home), comm.rank, dtype=np.int64)

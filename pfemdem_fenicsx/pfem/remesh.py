@@ -194,6 +194,20 @@ def surface_alpha_filter(x: np.ndarray, cells: np.ndarray, h: np.ndarray,
     return keep
 
 
+def recent_fluid(x: np.ndarray, cells: np.ndarray,
+                 previous: tuple[np.ndarray, np.ndarray]) -> np.ndarray:  # fmt: skip
+    """Mask of the elements (x, cells) whose centroid lies in the mesh ``previous`` (points,
+    cells; its first len(x) points are those of x): ``FluidMemory.region``'s recent fluid."""
+    points, old_cells = previous
+    # an element made of the same particles as a remembered one (most of them) is fluid
+    # without a search
+    m = len(points)
+    fluid = np.isin(_triple_keys(cells, m), _triple_keys(old_cells, m))
+    rest = np.flatnonzero(~fluid)
+    fluid[rest] = inside_mesh(x[cells[rest]].mean(axis=1), points, old_cells)
+    return fluid
+
+
 def triangulate(
     x: np.ndarray,
     h: np.ndarray,
@@ -214,15 +228,7 @@ def triangulate(
     cells = alpha_shape.orient(x, alpha_shape.delaunay(x, s.triangulator))
     keep = alpha_shape.alpha_filter(x, cells, h, s.alpha)
     if previous is not None and not s.fill_air:
-        points, old_cells = previous  # the first len(x) points are the particles of x
-        idx = np.flatnonzero(keep)
-        # an element made of the same particles as a remembered one (most of them) is fluid
-        # without a search
-        m = len(points)
-        fluid = np.isin(_triple_keys(cells[idx], m), _triple_keys(old_cells, m))
-        rest = np.flatnonzero(~fluid)
-        fluid[rest] = inside_mesh(x[cells[idx[rest]]].mean(axis=1), points, old_cells)
-        keep[idx] = fluid
+        keep[np.flatnonzero(keep)] = recent_fluid(x, cells[keep], previous)
     keep &= surface_alpha_filter(x, cells, h, s)
     cells = cells[keep]
     cells = cells[~through_walls(x, cells, h, walls)]
@@ -232,6 +238,36 @@ def triangulate(
     in_mesh = np.zeros(len(x), dtype=bool)
     in_mesh[cells.ravel()] = True  # np.unique(cells), without the sort
     return Triangulation(cells, edges, colours, np.flatnonzero(in_mesh), np.flatnonzero(~in_mesh))
+
+
+def _outward(x: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """The outward normals (right of a -> b) of the edges e, times their lengths."""
+    dx = x[e[:, 1]] - x[e[:, 0]]
+    return np.column_stack([dx[:, 1], -dx[:, 0]])
+
+
+def surface_offsets(x: np.ndarray, edges: np.ndarray, colours: np.ndarray) -> np.ndarray:
+    """(N, 2): at each node, the length-weighted mean of its free-surface edges' outward unit
+    normals (the boundary ``edges``, fluid on their left); 0 at the nodes off the free surface
+    and at those on a wall edge (contact points with walls stay on them)."""
+    n = len(x)
+    fs = colours == Boundary.FREE_SURFACE
+    e = edges[fs]
+    N = _outward(x, e)
+    length = np.hypot(N[:, 1], N[:, 0])  # |(dx, dy)|, in the order of its components
+    ends = e.ravel()
+    den = np.bincount(ends, np.repeat(length, 2), minlength=n)
+    m = np.column_stack([np.bincount(ends, np.repeat(N[:, k], 2), minlength=n) for k in (0, 1)])
+    m = np.divide(m, den[:, None], out=np.zeros_like(m), where=den[:, None] > 0)
+    m[np.unique(edges[~fs])] = 0.0
+    return m
+
+
+def offset_rate(x: np.ndarray, edges: np.ndarray, colours: np.ndarray, m: np.ndarray) -> float:
+    """The area that moving every node by m (``surface_offsets``) adds, to first order:
+    sum over the free-surface edges of (m_a + m_b) / 2 . N_e."""
+    e = edges[colours == Boundary.FREE_SURFACE]
+    return float(np.einsum("kd,kd->k", 0.5 * (m[e[:, 0]] + m[e[:, 1]]), _outward(x, e)).sum())
 
 
 def restore_area(
@@ -245,21 +281,11 @@ def restore_area(
     normals; nodes on a wall edge (where the free surface meets a wall) stay. Moving the
     ends of edge e by delta_a, delta_b adds (delta_a + delta_b) / 2 . N_e, with N_e the
     outward normal times the length, so d = deficit / sum_e (m_a + m_b) / 2 . N_e."""
-    n = len(x)
-    out = np.zeros((n, x.shape[1]))
-    fs = colours == Boundary.FREE_SURFACE
-    e = edges[fs]
-    if len(e) == 0 or deficit == 0.0:
+    out = np.zeros((len(x), x.shape[1]))
+    if not (colours == Boundary.FREE_SURFACE).any() or deficit == 0.0:
         return out
-    dx = x[e[:, 1]] - x[e[:, 0]]
-    N = np.column_stack([dx[:, 1], -dx[:, 0]])  # outward (right of a -> b) times length
-    length = np.hypot(dx[:, 0], dx[:, 1])
-    ends = e.ravel()
-    den = np.bincount(ends, np.repeat(length, 2), minlength=n)
-    m = np.column_stack([np.bincount(ends, np.repeat(N[:, k], 2), minlength=n) for k in (0, 1)])
-    m = np.divide(m, den[:, None], out=np.zeros_like(m), where=den[:, None] > 0)
-    m[np.unique(edges[~fs])] = 0.0  # contact points with walls stay on them
-    rate = float(np.einsum("kd,kd->k", 0.5 * (m[e[:, 0]] + m[e[:, 1]]), N).sum())
+    m = surface_offsets(x, edges, colours)
+    rate = offset_rate(x, edges, colours, m)
     if rate <= 0.0:
         return out
     d = float(np.clip(deficit / rate, -max_offset, max_offset))

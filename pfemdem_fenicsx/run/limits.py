@@ -49,10 +49,6 @@ def spread_problems(case: Case) -> list[str]:
     pf, out = case.pfem, []
     if case.grains:
         out.append("grains (the grains and their exchange still live on rank 0)")
-    if not pf.fill_air:
-        out.append("pfem.fill_air = false")
-    if pf.volume_correction:
-        out.append("pfem.volume_correction = true")
     if pf.adapt_now:
         out.append("pfem.adapt_now = true")
     if any(getattr(w, "manning", 0.0) for w in case.walls):

@@ -4,10 +4,8 @@ with a halo of its neighbours', builds its part of the mesh, and advects them
 (``pfem/distributed.py``; docs/parallel.md). The same interface as ``cloud.CloudPhase``;
 one rank's run is that phase's, so ``run.loop`` takes this one on several ranks only.
 
-What it does not spread yet, and refuses (``limits.spread_problems``): grains,
-``fill_air = false``,
-the volume correction, rough walls, probes, pressure sensors, wall loads and
-``adapt_now``.
+What it does not spread yet, and refuses (``limits.spread_problems``): grains, rough
+walls, probes, pressure sensors, wall loads and ``adapt_now``.
 """
 
 from __future__ import annotations
@@ -19,7 +17,7 @@ import numpy as np
 from pfemdem_fenicsx.case import Case
 from pfemdem_fenicsx.fluid.solver import FluidSolver
 from pfemdem_fenicsx.pfem import alpha_shape, migration
-from pfemdem_fenicsx.pfem.budget import AreaBudget
+from pfemdem_fenicsx.pfem.budget import AreaBudget, VolumeTarget
 from pfemdem_fenicsx.pfem.cloud import initial_particles
 from pfemdem_fenicsx.pfem.decomposition import bisect, imbalance
 from pfemdem_fenicsx.pfem.distributed import (
@@ -33,8 +31,9 @@ from pfemdem_fenicsx.pfem.distributed import (
     update_halo,
 )
 from pfemdem_fenicsx.pfem.migration import send_particles
+from pfemdem_fenicsx.pfem.part_memory import PartMemory
 from pfemdem_fenicsx.pfem.particles import FluidParticles, advect
-from pfemdem_fenicsx.pfem.remesh import protection, size_field
+from pfemdem_fenicsx.pfem.remesh import offset_rate, protection, size_field, surface_offsets
 from pfemdem_fenicsx.pfem.walls import WallSet, left_normals, project_crossings, wall_velocity
 from pfemdem_fenicsx.run.build import remesh_settings_for
 from pfemdem_fenicsx.run.cloud import FEMesh
@@ -84,6 +83,11 @@ class SpreadCloudPhase(SpreadReporting):
         self.steps = 0  # remeshes, and the traffic at the last columns
         self._traffic_at = (0, dict(migration.TRAFFIC))
         self.budget = AreaBudget()
+        self.correction = pf.volume_correction
+        self.correction_cap = pf.volume_correction_cap * pf.h_min
+        self.volume_target = VolumeTarget()  # the same on every rank
+        # fill_air = false: the elements this rank owned in the last steps (part_memory)
+        self.memory = None if self.settings.fill_air else PartMemory(self.settings.air_memory)
         self.area0: float | None = None
         self.meshes = 0
 
@@ -107,7 +111,7 @@ class SpreadCloudPhase(SpreadReporting):
             self._migrate()
             parts = self.parts
             part, halo = triangulate_distributed(comm, self.dec, parts.x, parts.h, parts.ids,
-                                                 self.walls, s)  # fmt: skip
+                                                 self.walls, s, self.memory)  # fmt: skip
             xl = np.concatenate([parts.x, halo.x])
             area = _sum(comm, alpha_shape.signed_areas(xl, part.cells).sum())
             if self.budget.last_area is not None:
@@ -179,8 +183,10 @@ class SpreadCloudPhase(SpreadReporting):
 
     def advect(self, u_new: np.ndarray, p_new: np.ndarray, t_end: float, dt: float,
                immersed: float) -> None:  # fmt: skip
-        """Each rank's particles (eq 22; free ones ballistically; those that went through a
-        wall put back on it, Figure 9), with the walls where the step ends."""
+        """Each rank's particles (eq 22; free ones ballistically; the area the remeshing lost
+        given back, ``pfem.volume_correction``, with ``immersed`` the grains' area in this
+        step's mesh; those that went through a wall put back on it, Figure 9), with the walls
+        where the step ends."""
         self.walls.move_to(t_end)
         comm, parts, part, halo, budget = self.comm, self.parts, self.part, self.halo, self.budget
         with self.timer("advection"):
@@ -196,6 +202,13 @@ class SpreadCloudPhase(SpreadReporting):
             moved = np.concatenate([x_new, update_halo(comm, halo, parts.ids, x_new)])
             area_moved = _sum(comm, alpha_shape.signed_areas(moved, part.cells).sum())
             budget.add(advection=area_moved - area_before)
+            if self.correction:
+                target = self.volume_target.area(area_before, immersed)
+                x_new = x_new + self._restore(moved, target - area_moved)
+                moved = np.concatenate([x_new, update_halo(comm, halo, parts.ids, x_new)])
+                area_corrected = _sum(comm, alpha_shape.signed_areas(moved, part.cells).sum())
+                budget.add(correction=area_corrected - area_moved)
+                area_moved = area_corrected
             x_new, hit, seg = project_crossings(self.walls, parts.x, x_new, dt)
             if len(hit):
                 nrm = left_normals(self.walls.a[seg], self.walls.b[seg])
@@ -212,6 +225,22 @@ class SpreadCloudPhase(SpreadReporting):
                                         dudt=(u_new - parts.u) / dt,
                                         dpdt=(p_new - parts.p) / dt)  # fmt: skip
 
+    def _restore(self, xl: np.ndarray, deficit: float) -> np.ndarray:
+        """``remesh.restore_area`` over the ranks: the displacements of this rank's own
+        particles (xl: its own and its halo's advected positions). Each rank has every
+        boundary edge at its own nodes (``near_edges``) and owns each edge once (``edges``)."""
+        comm, part, halo, n = self.comm, self.part, self.halo, self.parts.n
+        out = np.zeros((n, xl.shape[1]))
+        fs = comm.allreduce(int((part.colours == Boundary.FREE_SURFACE).sum()))
+        if fs == 0 or deficit == 0.0:
+            return out
+        m = surface_offsets(xl, part.near_edges, part.near_colours)[:n]
+        ml = np.concatenate([m, update_halo(comm, halo, self.parts.ids, m)])
+        rate = _sum(comm, offset_rate(xl, part.edges, part.colours, ml))
+        if rate <= 0.0:
+            return out
+        return float(np.clip(deficit / rate, -self.correction_cap, self.correction_cap)) * m
+
     # -- checkpoints -----------------------------------------------------------------------
     def state(self) -> list[dict] | None:
         """Rank 0: every rank's state, in rank order (collective); None elsewhere."""
@@ -219,6 +248,7 @@ class SpreadCloudPhase(SpreadReporting):
                 "halo_x": self.halo_x, "protected": self.protected, "dec": self.dec,
                 "inserted": self.inserted, "removed": self.removed,
                 "inverted": self.inverted, "budget": self.budget, "area0": self.area0,
+                "memory": self.memory, "volume_target": self.volume_target,
                 "rebalanced": self.rebalanced, "steps": self.steps}  # fmt: skip
         steps0, t0 = self._traffic_at
         mine["traffic_since"] = (self.steps - steps0, migration.TRAFFIC["rows"] - t0["rows"],
