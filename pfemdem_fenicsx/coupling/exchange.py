@@ -31,6 +31,7 @@ from pfemdem_fenicsx.coupling.overlaps import (
     nodal_gradient,
     per_area,
 )
+from pfemdem_fenicsx.coupling.part_sums import PartSums, SummedOverlaps
 from pfemdem_fenicsx.dem.grains import Grains
 from pfemdem_fenicsx.dem.step import ContactLaw, advance
 from pfemdem_fenicsx.errors import SimulationError
@@ -58,6 +59,7 @@ class Exchange:
     scheme: str
     beta_m: np.ndarray  # beta M of the self-induced correction (0 without it)
     own: Overlaps | None = None  # the grains' own pieces (the continuity's flux); ov: the rest
+    sums: PartSums | None = None  # the mesh spread over the ranks: their sums (part_sums)
 
     def __post_init__(self):
         if self.own is None:
@@ -82,6 +84,7 @@ def grain_exchange(
     closure: Closure = PAPER,
     age: np.ndarray | None = None,
     pieces: Overlaps | None = None,
+    sums: PartSums | None = None,
 ) -> Exchange:
     """Project grains (y, r, m, v) onto the mesh (x, cells) and linearise their fluid force
     for the coming fluid solve (eqs 14-18 and 20-21).
@@ -91,7 +94,9 @@ def grain_exchange(
     ``drag_eps`` gives it) and whether its own disturbance is taken out of the velocity the
     drag sees. ``age``: how long each grain has been in the fluid (s), for the self-induced
     correction (None: 0, no correction). ``pieces``: the grains' own pieces in this mesh
-    (``mesh_overlaps``), if already computed (they are not changed).
+    (``mesh_overlaps``), if already computed (they are not changed). ``sums``: the mesh
+    (x, cells) is this rank's part of a mesh spread over the ranks, and every rank passes
+    all the grains (``part_sums``; the grain's own pieces as its kernel only).
 
     The drag factor beta_p uses gamma of eq (15) at the slip velocity of the start of the step
     (gamma^n), times the grain's immersed area. ``closure.scheme = "semi-implicit"`` folds the
@@ -116,8 +121,13 @@ def grain_exchange(
         scaled = replace(own, area=own.area * closure.volume_factor, _P=None, _csr=None)
         ov = scaled if ov is own else ov
         own = scaled
+    if sums is not None:
+        if wide:
+            raise ValueError("an exchange spread over the ranks spreads each grain over its "
+                             "own pieces only (coupling.kernel_radius = 1)")  # fmt: skip
+        own = ov = SummedOverlaps(own, sums)
     volume = own.grain_area(n)  # the grain's immersed area (times the volume factor)
-    mass = lumped_mass(x, cells)
+    mass = lumped_mass(x, cells) if sums is None else sums.nodes(lumped_mass(x, cells))
     if wide and closure.kernel == "top-hat":
         wide_area = ov.grain_area(n)
         scale = np.divide(volume, wide_area, out=np.zeros(n), where=wide_area > 0)
@@ -165,7 +175,8 @@ def grain_exchange(
     solid, solid_own = momentum[:, -1], flux_out[:, -1]
     eps = np.ones(len(x))
     eps[has] = 1.0 - solid[has] / mass[has]
-    overshoot = int(np.count_nonzero(eps < -1e-12))
+    overshoot = (int(np.count_nonzero(eps < -1e-12)) if sums is None
+                 else sums.count(eps < -1e-12))  # fmt: skip
     eps = np.clip(eps, eps_min, 1.0)
     out = np.column_stack([momentum[:, : 1 + gd], flux_out[:, :-1]])
     phi_momentum = momentum[:, 1 + gd] / np.where(has, mass, 1.0)
@@ -182,7 +193,25 @@ def grain_exchange(
     v_nodal[on] = flux[on] / solid_own[on, None]
     fields = {"eps": eps, "K": K, "v_hat": vh, "phi": phi_momentum, "q": q, "kappa": kappa,
               "v": v_nodal, "phi_c": phi}  # fmt: skip
-    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m, own)
+    return Exchange(ov, mass, volume, beta, K_p, c_p, v_hat, fields, overshoot, scheme, beta_m, own,
+                    sums)  # fmt: skip
+
+
+def pressure_gradient(ex: Exchange, x: np.ndarray, cells: np.ndarray, p: np.ndarray):
+    """``nodal_gradient`` of p on the exchange's mesh (over the ranks with ``ex.sums``)."""
+    if ex.sums is None:
+        return nodal_gradient(x, cells, p, ex.mass)
+    G = ex.sums.nodes(nodal_gradient(x, cells, p, np.ones(len(x))))
+    return np.divide(G, ex.mass[:, None], out=np.zeros_like(G), where=ex.mass[:, None] > 0)
+
+
+def _surface_loads(ex: Exchange, x: np.ndarray, surface, p: np.ndarray):
+    """``surface_loads`` on the exchange's mesh, or None without a free surface (every rank
+    computes them with ``ex.sums``: a rank's part may hold none of it)."""
+    if surface is None or (len(surface) == 0 and ex.sums is None):
+        return None
+    S = surface_loads(x, surface, p)
+    return S if ex.sums is None else ex.sums.nodes(S)
 
 
 def drag_void_fraction(y: np.ndarray, r: np.ndarray, closure: Closure = PAPER,
@@ -278,11 +307,11 @@ def fluid_force_on_grains(
     ``loads``: the ``surface_loads`` of p on ``surface``, if already computed."""
     n = len(ex.K_p)
     if grad_p is None:
-        grad_p = nodal_gradient(x, cells, p, ex.mass)
+        grad_p = pressure_gradient(ex, x, cells, p)
     gd = u.shape[1]
     cols = [u, grad_p]
-    if loads is None and surface is not None and len(surface):
-        loads = surface_loads(x, surface, p)
+    if loads is None:
+        loads = _surface_loads(ex, x, surface, p)
     if loads is not None:
         cols.append(loads / np.where(ex.mass > 0, ex.mass, 1.0)[:, None])
     # the grain averages of u and grad p and the grains' share of M^-1 S: one product
@@ -314,15 +343,16 @@ def force_on_fluid(
     ``loads``: as ``fluid_force_on_grains``."""
     f = ex.fields
     if grad_p is None:
-        grad_p = nodal_gradient(x, cells, p, ex.mass)
+        grad_p = pressure_gradient(ex, x, cells, p)
     drag = -(ex.mass * f["K"])[:, None] * (u - f["v_hat"])
     press = f["phi"][:, None] * ex.mass[:, None] * grad_p
-    total = (drag + press).sum(axis=0)
-    if loads is None and surface is not None and len(surface):
-        loads = surface_loads(x, surface, p)
+    total = lambda a: a.sum(axis=0) if ex.sums is None else ex.sums.total(a)  # noqa: E731
+    out = total(drag + press)
+    if loads is None:
+        loads = _surface_loads(ex, x, surface, p)
     if loads is not None:
-        total -= (f["phi"][:, None] * loads).sum(axis=0)
-    return total
+        out -= total(f["phi"][:, None] * loads)
+    return out
 
 
 def fluid_force_and_balance(
@@ -340,8 +370,8 @@ def fluid_force_and_balance(
     relative mismatch of Newton's third law against what the fluid received ("coupling")."""
     with timer("coupling"):
         u_drag = u_n if ex.scheme == "explicit" else u
-        gp = nodal_gradient(x, cells, p, ex.mass)
-        S = surface_loads(x, surface, p) if surface is not None and len(surface) else None
+        gp = pressure_gradient(ex, x, cells, p)
+        S = _surface_loads(ex, x, surface, p)
         F = fluid_force_on_grains(ex, x, cells, u_drag, p, gp, loads=S)
         back = force_on_fluid(ex, x, cells, u_drag, p, gp, loads=S)
         scale = max(float(np.abs(F).sum()), force_scale)
