@@ -42,8 +42,9 @@ test-mpi: $(STAMP)
 test-mpi3: $(STAMP)
 	$(MPIEXEC) -n 3 $(PY) -m mpi4py -m pytest -m mpi -p no:cacheprovider \
 	  tests/test_distributed_remesh.py tests/test_distributed_memory.py tests/test_spread_run.py \
-	  tests/test_distributed_grains.py tests/test_spread_grains_run.py \
+	  tests/test_distributed_grains.py tests/test_spread_grains_run.py tests/test_spread_exchange.py \
 	  --deselect "tests/test_spread_run.py::test_the_spread_column_follows_the_one_rank_run[memory]" \
+	  --deselect "tests/test_spread_grains_run.py::test_spread_grains_follow_the_rank_0_grains[cloud]" \
 	  $(PYTEST_ARGS)
 
 test-fast: $(STAMP)

@@ -29,7 +29,7 @@ SOLVE: dict[int, list[str]] = {1: [], 2: []}
 
 #: name -> (case file, overrides). The water dam break to T = t sqrt(2 g / a) = 3 (its
 #: particle cloud on rank 0, and spread), the grains dam break to 0.1 s (its grains on rank
-#: 0, and spread), and a dry collapse
+#: 0, spread, and spread with the cloud), and a dry collapse
 #: (300 grains, settled) for 200 steps.
 RUNS = {
     "dam_break_water": (
@@ -52,6 +52,12 @@ RUNS = {
     "dam_break_grains_spread": (
         "dam_break_grains.toml",
         ["time.end=0.1", "output.every=10", "contacts.spread=true"],
+    ),
+    # and with the particle cloud spread too: every rank projects all the grains on its own
+    # elements (a golden for 2 ranks)
+    "dam_break_grains_all_spread": (
+        "dam_break_grains.toml",
+        ["time.end=0.1", "output.every=10", "contacts.spread=true", "pfem.spread=true"],
     ),
     "collapse_dry": (
         "granular_collapse_dry.toml",

@@ -15,7 +15,12 @@ from pfemdem_fenicsx.io import read_csv
 
 #: runs with grains: their goldens come from the compiled (numba) contact solver, the default
 #: where numba is installed; the numpy solver stops at other solutions within the tolerance
-WITH_GRAINS = {"dam_break_grains", "dam_break_grains_spread", "collapse_dry"}
+WITH_GRAINS = {
+    "dam_break_grains",
+    "dam_break_grains_spread",
+    "dam_break_grains_all_spread",
+    "collapse_dry",
+}
 
 
 @pytest.mark.mpi

@@ -16,7 +16,7 @@ from mpi4py import MPI
 import numpy as np
 import pytest
 
-from pfemdem_fenicsx.coupling.closure import PAPER
+from pfemdem_fenicsx.coupling.closure import PAPER, Closure
 from pfemdem_fenicsx.coupling.exchange import fluid_force_and_balance, grain_exchange
 from pfemdem_fenicsx.coupling.part_sums import PartSums
 from pfemdem_fenicsx.pfem.decomposition import bisect
@@ -59,22 +59,32 @@ def scene():
 def exchange_and_force(x, cells, edges, colours, grains, u, p, closure, sums=None):
     y, r, m, v, fc = grains
     ux, px = u(x), p(x)
+    age = np.full(len(y), 0.005)  # in the fluid for 5 steps (the self-induced correction)
     ex = grain_exchange(y, r, m, v, fc, x, cells, ux, RHO, ETA, DT, G, closure=closure,
-                        sums=sums)  # fmt: skip
+                        age=age, sums=sums)  # fmt: skip
     surface = edges[colours == Boundary.FREE_SURFACE]
     F, mismatch = fluid_force_and_balance(ex, x, cells, ux, ux, px, StageTimer(), 0.0, surface)
     return ex, F, mismatch
 
 
+CLOSURES = {
+    "paper": PAPER,  # the grain's own pieces
+    "paper, 0.8 of the volume": replace(PAPER, volume_factor=0.8),
+    "bump of 8 radii": Closure(self_induced=False),  # the default kernel
+    "top-hat of 3 radii": Closure(kernel="top-hat", kernel_radius=3.0, self_induced=False),
+    "bump, self-induced correction": Closure(),
+}
+
+
 @pytest.mark.mpi
-@pytest.mark.parametrize("volume_factor", [1.0, 0.8])
-def test_the_ranks_exchange_is_the_serial_exchange(volume_factor):
+@pytest.mark.parametrize("name", list(CLOSURES))
+def test_the_ranks_exchange_is_the_serial_exchange(name):
     """Per grain (immersed area, drag factor, K_p, c_p, fluid force) to 1e-12 of each
     quantity's largest; the nodal fields at every rank's own particles to 1e-12; the third
-    law to 1e-12 of the force sum over the ranks, as on one rank."""
+    law to 1e-12 of the force sum over the ranks, as on one rank; for each kernel."""
     comm = MPI.COMM_WORLD
     x0, h0, ids0, grains, u, p = scene()
-    closure = replace(PAPER, volume_factor=volume_factor)
+    closure = CLOSURES[name]
     xs = x0 + JITTER * S.h_min * jitter(ids0, 2)  # the ranks' triangulation
     tri = triangulate(xs, h0, TANK, S)
     ex0, F0, mis0 = exchange_and_force(x0, tri.cells, tri.edges, tri.colours, grains, u, p,
@@ -91,7 +101,7 @@ def test_the_ranks_exchange_is_the_serial_exchange(volume_factor):
                                     closure, sums)  # fmt: skip
     # grains cut by the ranks' boundaries: their pieces are on two ranks
     pieces = np.zeros(len(F0))
-    pieces[np.unique(ex.ov.grain)] = 1
+    pieces[np.unique(ex.own.grain)] = 1
     assert comm.allreduce(pieces).max() >= 2 if comm.size > 1 else True
     for name in ("volume", "beta", "K_p", "c_p"):
         a, b = getattr(ex0, name), getattr(ex, name)
@@ -102,6 +112,9 @@ def test_the_ranks_exchange_is_the_serial_exchange(volume_factor):
     at = np.argsort(ids0)[at]  # the rank's own particles in the serial numbering
     for k, f0 in ex0.fields.items():
         f = ex.fields[k][: len(at)]
+        if k == "v_hat":  # a K-weighted mean: where K is 1e-5 of its largest (a kernel's
+            # rim, slivers of pieces) it carries their round-off; the fluid sees K v_hat
+            f, f0 = f * ex.fields["K"][: len(at), None], f0 * ex0.fields["K"][:, None]
         scale = max(np.abs(f0).max(), 1e-300)
         assert np.abs(f - f0[at]).max() <= 1e-12 * scale, k
     assert mis0 <= 1e-12 and mis <= 1e-12

@@ -31,20 +31,42 @@ def _needs_ranks():
         pytest.skip("needs mpiexec -n 2 or more")
 
 
+#: what the reference run and the spread run set: the grains spread against the grains on
+#: rank 0; the cloud spread too against the grains alone spread (the difference the cloud
+#: and the exchange make)
+SPREAD = {
+    "grains": ([], ["contacts.spread=true"]),
+    "cloud": (["contacts.spread=true"], ["contacts.spread=true", "pfem.spread=true"]),
+    "cloud, memory and correction": (
+        ["contacts.spread=true", "pfem.fill_air=false", "pfem.volume_correction=true"],
+        ["contacts.spread=true", "pfem.fill_air=false", "pfem.volume_correction=true",
+         "pfem.spread=true"],
+    ),
+}  # fmt: skip
+
+
 @pytest.mark.mpi
-def test_spread_grains_follow_the_rank_0_grains(tmp_path):
-    """To t = 0.08 s, at every output: the grain front within 2 r of the run with the grains
-    on rank 0, the grains' kinetic energy within 10% of its largest and the contacts within
-    10%; the third law between fluid and grains to 1e-12 and every contact solve converged
-    in both. Measured on 2 ranks: fronts 0.30 r apart, kinetic energies 4.6%, contacts
-    0.6%. The 10% is the runs' own scatter: with the grains on rank 0, the one- and the
-    two-rank runs' kinetic energies differ by 6.2%."""
+@pytest.mark.parametrize("spread", list(SPREAD))
+def test_spread_grains_follow_the_rank_0_grains(tmp_path, spread):
+    """To t = 0.08 s, at every output: the grain front within 2 r of the reference run's,
+    the grains' kinetic energy within 10% of its largest and the contacts within 10%; the
+    third law between fluid and grains to 1e-12 and every contact solve converged in both.
+
+    - The grains spread against the grains on rank 0. Measured on 2 ranks: fronts 0.30 r
+      apart, kinetic energies 4.6%, contacts 0.6%. The 10% is the runs' own scatter: with
+      the grains on rank 0, the one- and the two-rank runs' kinetic energies differ by 6.2%
+      (with the memory of recent fluid, the grains spread differ from them by 26%).
+    - The particle cloud spread too (every rank projects all the grains on its own
+      elements, ``run.part_exchange``), against the grains alone spread: with the memory of
+      recent fluid and the volume correction, kinetic energies 0.2% apart at the end; the
+      correction keeps the volume of both to 1e-3."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
     sets = ["time.end=0.08", "output.every=10", *QUIET]
+    ref, run = SPREAD[spread]
     base = Path(comm.bcast(str(tmp_path), root=0))
-    run_case(load_case(DEMO, sets), base / "rank0", comm)
-    run_case(load_case(DEMO, [*sets, "contacts.spread=true"]), base / "spread", comm)
+    run_case(load_case(DEMO, [*sets, *ref]), base / "rank0", comm)
+    run_case(load_case(DEMO, [*sets, *run]), base / "spread", comm)
     comm.barrier()
     a, b = read_csv(base / "rank0" / "metrics.csv"), read_csv(base / "spread" / "metrics.csv")
     assert np.allclose(np.asarray(a["t"], float), np.asarray(b["t"], float))
@@ -67,10 +89,14 @@ def test_spread_grains_follow_the_rank_0_grains(tmp_path):
         assert run.max() < 1e-12
     for run in col["dem_converged"]:
         assert run.min() == 1
+    if "correction" in spread:  # it keeps the fluid's volume in both
+        for m in (a, b):
+            assert np.abs(np.asarray(m["fluid_volume_change"], float)).max() <= 1e-3
 
 
 @pytest.mark.mpi
-def test_spread_grains_restart_bit_for_bit_and_on_one_rank(tmp_path):
+@pytest.mark.parametrize("cloud", ["rank 0", "spread"])
+def test_spread_grains_restart_bit_for_bit_and_on_one_rank(tmp_path, cloud):
     """Stopped at step k and restarted on the same ranks (each rank's grains, ghosts and
     warm start from the checkpoint), metrics.csv is the uninterrupted run's to 1e-12 of each
     column's scale on two ranks (measured: bit for bit), 1e-8 on more. Restarted on one rank
@@ -79,10 +105,13 @@ def test_spread_grains_restart_bit_for_bit_and_on_one_rank(tmp_path):
     the scatter between straight runs: the grains accelerate here, and at t = 0.024 s the
     kinetic energies of the one-rank, the two-rank and the spread two-rank runs spread over
     10% (measured: 1.26e-4 to 1.39e-4 J/m; at t = 0.04 s the continuation was 5.9% above the
-    spread run)."""
+    spread run). With the particle cloud spread too, the same-ranks restart only (a spread
+    cloud restarts on as many ranks)."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
-    case = load_case(DEMO, ["time.end=0.04", "output.every=4", "contacts.spread=true", *QUIET])
+    more = ["pfem.spread=true"] if cloud == "spread" else []
+    case = load_case(DEMO, ["time.end=0.04", "output.every=4", "contacts.spread=true", *more,
+                            *QUIET])  # fmt: skip
     base = Path(comm.bcast(str(tmp_path), root=0))
     run_case(case, base / "straight", comm)
     a = read_csv(base / "straight" / "metrics.csv")
@@ -92,7 +121,7 @@ def test_spread_grains_restart_bit_for_bit_and_on_one_rank(tmp_path):
             run_case(case, base / name, comm, stop_at=k)
     comm.barrier()
     run_case(case, base / "stopped", comm, restart=True)
-    if comm.rank == 0:
+    if comm.rank == 0 and not more:
         run_case(case, base / "other", MPI.COMM_SELF, restart=True)
     comm.barrier()
     b = read_csv(base / "stopped" / "metrics.csv")
@@ -107,6 +136,8 @@ def test_spread_grains_restart_bit_for_bit_and_on_one_rank(tmp_path):
             continue
         scale = max(np.abs(x).max(), 1e-300)
         assert np.abs(x - y).max() <= bound * scale, (name, np.abs(x - y).max(), scale)
+    if more:
+        return
     c = read_csv(base / "other" / "metrics.csv")
     assert float(c["t"][-1]) == pytest.approx(float(a["t"][-1]))
     assert abs(float(c["front_grain_x"][-1]) - float(a["front_grain_x"][-1])) <= 2 * R

@@ -147,12 +147,15 @@ def test_a_spread_run_restarts_bit_for_bit_on_its_ranks(tmp_path, fill_air):
 
 @pytest.mark.mpi
 def test_what_is_not_spread_yet_is_refused(tmp_path):
-    """Grains with pfem.spread on several ranks: a SimulationError that says why and how to
-    run the case, on every rank, before anything is written."""
+    """Grains stepped on rank 0 (no contacts.spread) with pfem.spread on several ranks: a
+    SimulationError that says why and how to run the case, on every rank, before anything
+    is written."""
     _needs_ranks()
     comm = MPI.COMM_WORLD
     case = load_case(ROOT / "cases" / "dam_break_grains.toml", ["pfem.spread=true", *QUIET])
     out = Path(comm.bcast(str(tmp_path), root=0)) / "run"
-    with pytest.raises(SimulationError, match=r"pfem.spread: not yet with grains.*spread = false"):
+    with pytest.raises(SimulationError,
+                       match=r"pfem.spread: not yet with grains stepped on rank 0 \(set "
+                             r"contacts.spread = true\).*spread = false"):  # fmt: skip
         run_case(case, out, comm)
     assert not (out / "metrics.csv").exists()

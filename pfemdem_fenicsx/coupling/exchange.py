@@ -96,7 +96,7 @@ def grain_exchange(
     correction (None: 0, no correction). ``pieces``: the grains' own pieces in this mesh
     (``mesh_overlaps``), if already computed (they are not changed). ``sums``: the mesh
     (x, cells) is this rank's part of a mesh spread over the ranks, and every rank passes
-    all the grains (``part_sums``; the grain's own pieces as its kernel only).
+    all the grains (``part_sums``).
 
     The drag factor beta_p uses gamma of eq (15) at the slip velocity of the start of the step
     (gamma^n), times the grain's immersed area. ``closure.scheme = "semi-implicit"`` folds the
@@ -121,24 +121,27 @@ def grain_exchange(
         scaled = replace(own, area=own.area * closure.volume_factor, _P=None, _csr=None)
         ov = scaled if ov is own else ov
         own = scaled
+    pieces_here = own  # this rank's own pieces (with sums; else all of them)
     if sums is not None:
-        if wide:
-            raise ValueError("an exchange spread over the ranks spreads each grain over its "
-                             "own pieces only (coupling.kernel_radius = 1)")  # fmt: skip
-        own = ov = SummedOverlaps(own, sums)
+        own = SummedOverlaps(own, sums)
+        ov = own if ov is pieces_here else ov
     volume = own.grain_area(n)  # the grain's immersed area (times the volume factor)
     mass = lumped_mass(x, cells) if sums is None else sums.nodes(lumped_mass(x, cells))
     if wide and closure.kernel == "top-hat":
-        wide_area = ov.grain_area(n)
+        wide_area = ov.grain_area(n) if sums is None else sums.grains(ov.grain_area(n))
         scale = np.divide(volume, wide_area, out=np.zeros(n), where=wide_area > 0)
         ov.area = ov.area * scale[ov.grain]  # each grain projects its immersed area
         keep = ov.area > 0
         lam = ov.weights(x, cells)[keep]
         ov = Overlaps(ov.grain[keep], ov.cell[keep], ov.area[keep], ov.centroid[keep], n)
         ov._lam = lam
+        ov = ov if sums is None else SummedOverlaps(ov, sums)
     elif wide:
         H = BUMP_SUPPORT * closure.kernel_radius * np.asarray(r)
-        ov = bump_projection(y, H, volume, x, cells, fallback=own)
+        ov = bump_projection(y, H, volume, x, cells, fallback=pieces_here,
+                             grain_sum=sums.grains if sums is not None else None)  # fmt: skip
+        # its grain areas are the grains' immersed areas already
+        ov = ov if sums is None else SummedOverlaps(ov, sums, areas_summed=True)
     has = mass > 0
     ub = grain_averages(ov, x, cells, u_n, n)
     screened = closure.self_induced and age is not None and n

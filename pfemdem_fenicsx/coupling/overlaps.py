@@ -329,6 +329,7 @@ def bump_projection(
     x: np.ndarray,
     cells: np.ndarray,
     fallback: Overlaps | None = None,
+    grain_sum=None,
 ) -> Projection:
     """Each grain p spread over the smooth bump W_p = (1 - rho^2 / H_p^2)^2 of support H_p,
     integrated against the P1 shape functions with one point per cell, at its centroid:
@@ -343,7 +344,11 @@ def bump_projection(
     add their own spread, as they do to the top-hat's exact pieces. A grain with immersed
     area but no cell centroid in its bump (a mesh coarser than H) is projected by its own
     pieces, ``fallback``. The compiled kernels find the cells in one loop of
-    ``overlap_kernels``; the numpy reference searches a k-d tree of the centroids."""
+    ``overlap_kernels``; the numpy reference searches a k-d tree of the centroids.
+
+    ``grain_sum``: the cells are one rank's part of a mesh spread over the ranks, and this
+    adds each grain's bump weight over them (``part_sums.PartSums.grains``), by which every
+    rank scales its weights."""
     n = len(y)
     y, H = np.asarray(y, dtype=float), np.asarray(H, dtype=float)
     volume = np.asarray(volume, dtype=float)
@@ -368,6 +373,10 @@ def bump_projection(
         scale = np.divide(volume, total, out=np.zeros(n), where=total > 0)
         B = sparse.csr_matrix((w * scale[g], (g, c)), shape=(n, len(cells)))
         indptr, cell, weight = B.indptr, B.indices, B.data
+    if grain_sum is not None:  # the weights were scaled by V / this rank's total
+        local, total = total, grain_sum(total)
+        ratio = np.divide(local, total, out=np.zeros(n), where=total > 0)
+        weight = weight * np.repeat(ratio, np.diff(indptr))
     lost = (total <= 0) & (volume > 0)
     extra = None
     if lost.any() and fallback is not None:

@@ -65,18 +65,20 @@ class PartSums:
 
 
 class SummedOverlaps:
-    """An ``Overlaps`` of a rank's pieces whose grain sums (``grain_area``, ``restrict``) and
-    node sums (``project``) are over all ranks' pieces (``PartSums``)."""
+    """An ``Overlaps`` (or ``Projection``) of a rank's pieces whose grain sums
+    (``grain_area``, ``restrict``) and node sums (``project``) are over all ranks' pieces
+    (``PartSums``). ``areas_summed``: its grain areas are over all ranks already (a bump
+    projection's, scaled to the grains' immersed areas)."""
 
-    def __init__(self, ov, sums: PartSums):
-        self.ov, self.sums = ov, sums
-        self.n_grains = ov.n_grains
+    def __init__(self, ov, sums: PartSums, areas_summed: bool = False):
+        self.ov, self.sums, self.areas_summed = ov, sums, areas_summed
 
     def __getattr__(self, name):
         return getattr(self.ov, name)
 
     def grain_area(self, n_grains: int | None = None) -> np.ndarray:
-        return self.sums.grains(self.ov.grain_area(n_grains))
+        area = self.ov.grain_area(n_grains)
+        return area if self.areas_summed else self.sums.grains(area)
 
     def restrict(self, x, cells, nodal: np.ndarray, n_grains: int) -> np.ndarray:
         return self.sums.grains(self.ov.restrict(x, cells, nodal, n_grains))

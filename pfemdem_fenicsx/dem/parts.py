@@ -128,12 +128,15 @@ def gather_contacts(comm: MPI.Comm, part: GrainPart, root: int = 0) -> Contacts 
     return out
 
 
-def gather_grains(comm: MPI.Comm, part: GrainPart, root: int = 0) -> dict | None:
-    """Every rank's own grains on ``root``, in the order of their ids (collective; None on the
-    other ranks)."""
-    rows = comm.gather(part.own_state(), root=root)
-    if comm.rank != root:
-        return None
+def gather_grains(comm: MPI.Comm, part: GrainPart, root: int | None = 0) -> dict | None:
+    """Every rank's own grains on ``root`` (None: on every rank), in the order of their ids
+    (collective; None on the other ranks)."""
+    if root is None:
+        rows = comm.allgather(part.own_state())
+    else:
+        rows = comm.gather(part.own_state(), root=root)
+        if comm.rank != root:
+            return None
     out = {k: np.concatenate([r[k] for r in rows]) for k in _GRAIN}
     order = np.argsort(out["ids"], kind="stable")
     return {k: a[order] for k, a in out.items()}

@@ -256,9 +256,10 @@ def surface_offsets(x: np.ndarray, edges: np.ndarray, colours: np.ndarray) -> np
     N = _outward(x, e)
     length = np.hypot(N[:, 1], N[:, 0])  # |(dx, dy)|, in the order of its components
     ends = e.ravel()
-    den = np.bincount(ends, np.repeat(length, 2), minlength=n)
+    # (float even with no edge here: a rank's part may hold none of the free surface)
+    den = np.bincount(ends, np.repeat(length, 2), minlength=n).astype(float, copy=False)
     m = np.column_stack([np.bincount(ends, np.repeat(N[:, k], 2), minlength=n) for k in (0, 1)])
-    m = np.divide(m, den[:, None], out=np.zeros_like(m), where=den[:, None] > 0)
+    m = np.divide(m, den[:, None], out=np.zeros(m.shape), where=den[:, None] > 0)
     m[np.unique(edges[~fs])] = 0.0
     return m
 

@@ -1,7 +1,9 @@
 """The grain phase's step with ``contacts.spread`` on several ranks: the grains stepped on
 every rank (``dem.parts``, ``dem.distributed``), and each rank's grains' voidage for the
 drag law computed there; rank 0 keeps all of them for the rest of the exchange with the
-fluid, which it computes alone; and the phase's checkpoint of the ranks' parts."""
+fluid, which it computes alone (with ``pfem.spread`` every rank keeps them, and computes
+it on its own elements: ``part_exchange``); and the phase's checkpoint of the ranks'
+parts."""
 
 from __future__ import annotations
 
@@ -15,6 +17,7 @@ import numpy as np
 from pfemdem_fenicsx.coupling.exchange import drag_void_fraction, fluid_force_and_balance
 from pfemdem_fenicsx.dem import distributed, parts
 from pfemdem_fenicsx.errors import SimulationError
+from pfemdem_fenicsx.run import part_exchange
 from pfemdem_fenicsx.tags import Boundary
 
 
@@ -27,9 +30,12 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
     void fraction each grain's drag will see at the next step, which each rank computes for
     its own grains (``void_fractions``). The grains are spread over the ranks at the first
     step, from rank 0's (settled) grains and their last contacts."""
-    comm, g = phase.comm, phase.g
+    comm, g, every = phase.comm, phase.g, phase.everywhere
     F = None
-    if phase.root:
+    if every:  # the cloud spread too: every rank's elements, every grain's force everywhere
+        F, imbalance = part_exchange.fluid_force(phase, u_new, p_new)
+        phase.balance = max(phase.balance, imbalance)
+    elif phase.root:
         tri = phase.cloud.tri
         F, imbalance = fluid_force_and_balance(
             phase.ex, phase.cloud.parts.x, tri.cells, phase.cloud.parts.u, u_new, p_new,
@@ -41,19 +47,20 @@ def advance(phase, u_new: np.ndarray | None, p_new: np.ndarray | None, t: float,
             phase.part = parts.spread_grains(comm, copy.deepcopy(g) if phase.root else None,
                                              rebalance=phase.case.pfem.rebalance)  # fmt: skip
             phase.part.halo = voidage_reach(phase.closure, phase.law, phase.part)
-        force = parts.scatter_from_root(comm, phase.part, F)
+        part = phase.part
+        force = F[part.ids[part.own]] if every else parts.scatter_from_root(comm, part, F)
         info = distributed.advance_part(
             comm, phase.part, t, dt, phase.gravity, phase.walls, phase.law, force=force,
             fraction=phase.fraction, timer=phase.timer,
         )  # fmt: skip
-        out = parts.gather_grains(comm, phase.part)
+        out = parts.gather_grains(comm, phase.part, root=None if every else 0)
     with phase.timer("coupling"):
-        phase.drag_eps = void_fractions(comm, phase.part, phase.closure)
+        phase.drag_eps = void_fractions(comm, phase.part, phase.closure, every)
     phase.contact_count = comm.allreduce(info.contacts.count if info.contacts else 0)
     phase.info = dataclasses.replace(info, contacts=None)
     phase.dt = dt
     problem = None
-    if phase.root:
+    if phase.root or every:
         v0 = g.v.copy()
         g.y[:], g.v[:], g.w[:] = out["y"], out["v"], out["w"]
         m = g.m[:, None]
@@ -73,16 +80,18 @@ def voidage_reach(closure, law, part: parts.GrainPart) -> float:
     return (closure.eps_scale + 1.0) * part.r_max + law.skin * part.r_min
 
 
-def void_fractions(comm: MPI.Comm, part: parts.GrainPart, closure) -> np.ndarray | None:
+def void_fractions(comm: MPI.Comm, part: parts.GrainPart, closure,
+                   everywhere: bool = False) -> np.ndarray | None:  # fmt: skip
     """The void fraction of every grain's drag law (``coupling.drag_void_fraction``) on
-    rank 0, in id order, each rank computing its own grains' from its own and its ghosts'
-    positions, the ghosts' brought up to date first (collective; None elsewhere). The part's
-    ghosts must reach ``voidage_reach`` (``GrainPart.halo``)."""
+    rank 0 (``everywhere``: on every rank), in id order, each rank computing its own
+    grains' from its own and its ghosts' positions, the ghosts' brought up to date first
+    (collective; None elsewhere). The part's ghosts must reach ``voidage_reach``
+    (``GrainPart.halo``)."""
     o, n = part.own, part.n_own
     part.g.y[n:] = parts.forward(part, part.g.y[o])
     eps = drag_void_fraction(part.g.y, part.g.r, closure)[:n]
-    got = comm.gather((part.ids[o], eps), root=0)
-    if comm.rank != 0:
+    got = comm.allgather((part.ids[o], eps)) if everywhere else comm.gather((part.ids[o], eps))
+    if got is None:
         return None
     ids = np.concatenate([i for i, _ in got])
     return np.concatenate([e for _, e in got])[np.argsort(ids, kind="stable")]

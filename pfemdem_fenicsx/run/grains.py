@@ -16,7 +16,7 @@ from pfemdem_fenicsx.dem.contacts import max_overlap
 from pfemdem_fenicsx.dem.parts import GrainPart
 from pfemdem_fenicsx.errors import SimulationError
 from pfemdem_fenicsx.pfem.walls import WallSet
-from pfemdem_fenicsx.run import grain_parts, limits
+from pfemdem_fenicsx.run import grain_parts, limits, part_exchange
 from pfemdem_fenicsx.run.build import contact_law_for, grains_for, settle_grains
 from pfemdem_fenicsx.run.cloud import CloudPhase, FEMesh
 from pfemdem_fenicsx.run.progress import say
@@ -57,8 +57,7 @@ class GrainPhase:
         self.ex = None  # this step's exchange (rank 0)
         self.warned_drag = False  # the explicit drag's step warning, given once
         self.summary = dict(NO_EXCHANGE)  # the last exchange's columns of metrics.csv
-        self.info = None  # the last NSCD step's AdvanceInfo
-        self.dt = 0.0  # and its length
+        self.info, self.dt = None, 0.0  # the last NSCD step's AdvanceInfo, and its length
         self.balance = 0.0  # largest |what the fluid gets + what the grains get| / force scale
         self.volume0: float | None = None  # fluid volume of the first output
         self._pieces: tuple[int, Overlaps] | None = None  # (mesh number, own pieces on it)
@@ -69,6 +68,8 @@ class GrainPhase:
         self.part: GrainPart | None = None  # spread: this rank's grains (from the 1st step)
         self.contact_count = 0  # the last sub-step's contacts, over all ranks
         self.drag_eps = None  # spread: the drag's void fractions the ranks computed (rank 0)
+        # and with the cloud spread too, every rank holds every grain (run.part_exchange)
+        self.everywhere, self.shared, self.u_n = self.spread and cloud.local, False, None
         if self.g is not None:
             c, r = self.closure, self.g.r
             how = "the paper's closure" if c == PAPER else (
@@ -99,9 +100,12 @@ class GrainPhase:
         self.f_contact = -self.g.m[:, None] * self.gravity
 
     def _own_pieces(self, fe: FEMesh) -> Overlaps:
-        """Rank 0: the grains' own pieces in this step's mesh, computed once per mesh."""
+        """Rank 0 (every rank, in its own elements, with the cloud spread): the grains' own
+        pieces in this step's mesh, computed once per mesh."""
         if self._pieces is None or self._pieces[0] != fe.number:
-            ov = mesh_overlaps(self.g.y, self.g.r, self.cloud.parts.x, self.cloud.tri.cells)
+            x, cells = (part_exchange.local_mesh(self.cloud) if self.everywhere
+                        else (self.cloud.parts.x, self.cloud.tri.cells))  # fmt: skip
+            ov = mesh_overlaps(self.g.y, self.g.r, x, cells)
             self._pieces = (fe.number, ov)
         return self._pieces[1]
 
@@ -109,6 +113,8 @@ class GrainPhase:
         """Project the grains on this step's mesh and set the solver's exchange fields (on
         rank 0; a failure, the self-induced correction past its bound, stops every rank)."""
         with self.timer("coupling"):
+            if self.everywhere:
+                return part_exchange.project(self, fe, dt)
             f, problem = None, None
             if self.root:
                 try:
@@ -179,9 +185,9 @@ class GrainPhase:
         """The grains' columns of metrics.csv for this step's mesh (computed on rank 0, the
         same on every rank); the third law's error is the largest since the last output."""
         row = None
+        immersed, front = part_exchange.mesh_columns(self, fe)
         if self.root:
-            g, cloud, radius, mc = self.g, self.cloud, self.case.grains.radius, self.case.metrics
-            immersed = float(self._own_pieces(fe).area.sum()) * self.closure.volume_factor
+            g, radius, mc = self.g, self.case.grains.radius, self.case.metrics
             bottom = g.y[:, 1] - g.r
             # the grain front: the furthest grain of the layer along the floor
             floor = bottom <= bottom.min() + mc.grain_front_layer * radius
@@ -189,7 +195,7 @@ class GrainPhase:
             row = {
                 "fluid_volume": fe.area - immersed,
                 "immersed_grain_area": immersed,
-                "front_fluid_x": float(cloud.parts.x[cloud.tri.used, 0].max()),
+                "front_fluid_x": front,
                 "front_grain_x": float((g.y[floor, 0] + g.r[floor]).max()),
                 "grain_kinetic_energy": g.kinetic_energy(),
                 "grain_max_speed": g.max_speed(),
@@ -252,7 +258,8 @@ class GrainPhase:
         spread afresh at the next step, their warm start lost (collective)."""
         self.volume0 = state["volume0"]
         self.contact_count = state.get("contact_count", 0)
-        if self.root:
+        self.shared = self.everywhere  # every rank reads the checkpoint
+        if self.root or self.everywhere:
             self.g, self.info, self.dt = state["g"], state["info"], state.get("dt", 0.0)
             self.f_contact, self.f_fluid = state["f_contact"], state["f_fluid"]
             self.age = state["age"]

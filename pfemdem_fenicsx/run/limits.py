@@ -47,8 +47,8 @@ def spread_problems(case: Case) -> list[str]:
     """Why ``case`` cannot run with ``pfem.spread`` on several ranks (empty: it can; the
     spread cloud of ``run.spread_cloud`` does not spread these yet)."""
     pf, out = case.pfem, []
-    if case.grains:
-        out.append("grains (the grains and their exchange still live on rank 0)")
+    if case.grains and not case.contacts.spread:
+        out.append("grains stepped on rank 0 (set contacts.spread = true)")
     if pf.adapt_now:
         out.append("pfem.adapt_now = true")
     if any(getattr(w, "manning", 0.0) for w in case.walls):
