@@ -19,13 +19,15 @@ Two terms that two ranks cannot measure are added, with their assumptions printe
   exchanges; the GMRES iterations' inner products among them), each ``--latency`` times
   log2 P.
 
-Lituya Bay with ten times the grains, with ``contacts.spread``: the rows of
-docs/data/parallel_spread_grains_runs.csv (``benchmarks/parallel_speedup.py`` on
-cases/lituya_bay.toml to 20 s, the slide and its impact, on one rank and on two). The
-grains' step (``dem``) is fitted as a / P + c from them and takes ten times its seconds;
-their exchange with the fluid (``coupling``) runs on rank 0 alone, so it takes ten times its
-one-rank seconds whatever P; the fluid and the remeshing speed up as the water model's step
-at N0 does.
+Lituya Bay with ten times the grains, with ``contacts.spread`` and ``pfem.spread``, from
+runs of cases/lituya_bay.toml to 20 s (the slide and its impact) on one rank and on two
+(``benchmarks/parallel_speedup.py``). Their exchange with the fluid (``coupling``, on every
+rank's own elements, every grain on every rank) is fitted as a / P + c from
+docs/data/parallel_lituya20_all_spread.csv, the runs with both keys; the grains' step
+(``dem``) the same way from ``--grains`` (default docs/data/parallel_spread_grains_runs.csv,
+the sitting whose machine gave two cores: the grains' step varies by 2x between sittings
+with the frictional solve's stalls, docs/parallel.md). Both take ten times their seconds;
+the fluid and the remeshing speed up as the water model's step at N0 does.
 
     python benchmarks/cost_model.py [--particles 1e7] [--ranks 1 2 8 64 512]
 
@@ -50,16 +52,20 @@ B = 0.94  # growth of the one-rank step with N (docs/pfem.md, benchmarks/pfem_st
 FLUID = ["remesh", "mesh", "setup", "assembly", "solve", "advection"]
 
 
-def lituya(path: Path) -> tuple[dict, dict, dict]:
-    """Seconds per fluid step of Lituya's run with contacts.spread on one rank: the grains'
-    step, its exchange and the fluid and remeshing; and the grains' fit (a, c)."""
+def lituya(path: Path) -> tuple[dict, dict]:
+    """Seconds per fluid step of Lituya's run on one rank (the grains' step, their exchange,
+    the fluid and the remeshing) and the fits (a, c) of the grains' step and exchange from
+    the one- and two-rank rows."""
     rows = [r for r in csv.DictReader(open(path)) if r["case"] == "lituya_bay"]
     one = next(r for r in rows if r["ranks"] == "1")
     two = next(r for r in rows if r["ranks"] == "2")
     per = {k: float(one[k]) / float(one["steps"]) for k in ("dem", "coupling", *FLUID)}
-    d1, d2 = per["dem"], float(two["dem"]) / float(two["steps"])
-    c = max(d1 - 2.0 * (d1 - d2), 0.0)
-    return per, {"a": d1 - c, "c": c}, {"steps": float(one["steps"])}
+    fits = {}
+    for k in ("dem", "coupling"):
+        t1, t2 = per[k], float(two[k]) / float(two["steps"])
+        c = max(t1 - 2.0 * (t1 - t2), 0.0)
+        fits[k] = {"a": t1 - c, "c": c}
+    return per, fits
 
 
 def fit(path: Path) -> tuple[dict, dict, float]:
@@ -100,15 +106,19 @@ def main() -> None:
     ap.add_argument("--latency", type=float, default=5e-6, help="s per collective stage")
     ap.add_argument("--collectives", type=int, default=120, help="collective calls a step")
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "cost_model.csv")
+    ap.add_argument("--grains", type=Path, default=DATA / "parallel_spread_grains_runs.csv",
+                    help="the Lituya runs the grains' step is fitted to")  # fmt: skip
     args = ap.parse_args()
     a, c, n0 = fit(DATA / "parallel_pfem_step.csv")
-    lit, grains, _ = lituya(DATA / "parallel_spread_grains_runs.csv")
+    lit, fits = lituya(DATA / "parallel_lituya20_all_spread.csv")
+    grains, coupling = lituya(args.grains)[1]["dem"], fits["coupling"]
     kb2 = halo_kb(DATA / "parallel_spread_water_metrics.csv")
     print(f"fit at N0 = {n0:.0f} nodes (s per step): halving part a, fixed part c")
     for s in STAGES:
         print(f"  {s:<10} a = {a[s]:.4f}  c = {c[s]:.4f}")
-    print(f"Lituya, contacts.spread, per fluid step: grains a = {grains['a']:.4f}, "
-          f"c = {grains['c']:.4f}; coupling {lit['coupling']:.4f} on rank 0")  # fmt: skip
+    print(f"Lituya, both spread, per fluid step: grains a = {grains['a']:.4f}, "
+          f"c = {grains['c']:.4f}; exchange a = {coupling['a']:.4f}, "
+          f"c = {coupling['c']:.4f}")  # fmt: skip
     print(f"halo on two ranks: {kb2:.0f} kB a step; bandwidth {args.bandwidth:.1e} B/s, "
           f"latency {args.latency:.1e} s x log2 P x {args.collectives} calls")  # fmt: skip
     rows = []
@@ -122,11 +132,13 @@ def main() -> None:
         ratio = sum(lit_fluid.values()) / sum(one.values())
         fluid = sum(lit[k] for k in FLUID) * ratio
         lit10 = {"grains": 10 * (grains["a"] / p + grains["c"]),
-                 "coupling": 10 * lit["coupling"], "fluid and remesh": fluid}  # fmt: skip
+                 "coupling": 10 * (coupling["a"] / p + coupling["c"]),
+                 "fluid and remesh": fluid}  # fmt: skip
         rows.append({"ranks": p, "water_s": sum(w.values()), "water_top": max(w, key=w.get),
                      "lituya10_s": sum(lit10.values()),
                      "lituya10_top": max(lit10, key=lit10.get),
-                     **{f"water_{k}_s": v for k, v in w.items()}})  # fmt: skip
+                     **{f"water_{k}_s": v for k, v in w.items()},
+                     **{f"lituya10_{k.split()[0]}_s": v for k, v in lit10.items()}})  # fmt: skip
     print(f"\n{'ranks':>6} {'water ' + format(args.particles, '.0e') + ' s/step':>20} "
           f"{'largest stage':>14} {'Lituya x10 grains s/step':>25} {'largest':>10}")  # fmt: skip
     for r in rows:

@@ -116,6 +116,8 @@ def run_one(case: Path, sets: list[str], ranks: int, out: Path, mpiexec: str) ->
         raise SystemExit(f"{ranks} rank(s): {len(peaks)} resident sets written, in {rss}")
     row = {"case": case.stem, "ranks": ranks, "wall_s": round(wall, 2),
            "max_rss_mb": round(max(peaks) / 1024, 1)}  # fmt: skip
+    with open(out / "run" / "metrics.csv", newline="") as fh:
+        row["steps"] = int(float(list(csv.DictReader(fh))[-1]["step"]))
     with open(out / "run" / "timings.csv", newline="") as fh:
         for r in csv.DictReader(fh):
             row[r["stage"]] = round(float(r["total_s"]), 3)
@@ -152,11 +154,11 @@ def main() -> None:
         print(f"[parallel_speedup] {args.case.name} on {n} rank(s) ...", flush=True)
         rows.append(run_one(args.case, args.set, n, args.out / f"ranks{n}", mpiexec))
     after = cores(busy)
-    stages = [k for k in rows[0] if k not in ("case", "ranks", "wall_s", "max_rss_mb")]
+    stages = [k for k in rows[0] if k not in ("case", "ranks", "steps", "wall_s", "max_rss_mb")]
     for r in rows:
         r["speedup"] = round(rows[0]["wall_s"] / r["wall_s"], 3)
         r["cores_before"], r["cores_after"] = before, after
-    columns = ["case", "ranks", "wall_s", "speedup", "max_rss_mb", "cores_before",
+    columns = ["case", "ranks", "steps", "wall_s", "speedup", "max_rss_mb", "cores_before",
                "cores_after", *stages]  # fmt: skip
     args.csv.parent.mkdir(parents=True, exist_ok=True)
     with open(args.csv, "w", newline="") as fh:

@@ -58,7 +58,7 @@ def test_spread_grains_follow_the_rank_0_grains(tmp_path, spread):
       (with the memory of recent fluid, the grains spread differ from them by 26%).
     - The particle cloud spread too (every rank projects all the grains on its own
       elements, ``run.part_exchange``), against the grains alone spread: with the memory of
-      recent fluid and the volume correction, kinetic energies 0.2% apart at the end; the
+      recent fluid and the volume correction, kinetic energies 0.1% apart at the end; the
       correction keeps the volume of both to 1e-3."""
     _needs_ranks()
     comm = MPI.COMM_WORLD

@@ -30,12 +30,12 @@ NO_EXCHANGE = {"eps_overshoot": 0, "beta_m_max": 0.0}
 class GrainPhase:
     """The grains of a coupled PFEM-DEM run and their exchange with the fluid.
 
-    Rank 0 holds the grains, as it holds the fluid particles; the nodal exchange fields are
-    scattered to the fluid solver's ranks through the particle maps. Per step ``project``
-    projects the grains on the new mesh and hands eps, K, v_hat, phi and v to the solver;
-    after the fluid solve ``advance`` takes the fluid force on each grain and runs the
-    sub-stepped NSCD step with it. The contact force of that step is kept as F_c^n of
-    eq (20) for the next prediction. Every method is collective.
+    Rank 0 holds the grains, as it holds the fluid particles (with both spread, every rank
+    holds them and projects them on its own elements: ``part_exchange``). Per step
+    ``project`` projects the grains on the new mesh and hands eps, K, v_hat, phi and v to
+    the solver; after the fluid solve ``advance`` takes the fluid force on each grain and
+    runs the sub-stepped NSCD step with it. The contact force of that step is kept as F_c^n
+    of eq (20) for the next prediction. Every method is collective.
     """
 
     def __init__(self, case: Case, comm: MPI.Comm, timer: StageTimer, cloud: CloudPhase,
@@ -51,8 +51,7 @@ class GrainPhase:
         self.fraction = case.contacts.substep_fraction
         self.g = grains_for(case) if self.root and build else None
         n = self.g.count if self.g is not None else 0
-        self.f_contact = np.zeros((n, 2))
-        self.f_fluid = np.zeros((n, 2))
+        self.f_contact, self.f_fluid = np.zeros((n, 2)), np.zeros((n, 2))
         self.age = np.zeros(n)  # time each grain has been in the fluid (self-induced correction)
         self.ex = None  # this step's exchange (rank 0)
         self.warned_drag = False  # the explicit drag's step warning, given once
