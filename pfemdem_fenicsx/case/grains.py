@@ -118,8 +118,8 @@ class ContactsSection:
         False,
         doc="on several ranks, each rank steps the grains of its region (owned grains and "
         "ghosts, the contact problem decomposed: docs/parallel.md); the grain-fluid exchange "
-        "stays on rank 0. Needs method = gauss-seidel, convergence = change and "
-        "substep_rule = absolute",
+        "stays on rank 0 unless pfem.spread is on too. Needs method = gauss-seidel, "
+        "convergence = change and substep_rule = absolute",
     )
     spread_budget: float = spec(
         2.0,

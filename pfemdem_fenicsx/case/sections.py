@@ -179,7 +179,8 @@ class PFEMSection:
     spread: bool = spec(
         False,
         doc="on several ranks, each rank owns, adapts, remeshes and advects the particles of "
-        "its region (docs/parallel.md; water runs without grains or instruments)",
+        "its region (docs/parallel.md; grains need contacts.spread, and are then projected on "
+        "each rank's own elements; no probes, sensors, wall loads or rough walls)",
     )
     rebalance: float = spec(
         0.1,

@@ -19,12 +19,14 @@ runs unchanged on a rank's part. One rank's exchange passes no sums and is untou
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from mpi4py import MPI
 
 import numpy as np
 
-from pfemdem_fenicsx.pfem.distributed import Halo, update_halo
-from pfemdem_fenicsx.pfem.migration import send_rows
+if TYPE_CHECKING:  # the halo's messages need PETSc: imported when a spread run sums
+    from pfemdem_fenicsx.pfem.distributed import Halo
 
 
 class PartSums:
@@ -44,6 +46,9 @@ class PartSums:
     def nodes(self, a: np.ndarray) -> np.ndarray:
         """Per-node values summed over the ranks' elements, at every local node (own and
         halo: the owner's total)."""
+        from pfemdem_fenicsx.pfem.distributed import update_halo
+        from pfemdem_fenicsx.pfem.migration import send_rows
+
         a = np.asarray(a, dtype=float)
         n, halo = self.n_own, self.halo
         own = a[:n].copy()

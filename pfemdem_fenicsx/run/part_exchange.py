@@ -12,7 +12,6 @@ import numpy as np
 
 from pfemdem_fenicsx.coupling.exchange import fluid_force_and_balance, grain_exchange
 from pfemdem_fenicsx.coupling.part_sums import PartSums
-from pfemdem_fenicsx.pfem.distributed import update_halo
 from pfemdem_fenicsx.run import limits
 from pfemdem_fenicsx.run.progress import say
 from pfemdem_fenicsx.tags import Boundary
@@ -36,6 +35,8 @@ def local_mesh(cloud) -> tuple[np.ndarray, np.ndarray]:
 
 def with_halo(cloud, own: np.ndarray) -> np.ndarray:
     """Values at this rank's own particles, then at its halo (from their owners)."""
+    from pfemdem_fenicsx.pfem.distributed import update_halo  # PETSc: only in spread runs
+
     return np.concatenate([own, update_halo(cloud.comm, cloud.halo, cloud.parts.ids, own)])
 
 
