@@ -4,8 +4,10 @@ with a halo of its neighbours', builds its part of the mesh, and advects them
 (``pfem/distributed.py``; docs/parallel.md). The same interface as ``cloud.CloudPhase``;
 one rank's run is that phase's, so ``run.loop`` takes this one on several ranks only.
 
-What it does not spread yet, and refuses (``limits.spread_problems``): grains, rough
-walls, probes, pressure sensors, wall loads and ``adapt_now``.
+What it does not spread yet, and refuses (``limits.spread_problems``): grains stepped on
+rank 0 (grains need ``contacts.spread``, and then every rank projects them on its own
+elements, ``run.part_exchange``), rough walls, probes, pressure sensors, wall loads and
+``adapt_now``.
 """
 
 from __future__ import annotations
